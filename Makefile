@@ -1,0 +1,30 @@
+# groot-ros: every command a user needs. `make test` and `make demo` set everything up on a fresh machine.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_LOG_DIR ?= $(CURDIR)/log/ros
+export MUJOCO_GL ?= egl
+export PYTHONDONTWRITEBYTECODE = 1
+
+.PHONY: setup test test-fast build bench-transport demo clean
+
+setup:
+	@bash scripts/setup.sh
+
+# The full test suite (what CI runs through .ci/run).
+test: setup
+	$(VENV)/bin/pytest -n 2 -p no:cacheprovider
+
+build: setup
+	@bash scripts/colcon_build.sh
+
+bench-transport: setup
+	$(PY) bench/transport_bench.py
+
+demo: setup
+	@echo "make demo: the closed-loop GROOT demo is not implemented yet (issue 6: policy node, closed loop)." >&2
+	@echo "What runs today: make test, make build, make bench-transport, groot_launch config/graphs/talker_listener.yaml" >&2
+	@exit 2
+
+clean:
+	rm -rf build install log .pytest_cache

@@ -1,0 +1,11 @@
+# The launcher's smoke-test graph: the listener exits after expected_count messages, which ends the graph.
+nodes:
+  - name: talker
+    package: groot_bridge
+    executable: talker
+    params_files: [../talker_listener.yaml]
+  - name: listener
+    package: groot_bridge
+    executable: listener
+    params_files: [../talker_listener.yaml]
+    required: true

@@ -1,0 +1,26 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "groot_bridge"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="groot-ros developers",
+    description="GROOT bridge: robosuite stand-in, teleop, recorder, bag player, launcher, evaluation",
+    license="MIT",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "groot_launch = groot_bridge.launcher:main",
+            "talker = groot_bridge.nodes.talker:main",
+            "listener = groot_bridge.nodes.listener:main",
+        ],
+    },
+)

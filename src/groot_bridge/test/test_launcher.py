@@ -1,0 +1,143 @@
+"""groot_launch: real node processes, prefixed output, required nodes, signal forwarding, bad graphs."""
+
+import os
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from groot_bridge.launcher import load_graph
+from groot_perception.runtime import fastdds_profile_path, resolve_executable
+
+REPO = Path(__file__).resolve().parents[3]
+TALKER_LISTENER = REPO / "config" / "graphs" / "talker_listener.yaml"
+
+
+def launch(graph, env, *args, **kwargs):
+    command = [resolve_executable("groot_bridge", "groot_launch"), str(graph), *args]
+    return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kwargs)
+
+
+def write_graph(tmp_path, nodes):
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump({"nodes": nodes}))
+    return path
+
+
+def read_until(process, pattern, timeout=20.0):
+    """Read the launcher's output line by line until ``pattern`` matches; returns all text read."""
+    text, deadline = "", time.monotonic() + timeout
+    os.set_blocking(process.stdout.fileno(), False)
+    while time.monotonic() < deadline:
+        chunk = process.stdout.read()
+        if chunk:
+            text += chunk.decode(errors="replace")
+            if re.search(pattern, text):
+                return text
+        elif process.poll() is not None:
+            break
+        time.sleep(0.05)
+    return text
+
+
+def proc_environ(pid):
+    raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    return dict(item.decode().split("=", 1) for item in raw if b"=" in item)
+
+
+def test_talker_listener_graph_runs_to_completion(ros_env):
+    process = launch(TALKER_LISTENER, ros_env)
+    out, _ = process.communicate(timeout=60)
+    text = out.decode()
+    assert process.returncode == 0, text
+    assert len(re.findall(r"^\[listener\] .*heard: hello from groot-ros \d+", text, re.M)) == 10
+    assert "required node 'listener' finished: stopping the graph" in text
+
+
+def test_failing_required_node_fails_the_launch_naming_it(ros_env):
+    process = launch(TALKER_LISTENER, ros_env, "-p", "listener.expected_count=-5")
+    out, _ = process.communicate(timeout=60)
+    text = out.decode()
+    assert process.returncode == 1, text
+    assert re.search(r"required node 'listener' failed \(exit code [1-9]\d*\)", text)
+
+
+def test_sigint_is_forwarded_and_every_node_exits_cleanly(ros_env):
+    process = launch(TALKER_LISTENER, ros_env, "-p", "listener.expected_count=0")
+    text = read_until(process, r"\[listener\] .*heard")
+    pids = [int(p) for p in re.findall(r"\(pid (\d+)\)", text)]
+    assert len(pids) == 2, text
+    process.send_signal(signal.SIGINT)
+    rest, _ = process.communicate(timeout=30)
+    text += rest.decode()
+    assert process.returncode == 0, text
+    assert "node 'talker' exited with code 0" in text and "node 'listener' exited with code 0" in text
+    assert not any(Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text()
+                   for pid in pids)
+
+
+def test_launched_nodes_get_localhost_discovery_and_the_profile(ros_env):
+    env = dict(ros_env)
+    for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "GROOT_ROS_ENV_CONFIGURED"):
+        env.pop(key, None)
+    process = launch(TALKER_LISTENER, env, "-p", "listener.expected_count=0")
+    try:
+        text = read_until(process, r"\[listener\] .*heard")
+        for pid in re.findall(r"\(pid (\d+)\)", text):
+            child = proc_environ(int(pid))
+            assert child["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+            assert child["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(fastdds_profile_path())
+            assert child["ROS_DOMAIN_ID"] == env["ROS_DOMAIN_ID"]
+    finally:
+        process.send_signal(signal.SIGINT)
+        process.communicate(timeout=30)
+
+
+def test_explicit_user_range_reaches_the_nodes(ros_env):
+    # OFF (no discovery at all) proves the user's choice is kept without sending traffic beyond this host.
+    env = dict(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF")
+    env.pop("GROOT_ROS_ENV_CONFIGURED")
+    process = launch(TALKER_LISTENER, env, "-p", "listener.expected_count=0")
+    try:
+        text = read_until(process, r"started listener \(pid \d+\)")
+        assert "ROS_AUTOMATIC_DISCOVERY_RANGE=OFF set by the user" in text
+        for pid in re.findall(r"\(pid (\d+)\)", text):
+            assert proc_environ(int(pid))["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "OFF"
+    finally:
+        process.send_signal(signal.SIGINT)
+        process.communicate(timeout=30)
+
+
+def test_unknown_executable_is_reported_and_nothing_is_left_running(tmp_path, ros_env):
+    graph = write_graph(tmp_path, [
+        {"name": "talker", "package": "groot_bridge", "executable": "talker"},
+        {"name": "ghost", "package": "groot_bridge", "executable": "no_such_node"}])
+    process = launch(graph, ros_env)
+    out, _ = process.communicate(timeout=30)
+    assert process.returncode == 1
+    assert "cannot start node 'ghost': no executable 'no_such_node' for package 'groot_bridge'" in out.decode()
+
+
+@pytest.mark.parametrize("nodes, message", [
+    ([], "non-empty 'nodes' list"),
+    ([{"package": "groot_bridge"}], r"missing \['executable'\]"),
+    ([{"package": "p", "executable": "e", "colour": "red"}], r"unknown keys \['colour'\]"),
+    ([{"package": "p", "executable": "e", "params_files": ["nope.yaml"]}], "params file nope.yaml not found"),
+    ([{"package": "p", "executable": "e"}, {"package": "p", "executable": "e"}], "duplicate node name 'e'"),
+])
+def test_bad_graph_files_are_refused_with_the_reason(tmp_path, nodes, message):
+    with pytest.raises(ValueError, match=message):
+        load_graph(write_graph(tmp_path, nodes))
+
+
+def test_overrides_must_name_a_node_and_parameter():
+    specs = load_graph(TALKER_LISTENER, ["talker.rate_hz=50.0"])
+    assert specs[0].parameters == {"rate_hz": 50.0}
+    with pytest.raises(ValueError, match="no node 'planner'"):
+        load_graph(TALKER_LISTENER, ["planner.rate=1"])
+    with pytest.raises(ValueError, match="expected NODE.PARAM=VALUE"):
+        load_graph(TALKER_LISTENER, ["rate=1"])

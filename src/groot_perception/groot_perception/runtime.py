@@ -1,0 +1,203 @@
+"""The ROS environment every groot-ros entry point sets up before ``rclpy.init`` (DESIGN §4).
+
+One place decides how a process of this project talks DDS:
+
+* ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the user chose a range explicitly (then the range in
+  force is logged, so widening it is always deliberate and visible);
+* ``FASTRTPS_DEFAULT_PROFILES_FILE`` points at the project's Fast DDS profile (16 MiB shared memory,
+  loopback-only UDP, quick discovery) unless the user named another profile file;
+* ``ROS_LOG_DIR`` gets a default, because rclpy cannot initialise logging without ``HOME`` or it.
+
+Nodes call :func:`run_node`; tools, tests and the launcher call :func:`configure_ros_environment` (for this
+process) or :func:`ros_child_environment` (for a process they spawn).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import sys
+import tempfile
+from importlib import resources
+from pathlib import Path
+from typing import Callable, Mapping, MutableMapping, Optional, Sequence
+
+LOG = logging.getLogger("groot.runtime")
+
+DISCOVERY_RANGE_VAR = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+PROFILE_VAR = "FASTRTPS_DEFAULT_PROFILES_FILE"
+#: Set by the project itself on every process it configures; children inherit it, so a nested entry point
+#: can tell an inherited setting from one the user chose.
+CONFIGURED_MARKER_VAR = "GROOT_ROS_ENV_CONFIGURED"
+#: ``GROOT_FASTDDS_PROFILE=default`` runs with Fast DDS' built-in transports (the transport benchmark's
+#: baseline); any other value is a profile path used instead of the project's.
+PROFILE_OVERRIDE_VAR = "GROOT_FASTDDS_PROFILE"
+VALID_DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
+
+
+def fastdds_profile_path() -> Path:
+    """The project's Fast DDS profile, shipped inside this package (a copy of ``config/fastdds.xml``)."""
+    path = Path(str(resources.files("groot_perception").joinpath("data", "fastdds.xml")))
+    if not path.is_file():
+        raise FileNotFoundError(f"groot-ros Fast DDS profile missing: expected {path} (reinstall groot_perception)")
+    return path
+
+
+def default_log_dir(env: Mapping[str, str]) -> str:
+    if env.get("ROS_HOME"):
+        return str(Path(env["ROS_HOME"]) / "log")
+    if env.get("HOME"):
+        return str(Path(env["HOME"]) / ".ros" / "log")
+    return str(Path(tempfile.gettempdir()) / "groot_ros_log")
+
+
+def configure_ros_environment(env: Optional[MutableMapping[str, str]] = None) -> MutableMapping[str, str]:
+    """Apply the project's DDS and logging defaults to ``env`` (``os.environ`` by default) and return it.
+
+    Call before ``rclpy.init``. Values the user set explicitly are kept and logged; values this function set
+    earlier in a parent process are recognised through :data:`CONFIGURED_MARKER_VAR` and kept silently.
+    """
+    env = os.environ if env is None else env
+    inherited = env.get(CONFIGURED_MARKER_VAR) == "1"
+
+    chosen_range = env.get(DISCOVERY_RANGE_VAR)
+    if not chosen_range:
+        env[DISCOVERY_RANGE_VAR] = "LOCALHOST"
+    elif chosen_range not in VALID_DISCOVERY_RANGES:
+        raise ValueError(
+            f"{DISCOVERY_RANGE_VAR}={chosen_range!r}: expected one of {', '.join(VALID_DISCOVERY_RANGES)}")
+    elif chosen_range != "LOCALHOST" and not inherited:
+        LOG.warning("%s=%s set by the user: DDS discovery is NOT limited to this host",
+                    DISCOVERY_RANGE_VAR, chosen_range)
+
+    override = env.get(PROFILE_OVERRIDE_VAR, "")
+    if override == "default":
+        env.pop(PROFILE_VAR, None)
+    elif override:
+        if not Path(override).is_file():
+            raise FileNotFoundError(f"{PROFILE_OVERRIDE_VAR}={override}: expected an existing Fast DDS XML file")
+        env[PROFILE_VAR] = override
+    elif not env.get(PROFILE_VAR):
+        env[PROFILE_VAR] = str(fastdds_profile_path())
+    elif not inherited and Path(env[PROFILE_VAR]) != fastdds_profile_path():
+        LOG.info("%s=%s set by the user: using that Fast DDS profile instead of the project's",
+                 PROFILE_VAR, env[PROFILE_VAR])
+
+    if not env.get("ROS_LOG_DIR"):
+        env["ROS_LOG_DIR"] = default_log_dir(env)
+    env[CONFIGURED_MARKER_VAR] = "1"
+    return env
+
+
+def ros_child_environment(domain_id: Optional[int] = None,
+                          base: Optional[Mapping[str, str]] = None,
+                          **overrides: str) -> dict:
+    """Environment for a process this project spawns: a copy of ``base`` configured like this process.
+
+    The wheels' bootstrap variables (``LD_LIBRARY_PATH`` and ``_ROS_WHEELS_BOOTSTRAP_COMPLETE``) travel
+    together because ``base`` is copied whole (a child with only the second cannot load rcl).
+    """
+    env = dict(os.environ if base is None else base)
+    env.update(overrides)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    configure_ros_environment(env)
+    return env
+
+
+def resolve_executable(package: str, executable: str) -> str:
+    """Path of a node executable: ``<prefix>/lib/<package>/<exe>`` (colcon, as ``ros2 run`` finds it), else a
+    console script on ``PATH`` or beside this interpreter (pip install)."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+        candidate = os.path.join(get_package_prefix(package), "lib", package, executable)
+        if os.access(candidate, os.X_OK):
+            return candidate
+    except (ImportError, LookupError, OSError, ValueError):
+        pass  # no ament index (AMENT_PREFIX_PATH unset) or package not indexed: fall back to console scripts
+    beside_python = Path(sys.executable).parent / executable
+    if os.access(beside_python, os.X_OK):
+        return str(beside_python)
+    found = shutil.which(executable)
+    if found:
+        return found
+    raise FileNotFoundError(
+        f"no executable {executable!r} for package {package!r}: expected lib/{package}/{executable} under an "
+        f"AMENT_PREFIX_PATH entry or a console script on PATH (run the README's set-up)")
+
+
+def format_parameter(value: object) -> str:
+    """A Python value as a ``-p name:=value`` string (YAML syntax, as rcl parses it)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return "'" + value.replace("'", "''") + "'"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(format_parameter(v) for v in value) + "]"
+    return repr(value)
+
+
+def describe(description: str, *, min: Optional[float] = None, max: Optional[float] = None,
+             step: Optional[float] = None, read_only: bool = False, integer: bool = False):
+    """A ``ParameterDescriptor`` with a description and, when bounds are given, a range.
+
+    ``integer=True`` gives an ``IntegerRange`` (for int parameters), otherwise a ``FloatingPointRange``.
+    """
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if min is not None or max is not None:
+        if min is None or max is None:
+            raise ValueError(f"parameter range for {description!r}: expected both min and max")
+        if integer:
+            descriptor.integer_range = [IntegerRange(from_value=int(min), to_value=int(max),
+                                                     step=int(step or 0))]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(min), to_value=float(max),
+                                                                  step=float(step or 0.0))]
+    return descriptor
+
+
+def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]] = None) -> int:
+    """Configure the environment, init rclpy, build the node, spin until shutdown, clean up.
+
+    A node that should end by itself exposes ``finished`` (an ``rclpy.task.Future``); its result, when an
+    int, becomes the exit code. SIGINT and SIGTERM end the spin cleanly (exit code 0).
+    """
+    configure_ros_environment()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=list(args) if args is not None else None)
+    node = None
+    exit_code = 0
+    try:
+        node = node_factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        finished = getattr(node, "finished", None)
+        if finished is not None:
+            executor.spin_until_future_complete(finished)
+            result = finished.result() if finished.done() else None
+            exit_code = result if isinstance(result, int) else 0
+        else:
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return exit_code
+
+
+def node_main(node_factory: Callable[[], "object"]) -> Callable[[Optional[Sequence[str]]], None]:
+    """A console-script ``main(args=None)`` that runs ``node_factory`` and exits with its code."""
+    def main(args: Optional[Sequence[str]] = None) -> None:
+        logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+        sys.exit(run_node(node_factory, args))
+    return main

@@ -1,0 +1,25 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "groot_perception"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={PACKAGE: ["data/*.xml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="groot-ros developers",
+    description="GROOT perception: camera model, message conversion, runtime, VOS, point clouds",
+    license="MIT",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [],
+        # Test fixtures (fresh rclpy Context, unique domain id, node subprocesses) for every package's tests.
+        "pytest11": ["groot_ros = groot_perception.testing"],
+    },
+)

@@ -1,0 +1,20 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "groot_policy"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="groot-ros developers",
+    description="GROOT policy: model, dataset, training, bag-to-dataset, policy node",
+    license="MIT",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": []},
+)
