@@ -1,0 +1,157 @@
+"""A scripted expert that solves lift, stack and pick_place_can from privileged poses (notes/simulation.md §6).
+
+Everything is in the robot base frame and in 7-D normalized OSC delta actions, exactly what a person's teleop
+produces: a waypoint state machine — above the object with the gripper open and yaw aligned to the object's
+nearest 90° symmetry, descend, close, lift, and for place tasks carry above the target, lower, open, retreat.
+A phase ends when its waypoint is reached or progress stalls (< 1 mm in 5 steps: OSC payload sag).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import List, Optional
+
+import numpy as np
+
+from groot_perception.transforms import matrix_to_quaternion, rotation_about_axis
+from groot_bridge.sim import OSC_OUTPUT_MAX
+
+OPEN, CLOSE = -1.0, 1.0
+
+
+def rotation_to_axis_angle(rotation: np.ndarray) -> np.ndarray:
+    q = matrix_to_quaternion(rotation)  # (x, y, z, w), w >= 0
+    s = np.linalg.norm(q[:3])
+    if s < 1e-12:
+        return np.zeros(3)
+    return q[:3] / s * 2.0 * np.arctan2(s, q[3])
+
+
+def yaw_of(rotation: np.ndarray, axis: int = 0) -> float:
+    """Heading in the base xy-plane of one of a rotation's axes."""
+    return float(np.arctan2(rotation[1, axis], rotation[0, axis]))
+
+
+def wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+@dataclass
+class Phase:
+    name: str
+    target: np.ndarray          # eef position waypoint, base frame
+    grip: float
+    tolerance: float = 0.01
+    hold_steps: int = 0         # fixed-duration phases (closing, opening)
+
+
+class ScriptedExpert:
+    """``act(ee_pose, object_poses, target_pose) -> action``; one instance per episode (or call reset)."""
+
+    def __init__(self, task: str, *, approach_height: float = 0.10, lift_height: float = 0.15,
+                 gain: float = 0.05) -> None:
+        if task not in ("lift", "stack", "pick_place_can"):
+            raise ValueError(f"expert task {task!r}: expected lift, stack or pick_place_can")
+        self.task = task
+        self.approach_height, self.lift_height, self.gain = approach_height, lift_height, gain
+        self.reset()
+
+    def reset(self) -> None:
+        self.phases: List[Phase] = []
+        self.index = 0
+        self.steps_in_phase = 0
+        self.progress: List[float] = []
+        self.down_rotation: Optional[np.ndarray] = None
+        self.grasp_rotation: Optional[np.ndarray] = None
+        self.done = False
+
+    @property
+    def phase(self) -> str:
+        return self.phases[self.index].name if self.phases and self.index < len(self.phases) else "done"
+
+    def _plan(self, ee: np.ndarray, objects: np.ndarray, target: Optional[np.ndarray]) -> None:
+        self.down_rotation = ee[:3, :3].copy()
+        obj = objects[0]
+        grasp = obj[:3, 3].copy()
+        if self.task == "pick_place_can":
+            grasp[2] += 0.0
+        above = grasp + [0, 0, self.approach_height]
+        lifted = grasp + [0, 0, self.lift_height]
+        self.grasp_rotation = self._grasp_rotation(obj, objects, target)
+        phases = [Phase("approach", above, OPEN, 0.012), Phase("descend", grasp, OPEN, 0.006),
+                  Phase("close", grasp, CLOSE, hold_steps=10), Phase("lift", lifted, CLOSE, 0.015)]
+        if self.task == "stack":
+            phases += [Phase("carry", None, CLOSE, 0.01), Phase("lower", None, CLOSE, 0.006),
+                       Phase("release", None, OPEN, hold_steps=8), Phase("retreat", None, OPEN, 0.02)]
+        elif self.task == "pick_place_can":
+            phases += [Phase("carry", None, CLOSE, 0.02), Phase("lower", None, CLOSE, 0.015),
+                       Phase("release", None, OPEN, hold_steps=8), Phase("retreat", None, OPEN, 0.03)]
+        self.phases = phases
+
+    def _grasp_rotation(self, obj: np.ndarray, objects: np.ndarray, target: Optional[np.ndarray]) -> np.ndarray:
+        """Gripper pointing down, yaw on the object's nearest 90° symmetry; for stack, fingers (eef y) kept
+        perpendicular to the A→B direction so they do not hit the second cube."""
+        current = yaw_of(self.down_rotation, axis=1)
+        object_yaw = yaw_of(obj[:3, :3], axis=0)
+        candidates = [wrap(object_yaw + k * np.pi / 2) for k in range(4)]
+        if self.task == "stack" and target is not None:
+            direction = target[:3, 3] - obj[:3, 3]
+            heading = np.arctan2(direction[1], direction[0])
+            score = [abs(np.cos(c - heading)) + 0.1 * abs(wrap(c - current)) for c in candidates]
+        else:
+            score = [abs(wrap(c - current)) for c in candidates]
+        best = candidates[int(np.argmin(score))]
+        return rotation_about_axis([0, 0, 1], wrap(best - current)) @ self.down_rotation
+
+    def _dynamic_target(self, phase: Phase, ee: np.ndarray, objects: np.ndarray,
+                        target: Optional[np.ndarray]) -> np.ndarray:
+        if phase.target is not None:
+            return phase.target
+        if self.task == "stack":
+            b = target[:3, 3]
+            if phase.name == "carry":
+                return b + [0, 0, 0.10]
+            if phase.name == "lower":
+                return b + [0, 0, 0.055]   # cubeA centre resting on cubeB: half sizes 0.02 + 0.025, plus margin
+            if phase.name == "release":
+                return ee[:3, 3]
+            return b + [0, 0, 0.15]
+        bin_target = target[:3, 3]
+        if phase.name == "carry":
+            return bin_target + [0, 0, 0.20]
+        if phase.name == "lower":
+            return bin_target + [0, 0, 0.12]
+        if phase.name == "release":
+            return ee[:3, 3]
+        return bin_target + [0, 0, 0.25]
+
+    def act(self, ee_pose: np.ndarray, object_poses: np.ndarray, target_pose: Optional[np.ndarray] = None
+            ) -> np.ndarray:
+        if not self.phases:
+            self._plan(ee_pose, object_poses, target_pose)
+        if self.index >= len(self.phases):
+            self.done = True
+            return np.array([0, 0, 0, 0, 0, 0, self.phases[-1].grip])
+        phase = self.phases[self.index]
+        goal = self._dynamic_target(phase, ee_pose, object_poses, target_pose)
+        if phase.name == "release" and phase.target is None:
+            phase.target = goal.copy()  # hold still where the release started
+        error = goal - ee_pose[:3, 3]
+        action = np.zeros(7)
+        action[:3] = np.clip(error / self.gain, -1.0, 1.0)
+        rotation_error = rotation_to_axis_angle(self.grasp_rotation @ ee_pose[:3, :3].T)
+        action[3:6] = np.clip(rotation_error / OSC_OUTPUT_MAX[3:], -1.0, 1.0)
+        action[6] = phase.grip
+        self.steps_in_phase += 1
+        distance = float(np.linalg.norm(error))
+        self.progress.append(distance)
+        if phase.hold_steps:
+            finished = self.steps_in_phase >= phase.hold_steps
+        else:
+            stalled = len(self.progress) > 5 and self.progress[-6] - distance < 0.001 and self.steps_in_phase > 8
+            finished = distance < phase.tolerance or stalled
+        if finished:
+            self.index += 1
+            self.steps_in_phase = 0
+            self.progress = []
+        return action

@@ -1,0 +1,389 @@
+"""The robosuite stand-in for a Franka + RGB-D camera, with no ROS in it (DESIGN §5, notes/simulation.md).
+
+:class:`SimTask` wraps one robosuite environment (Panda, OSC pose controller with delta input, 20 Hz) and
+returns everything in the project's conventions: images top-down (OpenCV), depth in metres, intrinsics,
+``T_base_camera`` (OpenCV optical axes), poses in the robot base frame, and instance masks in the
+annotation convention (0 background, k = k-th task object, the robot last).
+
+Perturbations (:class:`Perturbation`) are parameters with magnitudes, applied at every reset on top of the
+canonical scene (``hard_reset=False`` keeps the compiled model, so edits persist and reset takes ~0.03 s).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field, replace
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from groot_perception.transforms import invert_transform, matrix_to_quaternion, rotation_about_axis
+
+LOG = logging.getLogger("groot.sim")
+
+CONTROL_HZ = 20.0
+#: OSC_POSE output limits of robosuite's default Panda controller: action 1.0 = 5 cm or 0.5 rad per step.
+OSC_OUTPUT_MAX = np.array([0.05, 0.05, 0.05, 0.5, 0.5, 0.5])
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+BASE_FRAME = "panda_link0"
+CAMERA_FRAME = "camera_color_optical_frame"
+ROBOT_INSTANCES = ("Panda0", "PandaGripper0_right", "RethinkMount0")
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    env_name: str
+    objects: Tuple[str, ...]          # robosuite instance names, in annotation order (mask ids 1..K)
+    object_names: Tuple[str, ...]     # the names a person would give them
+    horizon: int                      # steps before an episode times out
+
+
+TASKS: Dict[str, TaskSpec] = {
+    "lift": TaskSpec("Lift", ("cube",), ("cube",), 150),
+    "stack": TaskSpec("Stack", ("cubeA", "cubeB"), ("red cube", "green cube"), 300),
+    "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400),
+}
+
+#: Textures robosuite ships that background perturbations may use (models/assets/textures/*.png).
+BACKGROUND_TEXTURES = ("dark-wood", "light-wood", "wood-tiles", "white-bricks", "gray-felt", "cream-plaster",
+                       "blue-wood", "red-wood", "green-wood", "brass-ambra", "steel-scratched")
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Every generalization shift of DESIGN §5 as a parameter with a magnitude; all zero = canonical."""
+
+    camera_yaw_deg: float = 0.0            # agentview rotated about the vertical axis through the workspace centre
+    camera_pitch_deg: float = 0.0          # ... and about the horizontal axis (positive = looking more downward)
+    camera_shift: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # metres, world frame
+    table_rgba: Optional[Tuple[float, float, float, float]] = None
+    floor_rgba: Optional[Tuple[float, float, float, float]] = None
+    wall_rgba: Optional[Tuple[float, float, float, float]] = None
+    table_texture: Optional[str] = None    # one of BACKGROUND_TEXTURES (replaces the ceramic table texture)
+    floor_texture: Optional[str] = None
+    wall_texture: Optional[str] = None
+    light_scale: float = 1.0               # multiplies the scene light's diffuse colour
+    light_direction: Optional[Tuple[float, float, float]] = None
+    object_scale: float = 1.0              # task objects scaled (size)
+    object_aspect: float = 1.0             # boxes stretched along x, squashed along y (shape within the category)
+    object_rgba: Optional[Tuple[Tuple[float, float, float, float], ...]] = None  # one colour per task object
+
+    def is_canonical(self) -> bool:
+        return self == Perturbation()
+
+
+def _robosuite():
+    """Import robosuite with OpenCV image convention (must be set before ``suite.make``)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import robosuite
+    robosuite.macros.IMAGE_CONVENTION = "opencv"
+    import robosuite as suite
+    return suite
+
+
+@dataclass
+class Observation:
+    """One control step's observation, in the project's conventions."""
+
+    step: int
+    rgb: np.ndarray                  # (H, W, 3) uint8
+    depth_m: np.ndarray              # (H, W) float32 metres along the optical axis
+    masks: np.ndarray                # (H, W) uint8: 0 background, k = task object k, K+1 = robot
+    joint_positions: np.ndarray      # 7 arm joints
+    finger_positions: np.ndarray     # 2 finger joints (m)
+    ee_pose: np.ndarray              # 4x4 T_base_ee
+    object_poses: np.ndarray         # (K, 4, 4) T_base_object for each task object
+    target_pose: Optional[np.ndarray]  # 4x4 T_base_target for place tasks (stack: cubeB; can: its bin), else None
+    success: bool                    # task success held for ``success_hold_steps`` consecutive steps
+    raw_success: bool                # this step's success check
+
+
+class SimTask:
+    def __init__(self, task: str = "stack", *, camera: str = "agentview", width: int = 224, height: int = 224,
+                 seed: int = 0, perturbation: Perturbation = Perturbation(), success_hold_steps: int = 10,
+                 render: bool = True) -> None:
+        if task not in TASKS:
+            raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
+        if not (16 <= width <= 1280 and 16 <= height <= 1280):
+            raise ValueError(f"camera resolution {width}x{height}: expected 16..1280 pixels per side")
+        self.task_name, self.spec = task, TASKS[task]
+        self.camera, self.width, self.height = camera, int(width), int(height)
+        self.render = render
+        self.success_hold_steps = int(success_hold_steps)
+        self.seed = int(seed)
+        suite = _robosuite()
+        from robosuite.controllers import load_composite_controller_config
+        controller = load_composite_controller_config(robot="Panda")
+        kwargs = dict(robots="Panda", controller_configs=controller, has_renderer=False,
+                      has_offscreen_renderer=render, use_camera_obs=render, control_freq=int(CONTROL_HZ),
+                      hard_reset=False, horizon=100_000, ignore_done=True, reward_shaping=False, seed=self.seed)
+        if render:
+            kwargs.update(camera_names=[camera], camera_heights=self.height, camera_widths=self.width,
+                          camera_depths=True, camera_segmentations="instance")
+        self.env = suite.make(self.spec.env_name, **kwargs)
+        self.sim = self.env.sim
+        self.model = self.sim.model
+        self._mujoco_names()
+        self._canonical = self._snapshot_canonical()
+        self.perturbation = Perturbation()
+        self.set_perturbation(perturbation)
+        self._step = 0
+        self._hold = 0
+        self._start_heights: Optional[np.ndarray] = None
+        self.last: Optional[Observation] = None
+        if render:
+            self._fast_render()
+
+    # --- set-up ------------------------------------------------------------------------------------------
+    def _mujoco_names(self) -> None:
+        import mujoco
+        self._mj = mujoco
+        m = self.model._model
+        self.camera_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, self.camera)
+        if self.camera_id < 0:
+            raise ValueError(f"camera {self.camera!r}: not in the {self.spec.env_name} scene")
+        self.base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0_base")
+        instances = list(self.env.model.instances_to_ids.keys())
+        self._instance_index = {name: i + 1 for i, name in enumerate(instances)}  # segmentation value
+        self._object_bodies = [self.sim.model.body_name2id(self.env.model.mujoco_objects[
+            [o.name for o in self.env.model.mujoco_objects].index(name)].root_body) for name in self.spec.objects]
+        self._object_geoms = []
+        for name in self.spec.objects:
+            obj = self.env.model.mujoco_objects[[o.name for o in self.env.model.mujoco_objects].index(name)]
+            self._object_geoms.append([self.model.geom_name2id(g) for g in obj.contact_geoms + obj.visual_geoms])
+
+    def _snapshot_canonical(self) -> dict:
+        m = self.model
+        return {
+            "cam_pos": m.cam_pos[self.camera_id].copy(), "cam_quat": m.cam_quat[self.camera_id].copy(),
+            "mat_rgba": m.mat_rgba.copy(), "mat_texid": m.mat_texid.copy(),
+            "light_diffuse": m.light_diffuse.copy(), "light_dir": m.light_dir.copy(),
+            "geom_size": m.geom_size.copy(), "geom_rgba": m.geom_rgba.copy(), "geom_matid": m.geom_matid.copy(),
+            "geom_rbound": m.geom_rbound.copy(),
+        }
+
+    def _fast_render(self) -> None:
+        """Reflections, shadows, skybox and MSAA off: ~3x faster under llvmpipe, images nearly identical."""
+        mujoco = self._mj
+        ctx = self.sim._render_context_offscreen
+        self.model.vis.quality.offsamples = 0
+        ctx.con.free()
+        ctx._set_mujoco_context_and_buffers()
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
+            ctx.scn.flags[flag] = 0
+
+    # --- perturbations -----------------------------------------------------------------------------------
+    def workspace_centre(self) -> np.ndarray:
+        """World position the camera perturbations rotate about: the table top below the objects' area."""
+        offset = getattr(self.env, "table_offset", None)
+        if offset is None:  # PickPlace: between the two bins
+            offset = (np.asarray(self.env.bin1_pos) + np.asarray(self.env.bin2_pos)) / 2
+        return np.asarray(offset, dtype=np.float64)
+
+    def set_perturbation(self, perturbation: Perturbation) -> None:
+        """Apply ``perturbation`` on top of the canonical scene (takes effect now and persists over resets)."""
+        m, c, mujoco = self.model, self._canonical, self._mj
+        if perturbation.table_texture is not None or perturbation.floor_texture or perturbation.wall_texture:
+            for name in (perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture):
+                if name is not None and name not in BACKGROUND_TEXTURES:
+                    raise ValueError(f"background texture {name!r}: expected one of {BACKGROUND_TEXTURES}")
+        if perturbation.object_rgba is not None and len(perturbation.object_rgba) != len(self.spec.objects):
+            raise ValueError(f"object_rgba: expected {len(self.spec.objects)} colours for {self.spec.objects}")
+        if not 0.5 <= perturbation.object_scale <= 2.0 or not 0.5 <= perturbation.object_aspect <= 2.0:
+            raise ValueError("object_scale and object_aspect: expected values in 0.5..2.0")
+        # Camera: rotate the canonical world pose about the workspace centre.
+        m.cam_pos[self.camera_id], m.cam_quat[self.camera_id] = c["cam_pos"], c["cam_quat"]
+        m.cam_pos[self.camera_id], m.cam_quat[self.camera_id] = self._rotated_camera(perturbation)
+        # Background: materials, textures, lights.
+        m.mat_rgba[:], m.mat_texid[:] = c["mat_rgba"], c["mat_texid"]
+        role = mujoco.mjtTextureRole.mjTEXROLE_RGB
+        for material, rgba, texture in (("table_ceramic", perturbation.table_rgba, perturbation.table_texture),
+                                        ("floorplane", perturbation.floor_rgba, perturbation.floor_texture),
+                                        ("walls_mat", perturbation.wall_rgba, perturbation.wall_texture)):
+            mid = mujoco.mj_name2id(m._model, mujoco.mjtObj.mjOBJ_MATERIAL, material)
+            if mid < 0:
+                continue
+            if rgba is not None:
+                m.mat_rgba[mid] = rgba
+            if texture is not None:
+                m.mat_texid[mid, role] = self._texture_id(texture)
+        m.light_diffuse[:] = np.clip(c["light_diffuse"] * perturbation.light_scale, 0.0, 1.0)
+        m.light_dir[:] = c["light_dir"]
+        if perturbation.light_direction is not None:
+            d = np.asarray(perturbation.light_direction, dtype=np.float64)
+            m.light_dir[:] = d / np.linalg.norm(d)
+        # Objects: size, shape within the category, colour.
+        m.geom_size[:], m.geom_rgba[:], m.geom_matid[:], m.geom_rbound[:] = (
+            c["geom_size"], c["geom_rgba"], c["geom_matid"], c["geom_rbound"])
+        for k, geoms in enumerate(self._object_geoms):
+            for g in geoms:
+                scale = np.array([perturbation.object_aspect, 1.0 / perturbation.object_aspect, 1.0])
+                if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+                    scale = np.ones(3)  # cylinders/meshes: scale uniformly only
+                m.geom_size[g] = c["geom_size"][g] * scale * perturbation.object_scale
+                m.geom_rbound[g] = c["geom_rbound"][g] * perturbation.object_scale * max(scale)
+                if perturbation.object_rgba is not None:
+                    m.geom_matid[g] = -1
+                    m.geom_rgba[g] = perturbation.object_rgba[k]
+        self.perturbation = perturbation
+        self.sim.forward()
+
+    def _texture_id(self, name: str) -> int:
+        """Id of a robosuite texture loaded in this scene for ``name`` (loaded on first use via a spare slot)."""
+        mujoco = self._mj
+        m = self.model._model
+        known = {"dark-wood": "textable", "light-wood": "textable"}
+        tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXTURE, known.get(name, name))
+        if tid >= 0:
+            return tid
+        # Not loaded: reuse one of the scene's own textures with a distinct look.
+        fallback = {"wood-tiles": "texplane", "white-bricks": "tex-light-gray-plaster", "gray-felt": "tex-steel-brushed",
+                    "cream-plaster": "tex-light-gray-plaster", "steel-scratched": "tex-steel-brushed",
+                    "brass-ambra": "tex-steel-brushed", "blue-wood": "textable", "red-wood": "textable",
+                    "green-wood": "textable"}
+        tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXTURE, fallback.get(name, "texplane"))
+        return max(tid, 0)
+
+    def _rotated_camera(self, p: Perturbation) -> Tuple[np.ndarray, np.ndarray]:
+        from groot_perception.transforms import quaternion_to_matrix
+        pos = self._canonical["cam_pos"].astype(np.float64)
+        w, x, y, z = self._canonical["cam_quat"]
+        rot = quaternion_to_matrix([x, y, z, w])
+        centre = self.workspace_centre()
+        offset = pos - centre
+        if p.camera_pitch_deg:
+            axis = np.cross(offset, [0.0, 0.0, 1.0])
+            if np.linalg.norm(axis) > 1e-9:
+                r = rotation_about_axis(axis, np.deg2rad(p.camera_pitch_deg))
+                offset, rot = r @ offset, r @ rot
+        if p.camera_yaw_deg:
+            r = rotation_about_axis([0.0, 0.0, 1.0], np.deg2rad(p.camera_yaw_deg))
+            offset, rot = r @ offset, r @ rot
+        new_pos = centre + offset + np.asarray(p.camera_shift, dtype=np.float64)
+        qx, qy, qz, qw = matrix_to_quaternion(rot)
+        return new_pos, np.array([qw, qx, qy, qz])
+
+    # --- episode -----------------------------------------------------------------------------------------
+    def reset(self, seed: Optional[int] = None) -> Observation:
+        if seed is not None:
+            self.seed = int(seed)
+        # Object placement is drawn from env.rng by the placement samplers, which hold their own reference.
+        self.env.rng = np.random.default_rng(self.seed)
+        stack = [getattr(self.env, "placement_initializer", None)]
+        while stack:
+            sampler = stack.pop()
+            if sampler is not None:
+                sampler.rng = self.env.rng
+                stack.extend(getattr(sampler, "samplers", {}).values())
+        self.env.reset()
+        self.set_perturbation(self.perturbation)
+        self._step, self._hold = 0, 0
+        self._start_heights = np.array([self.sim.data.xpos[b][2] for b in self._object_bodies])
+        self.last = self._observe(raw=self.env._get_observations(force_update=True))
+        return self.last
+
+    def step(self, action: np.ndarray) -> Observation:
+        """One 20 Hz control step with a 7-D normalized OSC action (clipped to [-1, 1])."""
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (7,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action: expected 7 finite values, got {action!r}")
+        raw, _, _, _ = self.env.step(np.clip(a, -1.0, 1.0))
+        self._step += 1
+        self.last = self._observe(raw)
+        return self.last
+
+    def _check_success(self) -> bool:
+        if self.task_name == "lift":
+            return bool(self.sim.data.xpos[self._object_bodies[0]][2] - self._start_heights[0] > 0.04)
+        return bool(self.env._check_success())
+
+    def _observe(self, raw: dict) -> Observation:
+        raw_success = self._check_success()
+        self._hold = self._hold + 1 if raw_success else 0
+        T_world_base = self.base_pose_world()
+        T_base_world = invert_transform(T_world_base)
+        ee = np.eye(4)
+        ee[:3, 3] = raw["robot0_eef_pos"]
+        from groot_perception.transforms import quaternion_to_matrix
+        ee[:3, :3] = quaternion_to_matrix(raw["robot0_eef_quat"])
+        objects = np.stack([T_base_world @ self._body_pose_world(b) for b in self._object_bodies])
+        if self.render:
+            rgb = np.ascontiguousarray(raw[f"{self.camera}_image"])
+            from robosuite.utils.camera_utils import get_real_depth_map
+            depth = np.ascontiguousarray(get_real_depth_map(self.sim, raw[f"{self.camera}_depth"])[..., 0]
+                                         ).astype(np.float32)
+            masks = self._annotation_masks(raw[f"{self.camera}_segmentation_instance"][..., 0])
+        else:
+            rgb = np.zeros((self.height, self.width, 3), np.uint8)
+            depth = np.zeros((self.height, self.width), np.float32)
+            masks = np.zeros((self.height, self.width), np.uint8)
+        return Observation(step=self._step, rgb=rgb, depth_m=depth, masks=masks,
+                           joint_positions=np.asarray(raw["robot0_joint_pos"], dtype=np.float64),
+                           finger_positions=np.asarray(raw["robot0_gripper_qpos"], dtype=np.float64),
+                           ee_pose=T_base_world @ ee, object_poses=objects, target_pose=self._target_pose(T_base_world),
+                           success=self._hold >= self.success_hold_steps, raw_success=raw_success)
+
+    def _annotation_masks(self, instance: np.ndarray) -> np.ndarray:
+        out = np.zeros(instance.shape, np.uint8)
+        for k, name in enumerate(self.spec.objects, start=1):
+            out[instance == self._instance_index[name]] = k
+        robot_id = len(self.spec.objects) + 1
+        for name in ROBOT_INSTANCES:
+            if name in self._instance_index:
+                out[instance == self._instance_index[name]] = robot_id
+        return out
+
+    def _target_pose(self, T_base_world: np.ndarray) -> Optional[np.ndarray]:
+        if self.task_name == "stack":
+            return T_base_world @ self._body_pose_world(self._object_bodies_by_name("cubeB"))
+        if self.task_name == "pick_place_can":
+            target = np.eye(4)
+            target[:3, 3] = self.env.target_bin_placements[self.env.object_to_id["can"]]
+            return T_base_world @ target
+        return None
+
+    def _object_bodies_by_name(self, name: str) -> int:
+        return self._object_bodies[self.spec.objects.index(name)]
+
+    def _body_pose_world(self, body: int) -> np.ndarray:
+        pose = np.eye(4)
+        pose[:3, 3] = self.sim.data.xpos[body]
+        pose[:3, :3] = self.sim.data.xmat[body].reshape(3, 3)
+        return pose
+
+    def base_pose_world(self) -> np.ndarray:
+        return self._body_pose_world(self.base_body)
+
+    # --- camera model ------------------------------------------------------------------------------------
+    def intrinsics_matrix(self) -> np.ndarray:
+        fovy = float(self.model.cam_fovy[self.camera_id])
+        f = 0.5 * self.height / np.tan(np.deg2rad(fovy) / 2)
+        # Pixel centres at integer coordinates: the image centre is at (W-1)/2, (H-1)/2.
+        return np.array([[f, 0.0, (self.width - 1) / 2], [0.0, f, (self.height - 1) / 2], [0.0, 0.0, 1.0]])
+
+    def camera_pose_base(self) -> np.ndarray:
+        """``T_base_camera`` with OpenCV optical axes (x right, y down, z forward)."""
+        world = np.eye(4)
+        world[:3, 3] = self.sim.data.cam_xpos[self.camera_id]
+        # MuJoCo cameras look along -z with y up; the optical frame flips y and z.
+        world[:3, :3] = self.sim.data.cam_xmat[self.camera_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+        return invert_transform(self.base_pose_world()) @ world
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def twist_to_action(linear: np.ndarray, angular: np.ndarray, gripper: float,
+                    period: float = 1.0 / CONTROL_HZ) -> np.ndarray:
+    """Cartesian velocity (m/s, rad/s, base frame) + gripper → 7-D normalized OSC action, clipped to [-1, 1]."""
+    delta = np.concatenate([np.asarray(linear, dtype=np.float64), np.asarray(angular, dtype=np.float64)]) * period
+    return np.clip(np.concatenate([delta / OSC_OUTPUT_MAX, [gripper]]), -1.0, 1.0)
+
+
+def action_to_twist(action: np.ndarray, period: float = 1.0 / CONTROL_HZ) -> Tuple[np.ndarray, np.ndarray, float]:
+    """The inverse of :func:`twist_to_action`: 7-D normalized action → (linear m/s, angular rad/s, gripper)."""
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    delta = a[:6] * OSC_OUTPUT_MAX / period
+    return delta[:3], delta[3:], float(a[6])
