@@ -21,6 +21,10 @@ setup(
             "groot_launch = groot_bridge.launcher:main",
             "talker = groot_bridge.nodes.talker:main",
             "listener = groot_bridge.nodes.listener:main",
+            "sim_bridge_node = groot_bridge.nodes.sim_bridge_node:main",
+            "expert_teleop_node = groot_bridge.nodes.expert_teleop_node:main",
+            "recorder_node = groot_bridge.nodes.recorder_node:main",
+            "bag_player = groot_bridge.nodes.bag_player_node:main",
         ],
     },
 )

@@ -68,7 +68,7 @@ class Perturbation:
     light_direction: Optional[Tuple[float, float, float]] = None
     object_scale: float = 1.0              # task objects scaled (size)
     object_aspect: float = 1.0             # boxes stretched along x, squashed along y (shape within the category)
-    object_rgba: Optional[Tuple[Tuple[float, float, float, float], ...]] = None  # one colour per task object
+    object_rgba: Optional[Tuple[Tuple[float, float, float, float], ...]] = None  # colours, used in turn per object
 
     def is_canonical(self) -> bool:
         return self == Perturbation()
@@ -189,8 +189,9 @@ class SimTask:
             for name in (perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture):
                 if name is not None and name not in BACKGROUND_TEXTURES:
                     raise ValueError(f"background texture {name!r}: expected one of {BACKGROUND_TEXTURES}")
-        if perturbation.object_rgba is not None and len(perturbation.object_rgba) != len(self.spec.objects):
-            raise ValueError(f"object_rgba: expected {len(self.spec.objects)} colours for {self.spec.objects}")
+        if perturbation.object_rgba is not None and (
+                not perturbation.object_rgba or any(len(c) != 4 for c in perturbation.object_rgba)):
+            raise ValueError(f"object_rgba: expected one or more RGBA colours (used in turn for {self.spec.objects})")
         if not 0.5 <= perturbation.object_scale <= 2.0 or not 0.5 <= perturbation.object_aspect <= 2.0:
             raise ValueError("object_scale and object_aspect: expected values in 0.5..2.0")
         # Camera: rotate the canonical world pose about the workspace centre.
@@ -226,7 +227,7 @@ class SimTask:
                 m.geom_rbound[g] = c["geom_rbound"][g] * perturbation.object_scale * max(scale)
                 if perturbation.object_rgba is not None:
                     m.geom_matid[g] = -1
-                    m.geom_rgba[g] = perturbation.object_rgba[k]
+                    m.geom_rgba[g] = perturbation.object_rgba[k % len(perturbation.object_rgba)]
         self.perturbation = perturbation
         self.sim.forward()
 
@@ -376,10 +377,12 @@ class SimTask:
 
 
 def twist_to_action(linear: np.ndarray, angular: np.ndarray, gripper: float,
-                    period: float = 1.0 / CONTROL_HZ) -> np.ndarray:
-    """Cartesian velocity (m/s, rad/s, base frame) + gripper → 7-D normalized OSC action, clipped to [-1, 1]."""
+                    period: float = 1.0 / CONTROL_HZ, *, clip: bool = True) -> np.ndarray:
+    """Cartesian velocity (m/s, rad/s, base frame) + gripper → 7-D normalized OSC action (delta × period ÷
+    output limits), clipped to [-1, 1] unless ``clip=False``."""
     delta = np.concatenate([np.asarray(linear, dtype=np.float64), np.asarray(angular, dtype=np.float64)]) * period
-    return np.clip(np.concatenate([delta / OSC_OUTPUT_MAX, [gripper]]), -1.0, 1.0)
+    action = np.concatenate([delta / OSC_OUTPUT_MAX, [float(gripper)]])
+    return np.clip(action, -1.0, 1.0) if clip else action
 
 
 def action_to_twist(action: np.ndarray, period: float = 1.0 / CONTROL_HZ) -> Tuple[np.ndarray, np.ndarray, float]:

@@ -1,0 +1,13 @@
+# sim_bridge_node defaults (DESIGN §5). Perturbation fields left out take the named setting's magnitudes.
+sim_bridge:
+  ros__parameters:
+    task: "stack"
+    seed: 0
+    camera: "agentview"
+    width: 224
+    height: 224
+    clock_mode: "lockstep"
+    watchdog_timeout: 0.1
+    success_hold_steps: 10
+    publish_sim_truth: true
+    setting: "canonical"

@@ -1,0 +1,146 @@
+"""``bag_player``: publishes a recorded bag's topics again — how a user replays bags through the pipeline.
+
+The recorded CDR bytes are published as they are (no re-serialization), each topic with the reliability and
+durability it was recorded with, so transient-local topics (extrinsics, episode events) are latched again;
+on a start offset or a loop the newest latched message before that point is re-published first.
+
+Timing: recorded timing scaled by ``rate``; or, with ``lockstep_topic`` set, one camera frame at a time: the
+player publishes everything up to the next ``/camera/color/image_raw`` and waits until a message stamped with
+that frame's stamp appears on ``lockstep_topic`` (e.g. ``/groot/masks``), so a slow graph sees every frame.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Dict, Iterator, Optional, Tuple
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.task import Future
+
+from groot_perception import topics
+from groot_perception.bags import BagError, bag_topics, deserialize, iter_messages, qos_profile_from_bag
+from groot_perception.messages import stamp_to_ns
+from groot_perception.runtime import describe, node_main
+from groot_perception.topics import import_message_type
+
+
+class BagPlayerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("bag_player")
+        p = self.declare_parameter
+        self.bag = Path(p("bag", "", describe("rosbag2 folder to play", read_only=True)).value)
+        self.rate = p("rate", 1.0, describe("playback speed factor", min=0.01, max=100.0)).value
+        self.loop = p("loop", False, describe("start again at the end")).value
+        self.start_offset = p("start_offset", 0.0, describe("seconds into the bag to start at", min=0.0,
+                                                            max=1e6)).value
+        only = [t for t in p("topics", [""], describe("topics to play; empty = all")).value if t]
+        self.lockstep_topic = p("lockstep_topic", "", describe(
+            "wait for a message with each camera frame's stamp on this topic before the next frame; empty = "
+            "recorded timing")).value
+        self.lockstep_timeout = p("lockstep_timeout", 5.0, describe(
+            "lockstep: give up waiting for a frame after this long (s) and continue", min=0.1, max=600.0)).value
+        self.frame_topic = p("frame_topic", topics.CAMERA_COLOR.name, describe(
+            "lockstep: the topic whose messages are the frames")).value
+        if not str(self.bag) or str(self.bag) == ".":
+            raise ValueError("bag_player: parameter 'bag' is required (a rosbag2 folder)")
+        self.topics = [t for t in bag_topics(self.bag) if not only or t.name in only]
+        if not self.topics:
+            raise BagError(f"bag {self.bag}: none of the requested topics {only} are in it")
+        self.publishers_by_topic = {}
+        self.latched = set()
+        for t in self.topics:
+            qos = qos_profile_from_bag(t.qos)
+            if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+                self.latched.add(t.name)
+            self.publishers_by_topic[t.name] = self.create_publisher(import_message_type(t.type_name), t.name, qos)
+        self.names = [t.name for t in self.topics]
+        self.played = 0
+        self.loops = 0
+        self.finished = Future() if not self.loop else None
+        self.waiting_stamp: Optional[int] = None
+        self.waiting_since = 0.0
+        self.lockstep_seen: set = set()
+        if self.lockstep_topic:
+            lockstep_type = self.lockstep_message_type()
+            self.create_subscription(lockstep_type, self.lockstep_topic, self.on_lockstep, 10)
+        self.start_pass()
+        self.timer = self.create_timer(0.002, self.tick)
+        self.get_logger().info(f"playing {self.bag} ({len(self.names)} topics, "
+                               f"{'lockstep on ' + self.lockstep_topic if self.lockstep_topic else f'rate {self.rate:g}'})")
+
+    def lockstep_message_type(self):
+        for name, types in self.get_topic_names_and_types():
+            if name == self.lockstep_topic:
+                return import_message_type(types[0])
+        return import_message_type("sensor_msgs/msg/Image")  # the pipeline topics lockstep waits on are images
+
+    # --- playback --------------------------------------------------------------------------------------
+    def start_pass(self) -> None:
+        self.messages: Iterator[Tuple[str, str, int, bytes]] = iter_messages(self.bag, self.names)
+        self.next_message = next(self.messages, None)
+        if self.next_message is None:
+            raise BagError(f"bag {self.bag}: no messages")
+        self.bag_start = self.next_message[2]
+        offset_ns = int(self.start_offset * 1e9)
+        newest_latched: Dict[str, bytes] = {}
+        while self.next_message is not None and self.next_message[2] < self.bag_start + offset_ns:
+            if self.next_message[0] in self.latched:
+                newest_latched[self.next_message[0]] = self.next_message[3]
+            self.next_message = next(self.messages, None)
+        for topic, raw in newest_latched.items():
+            self.publishers_by_topic[topic].publish(bytes(raw))
+        self.wall_start = time.monotonic()
+        self.pass_start = self.next_message[2] if self.next_message else self.bag_start
+
+    def tick(self) -> None:
+        try:
+            self.play_due()
+        except BagError as error:
+            self.get_logger().error(str(error))
+            if self.finished is not None and not self.finished.done():
+                self.finished.set_result(1)
+            self.timer.cancel()
+
+    def play_due(self) -> None:
+        if self.waiting_stamp is not None:
+            if self.waiting_stamp in self.lockstep_seen:
+                self.lockstep_seen.discard(self.waiting_stamp)
+                self.waiting_stamp = None
+            elif time.monotonic() - self.waiting_since > self.lockstep_timeout:
+                self.get_logger().warning(f"lockstep: nothing on {self.lockstep_topic} for frame stamp "
+                                          f"{self.waiting_stamp} within {self.lockstep_timeout:g} s; continuing")
+                self.waiting_stamp = None
+            else:
+                return
+        while self.next_message is not None:
+            topic, type_name, timestamp, raw = self.next_message
+            if not self.lockstep_topic:
+                due = self.wall_start + (timestamp - self.pass_start) / 1e9 / self.rate
+                if time.monotonic() < due:
+                    return
+            self.publishers_by_topic[topic].publish(bytes(raw))
+            self.played += 1
+            self.next_message = next(self.messages, None)
+            if self.lockstep_topic and topic == self.frame_topic:
+                self.waiting_stamp = stamp_to_ns(deserialize(raw, type_name).header.stamp)
+                self.waiting_since = time.monotonic()
+                return
+        if self.loop:
+            self.loops += 1
+            self.start_pass()
+        elif self.finished is not None and not self.finished.done():
+            self.get_logger().info(f"done: {self.played} messages played")
+            self.finished.set_result(0)
+
+    def on_lockstep(self, msg) -> None:
+        self.lockstep_seen.add(stamp_to_ns(msg.header.stamp))
+        if len(self.lockstep_seen) > 100:
+            self.lockstep_seen = set(sorted(self.lockstep_seen)[-50:])
+
+
+main = node_main(BagPlayerNode)
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,327 @@
+"""``sim_bridge_node``: the robosuite Panda stand-in behind the DESIGN §3 topic contract.
+
+Publishes the camera (color rgb8, depth 16UC1 mm, camera_info), latched ``T_base_camera``, ``/joint_states``,
+``/robot/ee_pose``, ``/groot/episode`` and, for measuring perception only, ``/sim/masks`` and
+``/sim/object_poses`` (PoseArray: the task objects in annotation order, then the place target for stack and
+pick_place_can). Takes ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
+
+Clocks (DESIGN §5): ``lockstep`` publishes an observation and ``/clock`` and steps only when the twist stamped
+with that observation's stamp arrives (deterministic under any load); ``realtime`` steps at 20 Hz of wall time
+with the newest command (zero-order hold) and holds still when no command arrived within ``watchdog_timeout``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, fields
+from typing import Optional
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float32, String
+from std_srvs.srv import Trigger
+
+from groot_bridge.commands import check_twist_command
+from groot_bridge.settings import SETTINGS, perturbation_for
+from groot_bridge.sim import (ARM_JOINTS, BASE_FRAME, CAMERA_FRAME, CONTROL_HZ, FINGER_JOINTS, TASKS, Observation,
+                              Perturbation, SimTask)
+from groot_perception import topics
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.messages import (array_to_image, intrinsics_to_camera_info, make_header, make_joint_state,
+                                       matrix_to_pose, matrix_to_transform, ns_to_stamp, stamp_to_ns)
+from groot_perception.runtime import describe, node_main
+from groot_perception.topics import LATCHED, SENSOR_DATA, TopicSpec
+
+#: How each Perturbation field travels as a ROS parameter.
+PERTURBATION_PARAMETERS = {
+    "camera_yaw_deg": "float", "camera_pitch_deg": "float", "camera_shift": "xyz", "table_rgba": "rgba",
+    "floor_rgba": "rgba", "wall_rgba": "rgba", "table_texture": "texture", "floor_texture": "texture",
+    "wall_texture": "texture", "light_scale": "float", "light_direction": "xyz", "object_scale": "float",
+    "object_aspect": "float", "object_rgba": "rgba list"}
+PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "texture": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
+                   "rgba": Parameter.Type.DOUBLE_ARRAY, "rgba list": Parameter.Type.DOUBLE_ARRAY}
+SIM_MASKS = TopicSpec("/sim/masks", "sensor_msgs/msg/Image", topics.PIPELINE)
+SIM_OBJECT_POSES = TopicSpec("/sim/object_poses", "geometry_msgs/msg/PoseArray", topics.PIPELINE)
+CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", topics.STATE)
+#: Lockstep sim time starts here so that stamps are never zero (0 reads as "unset" in many tools).
+SIM_EPOCH_NS = 1_000_000_000
+PERIOD_NS = int(round(1e9 / CONTROL_HZ))
+
+
+def depth_to_millimetres(depth_m: np.ndarray) -> np.ndarray:
+    """Metres → 16UC1 millimetres, 0 where invalid or beyond 65.535 m."""
+    mm = np.round(np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0) * 1000.0)
+    mm[(mm < 0) | (mm > 65535)] = 0
+    return mm.astype(np.uint16)
+
+
+class SimBridgeNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sim_bridge")
+        p = self.declare_parameter
+        self.task_name = p("task", "stack", describe(f"task: one of {', '.join(TASKS)}", read_only=True)).value
+        self.seed = p("seed", 0, describe("seed of the first episode; each reset uses the next",
+                                          min=0, max=2**31 - 1, integer=True)).value
+        camera = p("camera", "agentview", describe("robosuite camera name", read_only=True)).value
+        width = p("width", 224, describe("image width", min=16, max=1280, integer=True, read_only=True)).value
+        height = p("height", 224, describe("image height", min=16, max=1280, integer=True, read_only=True)).value
+        self.clock_mode = p("clock_mode", "lockstep", describe("lockstep | realtime", read_only=True)).value
+        self.watchdog_timeout = p("watchdog_timeout", 0.1, describe(
+            "realtime: hold still when the newest command is older than this (s)", min=0.01, max=5.0)).value
+        self.episodes = p("episodes", 0, describe(
+            "episodes to run before exiting; 0 = run until stopped (reset with ~/reset)",
+            min=0, max=100_000, integer=True)).value
+        self.auto_reset = p("auto_reset", False, describe(
+            "start the next episode when one ends (success or horizon)")).value
+        self.horizon = p("horizon", 0, describe("steps before an episode times out; 0 = the task's default",
+                                                min=0, max=100_000, integer=True)).value
+        self.success_hold = p("success_hold_steps", 10, describe(
+            "success must hold this many consecutive steps", min=1, max=100, integer=True)).value
+        self.wait_for_topics = list(p("wait_for_topics", [""], describe(
+            "published topics that must each have a subscriber before the first episode starts "
+            "(e.g. the recorder's and the teleop's inputs)")).value)
+        self.wait_for_topics = [t for t in self.wait_for_topics if t]
+        self.resend_period = p("resend_period", 0.5, describe(
+            "lockstep: republish the current observation (same stamp) when no command came for this long (s)",
+            min=0.05, max=10.0)).value
+        self.publish_truth = p("publish_sim_truth", True, describe(
+            "publish /sim/masks and /sim/object_poses (perception measurement only)")).value
+        setting = p("setting", "canonical", describe(f"generalization setting: {', '.join(SETTINGS)}")).value
+        self.perturbation = self._declare_perturbation(setting)
+        if self.clock_mode not in ("lockstep", "realtime"):
+            raise ValueError(f"clock_mode {self.clock_mode!r}: expected lockstep or realtime")
+
+        self.get_logger().info(f"building {self.task_name} ({camera} {width}x{height}, {self.clock_mode}, "
+                               f"setting {setting})")
+        self.sim = SimTask(self.task_name, camera=camera, width=width, height=height, seed=self.seed,
+                           perturbation=self.perturbation, success_hold_steps=self.success_hold)
+        if self.horizon == 0:
+            self.horizon = self.sim.spec.horizon
+        self.setting = setting
+
+        pub = self.create_publisher
+        self.color_pub = pub(Image, topics.CAMERA_COLOR.name, SENSOR_DATA)
+        self.depth_pub = pub(Image, topics.CAMERA_DEPTH.name, SENSOR_DATA)
+        self.info_pub = pub(CameraInfo, topics.CAMERA_INFO.name, SENSOR_DATA)
+        self.extrinsics_pub = pub(topics.CAMERA_EXTRINSICS.msg_type, topics.CAMERA_EXTRINSICS.name, LATCHED)
+        self.joints_pub = pub(JointState, topics.JOINT_STATES_TOPIC.name, topics.JOINT_STATES_TOPIC.qos)
+        self.ee_pub = pub(PoseStamped, topics.EE_POSE.name, topics.EE_POSE.qos)
+        self.episode_pub = pub(String, topics.EPISODE.name, topics.EPISODE.qos)
+        self.masks_pub = pub(Image, SIM_MASKS.name, SIM_MASKS.qos) if self.publish_truth else None
+        self.poses_pub = pub(PoseArray, SIM_OBJECT_POSES.name, SIM_OBJECT_POSES.qos) if self.publish_truth else None
+        self.clock_pub = pub(Clock, CLOCK.name, CLOCK.qos) if self.clock_mode == "lockstep" else None
+        self.create_subscription(Float32, topics.CMD_GRIPPER.name, self.on_gripper, topics.CMD_GRIPPER.qos)
+        self.create_subscription(TwistStamped, topics.CMD_TWIST.name, self.on_twist, topics.CMD_TWIST.qos)
+        self.create_service(Trigger, "~/reset", self.on_reset)
+
+        self.gripper = -1.0
+        self.pending: Optional[np.ndarray] = None       # lockstep: action for the current observation
+        self.latest: Optional[np.ndarray] = None        # realtime: newest accepted action
+        self.latest_time = 0.0
+        self.stalled = False
+        self.rejected = 0
+        self.episode_index = 0
+        self.episode_active = False
+        self.sim_time_ns = SIM_EPOCH_NS
+        self.observation_stamp_ns = 0
+        self.finished = Future() if self.episodes > 0 else None
+        self.last_publish_time = 0.0
+        self.startup_timer = self.create_timer(0.05, self.startup_tick)
+        if self.clock_mode == "lockstep":
+            # Steps run in a timer, not in the twist callback, so that a gripper value published just before the
+            # twist is taken in the same step whichever message the executor delivers first.
+            self.timer = self.create_timer(0.002, self.lockstep_tick)
+        else:
+            self.timer = self.create_timer(1.0 / CONTROL_HZ, self.realtime_tick)
+
+    def _declare_perturbation(self, setting: str) -> Perturbation:
+        """One parameter per Perturbation field; a value given overrides the named setting's magnitude."""
+        overrides = {}
+        for f in fields(Perturbation):
+            kind = PERTURBATION_PARAMETERS[f.name]
+            descriptor = describe(f"perturbation {f.name} ({kind}); unset = the setting's value")
+            self.declare_parameter(f.name, PARAMETER_TYPES[kind], descriptor)
+            try:
+                value = self.get_parameter(f.name).value
+            except ParameterUninitializedException:
+                continue
+            if kind == "float":
+                overrides[f.name] = float(value)
+            elif kind == "texture":
+                overrides[f.name] = value or None
+            else:
+                values = [float(v) for v in value]
+                size = {"xyz": 3, "rgba": 4, "rgba list": 4}[kind]
+                if not values or len(values) % size or (kind != "rgba list" and len(values) != size):
+                    raise ValueError(f"parameter {f.name}: expected {size} values"
+                                     f"{' per colour' if kind == 'rgba list' else ''}, got {values}")
+                chunks = tuple(tuple(values[i:i + size]) for i in range(0, len(values), size))
+                overrides[f.name] = chunks if kind == "rgba list" else chunks[0]
+        return perturbation_for(setting, **overrides)
+
+    def startup_tick(self) -> None:
+        """Start the first episode once every ``wait_for_topics`` entry has a subscriber."""
+        publishers = {p.topic_name: p for p in self.publishers}
+        waiting = [t for t in self.wait_for_topics if t not in publishers or publishers[t].get_subscription_count() == 0]
+        if waiting:
+            self.get_logger().info(f"waiting for subscribers on {waiting}", throttle_duration_sec=5.0)
+            return
+        self.startup_timer.cancel()
+        self.start_episode()
+
+    # --- episodes ------------------------------------------------------------------------------------------
+    def start_episode(self) -> None:
+        seed = self.seed + self.episode_index
+        observation = self.sim.reset(seed=seed)
+        self.gripper, self.pending, self.latest = -1.0, None, None
+        self.episode_active = True
+        self.episode_id = f"{self.task_name}-{self.setting}-seed{seed}"
+        self.publish_episode("start", seed=seed)
+        self.extrinsics_pub.publish(matrix_to_transform(self.sim.camera_pose_base(), BASE_FRAME, CAMERA_FRAME,
+                                                        stamp_ns=self.now_ns()))
+        self.get_logger().info(f"episode {self.episode_index} started: {self.episode_id}")
+        self.publish_observation(observation)
+
+    def end_episode(self, success: bool) -> None:
+        self.episode_active = False
+        # stamp_ns of the end event = the final observation's stamp: the recorder's episode window closes there.
+        self.publish_episode("end", seed=self.seed + self.episode_index, success=bool(success),
+                             steps=int(self.sim.last.step))
+        self.get_logger().info(f"episode {self.episode_index} ended: success={success} after "
+                               f"{self.sim.last.step} steps")
+        self.episode_index += 1
+        if self.finished is not None and self.episode_index >= self.episodes:
+            self.finished.set_result(0)
+        elif self.auto_reset:
+            self.start_episode()
+
+    def publish_episode(self, event: str, **extra) -> None:
+        info = {"episode_id": self.episode_id, "event": event, "task": self.task_name, "setting": self.setting,
+                "perturbation": asdict(self.perturbation), "index": self.episode_index,
+                "clock_mode": self.clock_mode, "stamp_ns": self.now_ns(), **extra}
+        self.episode_pub.publish(String(data=json.dumps(info)))
+
+    def on_reset(self, request, response):
+        if self.episode_active:
+            self.end_episode(bool(self.sim.last.success))
+        if not self.episode_active:
+            self.start_episode()
+        response.success, response.message = True, f"started {self.episode_id}"
+        return response
+
+    # --- time and observations --------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        return self.sim_time_ns if self.clock_mode == "lockstep" else self.get_clock().now().nanoseconds
+
+    def publish_observation(self, obs: Observation, advance_clock: bool = True) -> None:
+        self.last_publish_time = time.monotonic()
+        if self.clock_mode == "lockstep" and advance_clock:
+            self.sim_time_ns += PERIOD_NS
+            self.clock_pub.publish(Clock(clock=ns_to_stamp(self.sim_time_ns)))
+        stamp = self.now_ns()
+        self.observation_stamp_ns = stamp
+        header = make_header(stamp, CAMERA_FRAME)
+        intrinsics = CameraIntrinsics(self.sim.width, self.sim.height, self.sim.intrinsics_matrix())
+        self.color_pub.publish(array_to_image(obs.rgb, "rgb8", header=header))
+        self.depth_pub.publish(array_to_image(depth_to_millimetres(obs.depth_m), "16UC1", header=header))
+        self.info_pub.publish(intrinsics_to_camera_info(intrinsics, header=header))
+        self.joints_pub.publish(make_joint_state(ARM_JOINTS + FINGER_JOINTS,
+                                                 np.concatenate([obs.joint_positions, obs.finger_positions]),
+                                                 stamp_ns=stamp))
+        ee = PoseStamped(header=make_header(stamp, BASE_FRAME), pose=matrix_to_pose(obs.ee_pose))
+        self.ee_pub.publish(ee)
+        if self.publish_truth:
+            self.masks_pub.publish(array_to_image(obs.masks, "mono8", header=header))
+            poses = PoseArray(header=make_header(stamp, BASE_FRAME))
+            poses.poses = [matrix_to_pose(p) for p in obs.object_poses]
+            if obs.target_pose is not None:
+                poses.poses.append(matrix_to_pose(obs.target_pose))
+            self.poses_pub.publish(poses)
+
+    # --- commands ---------------------------------------------------------------------------------------
+    def on_gripper(self, msg: Float32) -> None:
+        value = float(msg.data)
+        if not np.isfinite(value) or abs(value) > 3.0:
+            self.rejected += 1
+            self.get_logger().warning(f"gripper command {value}: expected -1 (open) .. +1 (close); ignored",
+                                      throttle_duration_sec=1.0)
+            return
+        self.gripper = float(np.clip(value, -1.0, 1.0))
+
+    def on_twist(self, msg: TwistStamped) -> None:
+        lin, ang = msg.twist.linear, msg.twist.angular
+        check = check_twist_command([lin.x, lin.y, lin.z], [ang.x, ang.y, ang.z], self.gripper,
+                                    msg.header.frame_id, base_frame=BASE_FRAME)
+        if check.action is None:
+            self.rejected += 1
+            self.get_logger().warning(f"{topics.CMD_TWIST.name} rejected: {check.reason}; holding still",
+                                      throttle_duration_sec=1.0)
+            action = None
+        else:
+            if check.reason:
+                self.get_logger().warning(f"{topics.CMD_TWIST.name}: {check.reason}", throttle_duration_sec=1.0)
+            action = check.action
+        if self.clock_mode == "lockstep":
+            if stamp_to_ns(msg.header.stamp) != self.observation_stamp_ns:
+                return  # a command for an older observation: the step it was meant for has passed
+            self.pending = action if action is not None else self.hold_action()
+        elif action is not None:
+            self.latest, self.latest_time = action, time.monotonic()
+
+    def hold_action(self) -> np.ndarray:
+        return np.array([0, 0, 0, 0, 0, 0, self.gripper], dtype=np.float64)
+
+    def lockstep_tick(self) -> None:
+        if not self.episode_active:
+            return
+        if self.pending is None:
+            if time.monotonic() - self.last_publish_time > self.resend_period:
+                self.publish_observation(self.sim.last, advance_clock=False)  # lost, or nobody listened yet
+            return
+        action, self.pending = self.pending, None
+        action[6] = self.gripper  # the newest gripper value, which may have arrived after the twist
+        self.advance(action)
+
+    def realtime_tick(self) -> None:
+        if not self.episode_active:
+            return
+        fresh = self.latest is not None and time.monotonic() - self.latest_time <= self.watchdog_timeout
+        if fresh:
+            if self.stalled:
+                self.get_logger().info("commands resumed")
+            self.stalled = False
+            action = self.latest.copy()
+            action[6] = self.gripper
+        else:
+            if not self.stalled:
+                self.get_logger().warning(f"no command within {self.watchdog_timeout * 1000:.0f} ms: holding still")
+            self.stalled = True
+            action = self.hold_action()
+        self.advance(action)
+
+    def advance(self, action: np.ndarray) -> None:
+        observation = self.sim.step(action)
+        if observation.success or observation.step >= self.horizon:
+            self.publish_observation(observation)
+            self.end_episode(observation.success)
+            return
+        self.publish_observation(observation)
+
+    def close(self) -> None:
+        if self.episode_active:
+            self.publish_episode("end", seed=self.seed + self.episode_index, success=bool(self.sim.last.success),
+                                 steps=int(self.sim.last.step), interrupted=True)
+        self.sim.close()
+
+
+main = node_main(SimBridgeNode)
+
+if __name__ == "__main__":
+    main()
