@@ -6,7 +6,12 @@ export ROS_LOG_DIR ?= $(CURDIR)/log/ros
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE = 1
 
-.PHONY: setup test test-fast build bench-transport demo clean
+.PHONY: setup test build collect bench-transport bench-expert bench-recorder demo clean
+
+TASK ?= stack
+N ?= 50
+SEED ?= 0
+OUT ?= bags/collected/$(TASK)
 
 setup:
 	@bash scripts/setup.sh
@@ -17,6 +22,17 @@ test: setup
 
 build: setup
 	@bash scripts/colcon_build.sh
+
+# Scripted-expert demonstrations through the whole graph (bridge + expert + recorder), one bag per episode.
+collect: setup
+	$(VENV)/bin/groot_launch config/graphs/collect.yaml -p sim_bridge.task=$(TASK) -p expert_teleop.task=$(TASK) \
+	  -p sim_bridge.episodes=$(N) -p sim_bridge.seed=$(SEED) -p recorder.output_dir=$(OUT)
+
+bench-expert: setup
+	$(PY) bench/expert_bench.py
+
+bench-recorder: setup
+	$(PY) bench/recorder_bench.py
 
 bench-transport: setup
 	$(PY) bench/transport_bench.py

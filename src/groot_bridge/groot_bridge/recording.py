@@ -39,6 +39,7 @@ class TopicInfo:
 class OpenBag:
     writer: BagWriter
     start_ns: int
+    episode_id: str = ""
     end_ns: Optional[int] = None       # set by the end event
     closing_at: Optional[float] = None  # receive time (s) after which the bag is closed
 
@@ -116,7 +117,8 @@ class EpisodeRecorder:
         if event == "start":
             if self.current is not None:  # a start without an end: close what was open
                 self._begin_closing(self.current, stamp - 1, now_s)
-            self.current = OpenBag(self._new_writer(str(info.get("episode_id") or "episode")), start_ns=stamp)
+            episode_id = str(info.get("episode_id") or "episode")
+            self.current = OpenBag(self._new_writer(episode_id), start_ns=stamp, episode_id=episode_id)
             for topic, (cached_ns, cached_raw) in self.latched_cache.items():
                 self.current.writer.write(topic, cached_ns, cached_raw)
             self.current.writer.write(EPISODE_TOPIC, receive_ns, raw)
@@ -124,10 +126,16 @@ class EpisodeRecorder:
             for topic, ns, message, message_stamp in waiting:
                 if message_stamp is not None and message_stamp >= stamp and not self.topics[topic].latched:
                     self.current.writer.write(topic, ns, message)
-        elif event == "end" and self.current is not None:
-            self.current.writer.write(EPISODE_TOPIC, receive_ns, raw)
-            self._begin_closing(self.current, stamp, now_s)
-            self.current = None
+        elif event == "end":
+            episode_id = str(info.get("episode_id") or "episode")
+            ended = [b for b in self.closing if b.episode_id == episode_id]
+            if ended:  # its successor's start came first: the bag is already closing, fix its window
+                ended[0].end_ns = stamp
+                ended[0].writer.write(EPISODE_TOPIC, receive_ns, raw)
+            elif self.current is not None:
+                self.current.writer.write(EPISODE_TOPIC, receive_ns, raw)
+                self._begin_closing(self.current, stamp, now_s)
+                self.current = None
 
     def _begin_closing(self, bag: OpenBag, end_ns: int, now_s: float) -> None:
         bag.end_ns, bag.closing_at = end_ns, now_s + self.close_grace_s

@@ -43,6 +43,10 @@ class BagPlayerNode(Node):
             "lockstep: give up waiting for a frame after this long (s) and continue", min=0.1, max=600.0)).value
         self.frame_topic = p("frame_topic", topics.CAMERA_COLOR.name, describe(
             "lockstep: the topic whose messages are the frames")).value
+        wait_for = [t for t in p("wait_for_topics", [topics.CAMERA_COLOR.name], describe(
+            "start only once each of these topics has a subscriber ('*' = every played topic)")).value if t]
+        self.wait_timeout = p("wait_timeout", 10.0, describe(
+            "start anyway after waiting this long for subscribers (s)", min=0.0, max=600.0)).value
         if not str(self.bag) or str(self.bag) == ".":
             raise ValueError("bag_player: parameter 'bag' is required (a rosbag2 folder)")
         self.topics = [t for t in bag_topics(self.bag) if not only or t.name in only]
@@ -65,7 +69,9 @@ class BagPlayerNode(Node):
         if self.lockstep_topic:
             lockstep_type = self.lockstep_message_type()
             self.create_subscription(lockstep_type, self.lockstep_topic, self.on_lockstep, 10)
-        self.start_pass()
+        self.wait_for = [n for n in self.names if "*" in wait_for or n in wait_for]
+        self.wait_started = time.monotonic()
+        self.started = False
         self.timer = self.create_timer(0.002, self.tick)
         self.get_logger().info(f"playing {self.bag} ({len(self.names)} topics, "
                                f"{'lockstep on ' + self.lockstep_topic if self.lockstep_topic else f'rate {self.rate:g}'})")
@@ -94,8 +100,22 @@ class BagPlayerNode(Node):
         self.wall_start = time.monotonic()
         self.pass_start = self.next_message[2] if self.next_message else self.bag_start
 
+    def ready(self) -> bool:
+        waiting = [n for n in self.wait_for if self.publishers_by_topic[n].get_subscription_count() == 0]
+        if not waiting:
+            return True
+        if time.monotonic() - self.wait_started > self.wait_timeout:
+            self.get_logger().warning(f"no subscriber on {waiting} after {self.wait_timeout:g} s: playing anyway")
+            return True
+        return False
+
     def tick(self) -> None:
         try:
+            if not self.started:
+                if not self.ready():
+                    return
+                self.started = True
+                self.start_pass()
             self.play_due()
         except BagError as error:
             self.get_logger().error(str(error))

@@ -1,0 +1,156 @@
+"""The stand-in graph in real processes: collection in lockstep, record → play → record, interrupts, watchdog."""
+
+import json
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from groot_perception import topics
+from groot_perception.bags import bag_topics, deserialize, header_stamp_ns, iter_messages, open_bag
+from groot_perception.runtime import resolve_executable
+from groot_perception.testing import spin_until
+
+REPO = Path(__file__).resolve().parents[3]
+COLLECT = REPO / "config" / "graphs" / "collect.yaml"
+
+
+def run_launch(args, env, timeout):
+    command = [resolve_executable("groot_bridge", "groot_launch"), *map(str, args)]
+    result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=timeout)
+    return result.returncode, result.stdout + result.stderr
+
+
+def episode_events(bag):
+    return [json.loads(deserialize(raw, t).data) for _, t, _, raw in iter_messages(bag, ["/groot/episode"])]
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    """Two stack episodes collected through the whole graph (bridge + expert + recorder, lockstep)."""
+    from groot_perception.runtime import ros_child_environment
+    out = tmp_path_factory.mktemp("collected")
+    env = ros_child_environment(domain_id=200)  # module-scoped: a domain no per-test id uses
+    code, text = run_launch([COLLECT, "-p", f"recorder.output_dir={out}", "-p", "sim_bridge.episodes=2",
+                             "-p", "sim_bridge.seed=40"], env, timeout=240)
+    assert code == 0, text
+    return out, text
+
+
+def test_collection_leaves_one_successful_bag_per_episode(collected):
+    out, text = collected
+    bags = sorted(p for p in out.iterdir() if p.is_dir())
+    assert [b.name for b in bags] == ["stack-canonical-seed40", "stack-canonical-seed41"]
+    for bag in bags:
+        events = episode_events(bag)
+        assert [e["event"] for e in events] == ["start", "end"] and events[1]["success"] is True
+        counts = {t.name: t.count for t in bag_topics(bag)}
+        steps = events[1]["steps"]
+        # Lockstep: one observation per step plus the first; every one recorded on every stream.
+        for name in (topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.JOINT_STATES_TOPIC.name,
+                     topics.EE_POSE.name, "/sim/masks"):
+            assert counts[name] == steps + 1, (bag.name, name, counts[name], steps)
+        assert counts[topics.CMD_TWIST.name] >= steps and counts[topics.CAMERA_EXTRINSICS.name] >= 1
+
+
+def test_commands_answer_the_observation_they_were_computed_from(collected):
+    bag = sorted(p for p in collected[0].iterdir() if p.is_dir())[0]
+    color = [header_stamp_ns(raw) for *_, raw in iter_messages(bag, [topics.CAMERA_COLOR.name])]
+    twist = [header_stamp_ns(raw) for *_, raw in iter_messages(bag, [topics.CMD_TWIST.name])]
+    assert set(twist) <= set(color) and len(set(twist)) >= len(color) - 1
+
+
+def test_played_back_bag_records_identically(collected, tmp_path, ros_env):
+    """bag → bag_player → recorder → bag: same message count, header stamps and bytes on every topic."""
+    source = sorted(p for p in collected[0].iterdir() if p.is_dir())[0]
+    graph = tmp_path / "replay.yaml"
+    graph.write_text(json.dumps({"nodes": [
+        {"name": "recorder", "package": "groot_bridge", "executable": "recorder_node",
+         "parameters": {"output_dir": str(tmp_path / "again")}},
+        {"name": "player", "package": "groot_bridge", "executable": "bag_player", "required": True,
+         "parameters": {"bag": str(source), "rate": 2.0, "wait_for_topics": ["*"]}}]}))
+    code, text = run_launch([graph], ros_env, timeout=120)
+    assert code == 0, text
+    again = tmp_path / "again" / source.name
+    assert open_bag(again)
+
+    def stamped(bag):
+        out = {}
+        for topic, type_name, _, raw in iter_messages(bag):
+            if topic in (topics.CAMERA_EXTRINSICS.name, topics.EPISODE.name):
+                continue  # latched: written into each bag as they are re-latched (counts may differ)
+            out.setdefault(topic, []).append(bytes(raw))
+        return out
+
+    original, replayed = stamped(source), stamped(again)
+    assert sorted(original) == sorted(replayed)
+    for topic in original:
+        assert len(replayed[topic]) == len(original[topic]), topic
+        assert replayed[topic] == original[topic], f"{topic}: bytes differ"
+
+
+def test_sigint_mid_episode_leaves_a_readable_bag(tmp_path, ros_env):
+    command = [resolve_executable("groot_bridge", "groot_launch"), str(COLLECT), "-p",
+               f"recorder.output_dir={tmp_path}", "-p", "sim_bridge.episodes=5"]
+    process = subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline, seen = time.monotonic() + 120, ""
+    while time.monotonic() < deadline and "expert reset" not in seen:
+        seen += process.stdout.readline()
+    bag = tmp_path / "stack-canonical-seed0"
+    assert spin_wait(lambda: bag.exists() and any(bag.glob("*.mcap")) and next(bag.glob("*.mcap")).stat().st_size
+                     > 2_000_000, 60)
+    process.send_signal(signal.SIGINT)
+    rest, _ = process.communicate(timeout=60)
+    assert process.returncode == 0, seen + rest
+    counts = {t.name: t.count for t in bag_topics(bag)}
+    assert counts[topics.CAMERA_COLOR.name] > 5
+    assert [e["event"] for e in episode_events(bag)][0] == "start"
+
+
+def spin_wait(condition, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.1)
+    return condition()
+
+
+def test_realtime_bridge_holds_still_without_commands_and_follows_them(ros_context, spawn_node):
+    bridge = spawn_node("groot_bridge", "sim_bridge_node", parameters={
+        "task": "lift", "clock_mode": "realtime", "watchdog_timeout": 0.1, "publish_sim_truth": False})
+    node = Node("watchdog_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    poses = []
+    node.create_subscription(PoseStamped, topics.EE_POSE.name, lambda m: poses.append(
+        np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z])), topics.EE_POSE.qos)
+    twist_pub = node.create_publisher(TwistStamped, topics.CMD_TWIST.name, topics.CMD_TWIST.qos)
+    assert spin_until(executor, lambda: len(poses) > 20, timeout=90), bridge.output()
+    still = np.ptp(np.stack(poses[-10:]), axis=0).max()
+    assert still < 2e-3, f"arm drifted {still} m with no commands"
+    assert bridge.wait_for_output("no command within 100 ms: holding still", timeout=5)
+    start = poses[-1]
+
+    def push_up():
+        msg = TwistStamped()
+        msg.header.frame_id = "panda_link0"
+        msg.twist.linear.z = 0.2
+        twist_pub.publish(msg)
+        return poses[-1][2] - start[2] > 0.03
+
+    assert spin_until(executor, push_up, timeout=10), "the arm did not follow a fresh command"
+    assert bridge.wait_for_output("commands resumed", timeout=5)
+    count = len(poses)
+    assert spin_until(executor, lambda: len(poses) > count + 10, timeout=10)
+    drift = np.ptp(np.stack(poses[-5:]), axis=0).max()
+    assert drift < 2e-3, "the arm kept moving after commands stopped"
+    executor.shutdown()
+    node.destroy_node()

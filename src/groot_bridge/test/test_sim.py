@@ -1,0 +1,151 @@
+"""The robosuite stand-in: geometry, perturbations, the scripted expert and command checks (no ROS)."""
+
+import numpy as np
+import pytest
+
+from groot_bridge.commands import check_twist_command, twist_limits
+from groot_bridge.expert import ScriptedExpert
+from groot_bridge.settings import SETTINGS, perturbation_for
+from groot_bridge.sim import BASE_FRAME, Perturbation, SimTask, action_to_twist, twist_to_action
+from groot_perception.transforms import apply_transform
+
+TABLE_TOP_WORLD_Z = 0.8  # robosuite's table_offset for Lift/Stack
+BASE_WORLD_Z = 0.912
+
+
+@pytest.fixture(scope="module")
+def stack():
+    sim = SimTask("stack", seed=3)
+    yield sim
+    sim.close()
+
+
+def back_project(sim, obs):
+    k = sim.intrinsics_matrix()
+    v, u = np.mgrid[0:obs.depth_m.shape[0], 0:obs.depth_m.shape[1]]
+    d = obs.depth_m
+    camera = np.stack([(u - k[0, 2]) * d / k[0, 0], (v - k[1, 2]) * d / k[1, 1], d], -1).reshape(-1, 3)
+    return apply_transform(sim.camera_pose_base(), camera)
+
+
+@pytest.mark.parametrize("perturbation", [Perturbation(), perturbation_for("camera-hard")],
+                         ids=["canonical", "camera-hard"])
+def test_back_projected_table_lands_at_its_true_height(stack, perturbation):
+    stack.set_perturbation(perturbation)
+    obs = stack.reset(seed=3)
+    points = back_project(stack, obs)
+    background = points[obs.masks.reshape(-1) == 0]
+    near_table = background[np.abs(background[:, 2] - (TABLE_TOP_WORLD_Z - BASE_WORLD_Z)) < 0.03]
+    assert abs(np.median(near_table[:, 2]) - (TABLE_TOP_WORLD_Z - BASE_WORLD_Z)) < 0.005
+    stack.set_perturbation(Perturbation())
+
+
+def test_masks_follow_the_annotation_convention(stack):
+    obs = stack.reset(seed=3)
+    assert set(np.unique(obs.masks)) == {0, 1, 2, 3}  # background, red cube, green cube, robot (last)
+    points = back_project(stack, obs)
+    for k in (1, 2):  # visible surface centroid within a cube's size of the true centre
+        centroid = points[obs.masks.reshape(-1) == k].mean(0)
+        assert np.linalg.norm(centroid - obs.object_poses[k - 1][:3, 3]) < 0.025
+
+
+def test_camera_perturbation_moves_extrinsics_and_image(stack):
+    canonical = stack.reset(seed=3)
+    pose_before = stack.camera_pose_base()
+    stack.set_perturbation(Perturbation(camera_yaw_deg=30.0, camera_pitch_deg=10.0))
+    moved = stack.reset(seed=3)
+    pose_after = stack.camera_pose_base()
+    centre = stack.workspace_centre() - stack.base_pose_world()[:3, 3]
+    # Rotation about the workspace centre keeps the camera's distance to it.
+    assert np.isclose(np.linalg.norm(pose_before[:3, 3] - centre), np.linalg.norm(pose_after[:3, 3] - centre))
+    angle = np.degrees(np.arccos(np.clip((np.trace(pose_before[:3, :3].T @ pose_after[:3, :3]) - 1) / 2, -1, 1)))
+    assert 25 < angle < 40
+    assert np.abs(moved.rgb.astype(int) - canonical.rgb.astype(int)).mean() > 10
+    assert np.allclose(moved.object_poses, canonical.object_poses)  # same scene, other view
+    stack.set_perturbation(Perturbation())
+
+
+def test_background_changes_pixels_off_the_objects_but_not_the_masks(stack):
+    canonical = stack.reset(seed=3)
+    stack.set_perturbation(SETTINGS["background-hard"])
+    shifted = stack.reset(seed=3)
+    assert np.array_equal(shifted.masks, canonical.masks)
+    background = canonical.masks == 0
+    diff = np.abs(shifted.rgb.astype(int) - canonical.rgb.astype(int)).mean(-1)
+    assert diff[background].mean() > 20
+    stack.set_perturbation(Perturbation())
+
+
+def test_object_variant_changes_mask_size_and_colour(stack):
+    canonical = stack.reset(seed=3)
+    stack.set_perturbation(Perturbation(object_scale=1.4, object_rgba=((0.1, 0.3, 0.9, 1.0),)))
+    variant = stack.reset(seed=3)
+    for k in (1, 2):
+        assert (variant.masks == k).sum() > 1.5 * (canonical.masks == k).sum()
+        colour = variant.rgb[variant.masks == k].mean(0)
+        assert colour[2] > colour[0] + 30  # blue now, where the canonical cubes are red and green
+    stack.set_perturbation(Perturbation())
+
+
+def test_bad_perturbations_are_refused(stack):
+    with pytest.raises(ValueError, match="object_scale and object_aspect"):
+        stack.set_perturbation(Perturbation(object_scale=5.0))
+    with pytest.raises(ValueError, match="background texture 'lava'"):
+        stack.set_perturbation(Perturbation(table_texture="lava"))
+    with pytest.raises(ValueError, match="setting 'underwater'"):
+        perturbation_for("underwater")
+
+
+@pytest.mark.parametrize("task", ["lift", "stack", "pick_place_can"])
+def test_scripted_expert_solves_the_task(task):
+    sim = SimTask(task, render=False)
+    try:
+        for seed in range(3):
+            obs, expert = sim.reset(seed=100 + seed), ScriptedExpert(task)
+            for _ in range(sim.spec.horizon):
+                obs = sim.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
+                if obs.success:
+                    break
+            assert obs.success, f"{task} seed {100 + seed}: failed in phase {expert.phase}"
+    finally:
+        sim.close()
+
+
+def test_success_is_relative_to_the_start_height():
+    sim = SimTask("lift", render=False, perturbation=Perturbation(object_scale=2.0))
+    try:
+        obs = sim.reset(seed=0)
+        for _ in range(20):
+            obs = sim.step(np.zeros(7))
+        assert not obs.raw_success  # a taller object standing still is not "lifted"
+    finally:
+        sim.close()
+
+
+def test_same_seed_gives_the_same_scene(stack):
+    a = stack.reset(seed=11).object_poses
+    b = stack.reset(seed=12).object_poses
+    c = stack.reset(seed=11).object_poses
+    assert np.allclose(a, c) and not np.allclose(a, b)
+
+
+def test_twist_and_action_round_trip():
+    action = np.array([0.5, -1.0, 0.2, 0.1, 0.0, -0.3, 1.0])
+    linear, angular, gripper = action_to_twist(action)
+    assert np.allclose(linear, [0.5, -1.0, 0.2]) and np.allclose(angular, [1.0, 0.0, -3.0])
+    assert np.allclose(twist_to_action(linear, angular, gripper), action)
+
+
+def test_bad_commands_are_rejected_or_clamped():
+    max_linear, _ = twist_limits()
+    ok = check_twist_command([0.1, 0, 0], [0, 0, 0], 1.0, BASE_FRAME, base_frame=BASE_FRAME)
+    assert ok.action is not None and ok.reason == ""
+    clamped = check_twist_command([1.5 * max_linear, 0, 0], [0, 0, 0], 1.0, BASE_FRAME, base_frame=BASE_FRAME)
+    assert clamped.action[0] == 1.0 and "clamped" in clamped.reason
+    for linear, gripper, frame, reason in [([np.nan, 0, 0], 0.0, BASE_FRAME, "non-finite"),
+                                           ([np.inf, 0, 0], 0.0, BASE_FRAME, "non-finite"),
+                                           ([50.0, 0, 0], 0.0, BASE_FRAME, "far out of range"),
+                                           ([0.1, 0, 0], 7.0, BASE_FRAME, "far out of range"),
+                                           ([0.1, 0, 0], 0.0, "camera_link", "frame_id 'camera_link'")]:
+        check = check_twist_command(linear, [0, 0, 0], gripper, frame, base_frame=BASE_FRAME)
+        assert check.action is None and reason in check.reason
