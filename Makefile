@@ -6,7 +6,7 @@ export ROS_LOG_DIR ?= $(CURDIR)/log/ros
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE = 1
 
-.PHONY: setup test build collect bench-transport bench-expert bench-recorder demo clean
+.PHONY: setup test build collect sample-bags bench-transport bench-expert bench-recorder demo clean
 
 TASK ?= stack
 N ?= 50
@@ -26,7 +26,12 @@ build: setup
 # Scripted-expert demonstrations through the whole graph (bridge + expert + recorder), one bag per episode.
 collect: setup
 	$(VENV)/bin/groot_launch config/graphs/collect.yaml -p sim_bridge.task=$(TASK) -p expert_teleop.task=$(TASK) \
-	  -p sim_bridge.episodes=$(N) -p sim_bridge.seed=$(SEED) -p recorder.output_dir=$(OUT)
+	  -p sim_bridge.episodes=$(N) -p sim_bridge.seed=$(SEED) -p recorder.output_dir=$(OUT) $(ARGS)
+
+# The small sample set in bags/sample: two lift episodes at 128x128 (tests and replays use it).
+sample-bags: setup
+	rm -rf bags/sample
+	$(MAKE) collect TASK=lift N=2 SEED=7 OUT=bags/sample ARGS="-p sim_bridge.width=128 -p sim_bridge.height=128"
 
 bench-expert: setup
 	$(PY) bench/expert_bench.py

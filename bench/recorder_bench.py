@@ -100,9 +100,10 @@ def count_raw(out_path: str) -> None:
     rclpy.try_shutdown()
 
 
-def cpu_seconds(pid: int) -> float:
+def cpu_seconds(pid: int) -> np.ndarray:
+    """(user, system) CPU seconds of a process."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return np.array([int(fields[11]), int(fields[12])]) / os.sysconf("SC_CLK_TCK")
 
 
 def run(kind: str, count: int, rate: float, domain_id: int, work: Path) -> dict:
@@ -130,7 +131,9 @@ def run(kind: str, count: int, rate: float, domain_id: int, work: Path) -> dict:
     publisher.wait(timeout=60)
     subscriber.send_signal(signal.SIGINT)
     subscriber.wait(timeout=60)
-    row = {"subscriber": kind, "sent_per_topic": count, "cpu_cores": (cpu1 - cpu0) / (t1 - t0), "window_s": t1 - t0}
+    user, system = (cpu1 - cpu0) / (t1 - t0)
+    row = {"subscriber": kind, "sent_per_topic": count, "cpu_cores": user + system, "user_cores": user,
+           "system_cores": system, "window_s": t1 - t0}
     if kind == "recorder":
         bag = work / "bench"
         row["received"] = {t.name: t.count for t in bag_topics(bag)}
@@ -161,9 +164,10 @@ def main() -> None:
         for index, kind in enumerate(["baseline", "recorder"]):
             print(f"{kind}: {count} frames per topic at {args.rate:g} Hz ...", flush=True)
             rows.append(run(kind, count, args.rate, 95 + index, Path(tmp)))
-    table = ("| subscriber | " + " | ".join(LABELS) + " | lost | CPU (cores) |\n|---|---|---|---|---|---|---|\n")
+    table = ("| subscriber | " + " | ".join(LABELS) + " | lost | CPU cores (user + system) |\n|---|---|---|---|---|---|---|\n")
     table += "\n".join(f"| {r['subscriber']} | " + " | ".join(f"{r['received'].get(t, 0)}/{count}" for t in TOPICS)
-                       + f" | {r['lost']} | {r['cpu_cores']:.3f} |" for r in rows)
+                       + f" | {r['lost']} | {r['cpu_cores']:.3f} ({r['user_cores']:.3f} + {r['system_cores']:.3f}) |"
+                       for r in rows)
     print("\n" + table)
     RESULTS.mkdir(exist_ok=True)
     record = {"benchmark": "recorder", "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "cpus": os.cpu_count(),

@@ -6,7 +6,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["data/*.xml"]},
+    package_data={PACKAGE: ["data/*.xml", "data/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -18,7 +18,10 @@ setup(
     license="MIT",
     tests_require=["pytest"],
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "rgbd_node = groot_perception.nodes.rgbd_node:main",
+            "pointcloud_node = groot_perception.nodes.pointcloud_node:main",
+        ],
         # Test fixtures (fresh rclpy Context, unique domain id, node subprocesses) for every package's tests.
         "pytest11": ["groot_ros = groot_perception.testing"],
     },

@@ -194,6 +194,10 @@ class SimTask:
             raise ValueError(f"object_rgba: expected one or more RGBA colours (used in turn for {self.spec.objects})")
         if not 0.5 <= perturbation.object_scale <= 2.0 or not 0.5 <= perturbation.object_aspect <= 2.0:
             raise ValueError("object_scale and object_aspect: expected values in 0.5..2.0")
+        camera_moved = perturbation.camera_yaw_deg or perturbation.camera_pitch_deg or any(perturbation.camera_shift)
+        if camera_moved and self.model._model.cam_bodyid[self.camera_id] != 0:
+            raise ValueError(f"camera perturbations: camera {self.camera!r} is mounted on the robot; only a fixed "
+                             f"(world) camera can be moved about the workspace")
         # Camera: rotate the canonical world pose about the workspace centre.
         m.cam_pos[self.camera_id], m.cam_quat[self.camera_id] = c["cam_pos"], c["cam_quat"]
         m.cam_pos[self.camera_id], m.cam_quat[self.camera_id] = self._rotated_camera(perturbation)

@@ -57,7 +57,7 @@ def test_collection_leaves_one_successful_bag_per_episode(collected):
         for name in (topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.JOINT_STATES_TOPIC.name,
                      topics.EE_POSE.name, "/sim/masks"):
             assert counts[name] == steps + 1, (bag.name, name, counts[name], steps)
-        assert counts[topics.CMD_TWIST.name] >= steps and counts[topics.CAMERA_EXTRINSICS.name] >= 1
+        assert counts[topics.CMD_TWIST.name] >= steps and counts[topics.SOURCE_EXTRINSICS.name] >= 1
 
 
 def test_commands_answer_the_observation_they_were_computed_from(collected):
@@ -84,7 +84,7 @@ def test_played_back_bag_records_identically(collected, tmp_path, ros_env):
     def stamped(bag):
         out = {}
         for topic, type_name, _, raw in iter_messages(bag):
-            if topic in (topics.CAMERA_EXTRINSICS.name, topics.EPISODE.name):
+            if topic in (topics.SOURCE_EXTRINSICS.name, topics.EPISODE.name):
                 continue  # latched: written into each bag as they are re-latched (counts may differ)
             out.setdefault(topic, []).append(bytes(raw))
         return out
@@ -154,3 +154,27 @@ def test_realtime_bridge_holds_still_without_commands_and_follows_them(ros_conte
     assert drift < 2e-3, "the arm kept moving after commands stopped"
     executor.shutdown()
     node.destroy_node()
+
+
+def test_perturbation_parameters_reach_the_scene(ros_context, spawn_node):
+    """Setting + per-field overrides as ROS parameters, reported in the episode event; bad values refused."""
+    from std_msgs.msg import String
+    spawn_node("groot_bridge", "sim_bridge_node", parameters={
+        "task": "lift", "setting": "camera-hard", "camera_yaw_deg": 35.0, "object_rgba": [0.1, 0.2, 0.9, 1.0],
+        "table_texture": "wood-tiles", "publish_sim_truth": False})
+    node = Node("episode_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    events = []
+    node.create_subscription(String, topics.EPISODE.name, lambda m: events.append(json.loads(m.data)),
+                             topics.EPISODE.qos)
+    assert spin_until(executor, lambda: events, timeout=90)
+    perturbation = events[0]["perturbation"]
+    assert events[0]["setting"] == "camera-hard" and perturbation["camera_yaw_deg"] == 35.0
+    assert perturbation["camera_pitch_deg"] == 10.0  # from the setting, not overridden
+    assert perturbation["object_rgba"] == [[0.1, 0.2, 0.9, 1.0]] and perturbation["table_texture"] == "wood-tiles"
+    executor.shutdown()
+    node.destroy_node()
+    bad = spawn_node("groot_bridge", "sim_bridge_node", parameters={"task": "lift", "object_rgba": [0.1, 0.2]})
+    assert bad.process.wait(timeout=60) != 0
+    assert "parameter object_rgba: expected 4 values per colour" in bad.output()

@@ -56,6 +56,9 @@ TOPICS: Dict[str, TopicSpec] = {spec.name: spec for spec in (
     TopicSpec("/camera/color/image_raw", "sensor_msgs/msg/Image", SENSOR_DATA),
     TopicSpec("/camera/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image", SENSOR_DATA),
     TopicSpec("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", SENSOR_DATA),
+    # A source that knows its own pose (the simulator) publishes T_base_camera here; rgbd_node republishes it
+    # (or the calibration file's) on /groot/camera_extrinsics. A real camera has no such topic.
+    TopicSpec("/camera/extrinsics", "geometry_msgs/msg/TransformStamped", LATCHED),
     TopicSpec("/groot/rgbd/color", "sensor_msgs/msg/Image", PIPELINE),
     TopicSpec("/groot/rgbd/depth", "sensor_msgs/msg/Image", PIPELINE),
     TopicSpec("/groot/rgbd/camera_info", "sensor_msgs/msg/CameraInfo", PIPELINE),
@@ -72,6 +75,7 @@ TOPICS: Dict[str, TopicSpec] = {spec.name: spec for spec in (
 CAMERA_COLOR = TOPICS["/camera/color/image_raw"]
 CAMERA_DEPTH = TOPICS["/camera/aligned_depth_to_color/image_raw"]
 CAMERA_INFO = TOPICS["/camera/color/camera_info"]
+SOURCE_EXTRINSICS = TOPICS["/camera/extrinsics"]
 RGBD_COLOR = TOPICS["/groot/rgbd/color"]
 RGBD_DEPTH = TOPICS["/groot/rgbd/depth"]
 RGBD_CAMERA_INFO = TOPICS["/groot/rgbd/camera_info"]

@@ -27,7 +27,7 @@ from groot_perception.topics import import_message_type
 
 #: What a training set needs, plus the episode events and the simulator's truth (absent on a real robot).
 DEFAULT_TOPICS = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,
-                  topics.CAMERA_EXTRINSICS.name, topics.JOINT_STATES_TOPIC.name, topics.EE_POSE.name,
+                  topics.SOURCE_EXTRINSICS.name, topics.JOINT_STATES_TOPIC.name, topics.EE_POSE.name,
                   topics.CMD_TWIST.name, topics.CMD_GRIPPER.name, topics.EPISODE.name,
                   "/sim/masks", "/sim/object_poses"]
 
@@ -84,7 +84,7 @@ class RecorderNode(Node):
                                    f"({'best effort' if best_effort else 'reliable'}{', latched' if latched else ''})")
 
     def on_message(self, topic: str, raw: bytes) -> None:
-        item = (topic, self.get_clock().now().nanoseconds, raw)
+        item = (topic, time.time_ns(), raw)  # receive time, as ros2 bag record stamps (system clock)
         if topic == topics.EPISODE.name:
             self.queue.put(item)  # never dropped: bags open and close on these
             return

@@ -1,6 +1,7 @@
 """``sim_bridge_node``: the robosuite Panda stand-in behind the DESIGN §3 topic contract.
 
-Publishes the camera (color rgb8, depth 16UC1 mm, camera_info), latched ``T_base_camera``, ``/joint_states``,
+Publishes the camera (color rgb8, depth 16UC1 mm, camera_info), its true ``T_base_camera`` (latched, on
+``/camera/extrinsics``: what rgbd_node takes from a source that knows its pose), ``/joint_states``,
 ``/robot/ee_pose``, ``/groot/episode`` and, for measuring perception only, ``/sim/masks`` and
 ``/sim/object_poses`` (PoseArray: the task objects in annotation order, then the place target for stack and
 pick_place_can). Takes ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
@@ -110,7 +111,7 @@ class SimBridgeNode(Node):
         self.color_pub = pub(Image, topics.CAMERA_COLOR.name, SENSOR_DATA)
         self.depth_pub = pub(Image, topics.CAMERA_DEPTH.name, SENSOR_DATA)
         self.info_pub = pub(CameraInfo, topics.CAMERA_INFO.name, SENSOR_DATA)
-        self.extrinsics_pub = pub(topics.CAMERA_EXTRINSICS.msg_type, topics.CAMERA_EXTRINSICS.name, LATCHED)
+        self.extrinsics_pub = pub(topics.SOURCE_EXTRINSICS.msg_type, topics.SOURCE_EXTRINSICS.name, LATCHED)
         self.joints_pub = pub(JointState, topics.JOINT_STATES_TOPIC.name, topics.JOINT_STATES_TOPIC.qos)
         self.ee_pub = pub(PoseStamped, topics.EE_POSE.name, topics.EE_POSE.qos)
         self.episode_pub = pub(String, topics.EPISODE.name, topics.EPISODE.qos)

@@ -1,0 +1,166 @@
+"""Masks + depth → per-object point clouds in the robot base frame, and Point-MAE grouping (DESIGN §6).
+
+The same functions serve the live ``pointcloud_node``, the bag → dataset conversion and the policy, so the
+points a policy is trained on and the points it sees at run time come from one code path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, Optional, Sequence, Tuple
+
+import numpy as np
+import yaml
+
+from groot_perception.camera import CameraIntrinsics
+
+POINTS_PER_OBJECT = 512
+NUM_GROUPS = 10
+GROUP_SIZE = 64
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Axis-aligned bounds in the robot base frame (metres): the crop, and the policy's normalization."""
+
+    minimum: Tuple[float, float, float]
+    maximum: Tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.minimum, float), np.asarray(self.maximum, float)
+        if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(lo)) or not np.all(hi > lo):
+            raise ValueError(f"workspace bounds: expected 3 finite minima below 3 maxima, got {self.minimum} "
+                             f"and {self.maximum}")
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        return np.all((points >= np.asarray(self.minimum)) & (points <= np.asarray(self.maximum)), axis=-1)
+
+    def normalize(self, points: np.ndarray) -> np.ndarray:
+        """Base-frame metres → [0, 1] per axis inside the workspace (the authors' min-max normalization)."""
+        lo, hi = np.asarray(self.minimum, np.float32), np.asarray(self.maximum, np.float32)
+        return (np.asarray(points, np.float32) - lo) / (hi - lo)
+
+
+def default_workspace_path() -> Path:
+    """The project's ``config/workspace.yaml`` as shipped inside this package."""
+    from importlib import resources
+    return Path(str(resources.files("groot_perception").joinpath("data", "workspace.yaml")))
+
+
+def load_workspace(path: Optional[Path] = None) -> Workspace:
+    """``config/workspace.yaml``: ``workspace: {min: [x, y, z], max: [x, y, z]}`` (base frame, metres)."""
+    path = default_workspace_path() if path is None else path
+    try:
+        document = yaml.safe_load(Path(path).read_text())
+        bounds = document["workspace"]
+        return Workspace(tuple(bounds["min"]), tuple(bounds["max"]))
+    except FileNotFoundError:
+        raise ValueError(f"workspace file {path}: not found") from None
+    except (KeyError, TypeError, yaml.YAMLError) as error:
+        raise ValueError(f"workspace file {path}: expected 'workspace: {{min: [x, y, z], max: [x, y, z]}}' "
+                         f"({error})") from None
+
+
+def backproject(depth_m: np.ndarray, intrinsics: CameraIntrinsics, pixels: Optional[np.ndarray] = None
+                ) -> np.ndarray:
+    """Camera-frame points (OpenCV optical axes) of the pixels ``(v, u)`` (all pixels when ``None``)."""
+    if depth_m.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f"depth image {depth_m.shape[1]}x{depth_m.shape[0]} does not match the camera intrinsics "
+                         f"{intrinsics.width}x{intrinsics.height}")
+    if pixels is None:
+        v, u = np.indices(depth_m.shape)
+        v, u = v.reshape(-1), u.reshape(-1)
+    else:
+        v, u = pixels
+    z = depth_m[v, u].astype(np.float32)
+    x = (u.astype(np.float32) - np.float32(intrinsics.cx)) * z / np.float32(intrinsics.fx)
+    y = (v.astype(np.float32) - np.float32(intrinsics.cy)) * z / np.float32(intrinsics.fy)
+    return np.stack([x, y, z], axis=-1)
+
+
+@dataclass
+class ObjectCloudState:
+    """Per-stream memory: the previous points of each object (reused when its mask is empty)."""
+
+    previous: Dict[int, np.ndarray] = field(default_factory=dict)
+    reused: Dict[int, int] = field(default_factory=dict)   # frames each object's points were reused
+
+
+def resample(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Exactly ``count`` points: a random subset, or all points plus random duplicates when fewer."""
+    n = len(points)
+    if n >= count:
+        return points[rng.choice(n, count, replace=False)]
+    return np.concatenate([points, points[rng.integers(0, n, count - n)]])
+
+
+def object_points(depth_m: np.ndarray, masks: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray,
+                  object_ids: Sequence[int], *, points_per_object: int = POINTS_PER_OBJECT,
+                  workspace: Optional[Workspace] = None, state: Optional[ObjectCloudState] = None,
+                  rng: Optional[np.random.Generator] = None) -> np.ndarray:
+    """(K, points_per_object, 3) float32 base-frame points, one row per id in ``object_ids``.
+
+    Pixels with invalid depth (NaN, ≤ 0) are dropped, then points outside ``workspace``; ids not in
+    ``object_ids`` (the robot, by convention the last annotated id) are ignored. An object with no valid point
+    reuses its previous points from ``state`` (counted); with no previous points it is an error.
+    """
+    if masks.shape != depth_m.shape:
+        raise ValueError(f"mask {masks.shape[1]}x{masks.shape[0]} and depth {depth_m.shape[1]}x{depth_m.shape[0]}: "
+                         f"expected the same size")
+    rng = rng if rng is not None else np.random.default_rng()
+    state = state if state is not None else ObjectCloudState()
+    rotation = np.asarray(T_base_camera[:3, :3], np.float32)
+    translation = np.asarray(T_base_camera[:3, 3], np.float32)
+    valid_depth = np.isfinite(depth_m) & (depth_m > 0)
+    out = np.empty((len(object_ids), points_per_object, 3), np.float32)
+    for row, object_id in enumerate(object_ids):
+        pixels = np.nonzero((masks == object_id) & valid_depth)
+        points = backproject(depth_m, intrinsics, pixels) @ rotation.T + translation if len(pixels[0]) else None
+        if points is not None and workspace is not None:
+            points = points[workspace.contains(points)]
+        if points is None or len(points) == 0:
+            if object_id not in state.previous:
+                raise ValueError(f"object {object_id}: no valid points in this frame and none before it (is the "
+                                 f"object visible, and its depth valid, in the first frame?)")
+            out[row] = state.previous[object_id]
+            state.reused[object_id] = state.reused.get(object_id, 0) + 1
+            continue
+        out[row] = resample(points, points_per_object, rng)
+        state.previous[object_id] = out[row].copy()
+    return out
+
+
+def farthest_point_sample(points: np.ndarray, count: int) -> np.ndarray:
+    """Indices (B, count) of farthest-point samples of (B, N, 3) points, starting at index 0 (as pointnet2)."""
+    batch, n, _ = points.shape
+    if count > n:
+        raise ValueError(f"farthest point sampling: {count} centres from {n} points")
+    chosen = np.zeros((batch, count), np.int64)
+    distance = np.full((batch, n), np.inf, np.float32)
+    rows = np.arange(batch)
+    for i in range(1, count):
+        last = points[rows, chosen[:, i - 1]]
+        distance = np.minimum(distance, np.sum((points - last[:, None, :]) ** 2, axis=-1))
+        chosen[:, i] = np.argmax(distance, axis=1)
+    return chosen
+
+
+def group_points(points: np.ndarray, num_groups: int = NUM_GROUPS, group_size: int = GROUP_SIZE
+                 ) -> Tuple[np.ndarray, np.ndarray]:
+    """Point-MAE grouping of (..., N, 3) points: centres (..., G, 3) by FPS and neighbourhoods
+    (..., G, group_size, 3) of the kNN of each centre, centred on it."""
+    p = np.asarray(points, np.float32)
+    lead, (n, _) = p.shape[:-2], p.shape[-2:]
+    if group_size > n:
+        raise ValueError(f"grouping: {group_size} neighbours from {n} points")
+    flat = p.reshape(-1, n, 3)
+    rows = np.arange(flat.shape[0])[:, None]
+    centres = flat[rows, farthest_point_sample(flat, num_groups)]                      # (B, G, 3)
+    d2 = np.sum((centres[:, :, None, :] - flat[:, None, :, :]) ** 2, axis=-1)          # (B, G, N)
+    nearest = np.argpartition(d2, group_size - 1, axis=-1)[..., :group_size]           # (B, G, k) unordered
+    order = np.take_along_axis(d2, nearest, axis=-1).argsort(axis=-1)
+    nearest = np.take_along_axis(nearest, order, axis=-1)                               # nearest first
+    neighbourhoods = flat[rows[:, :, None], nearest] - centres[:, :, None, :]
+    return (centres.reshape(*lead, num_groups, 3),
+            neighbourhoods.reshape(*lead, num_groups, group_size, 3))
