@@ -60,7 +60,7 @@ def prepare_frame(frame: RgbdFrame, target_width: int, target_height: int) -> Rg
     intrinsics = frame.intrinsics.cropped(x0, y0, cw, ch)
     if (cw, ch) != (target_width, target_height):
         color = cv2.resize(color, (target_width, target_height), interpolation=cv2.INTER_AREA)
-        depth = cv2.resize(depth, (target_width, target_height), interpolation=cv2.INTER_NEAREST)
+        depth = cv2.resize(depth, (target_width, target_height), interpolation=cv2.INTER_NEAREST_EXACT)  # centre-aligned, like the intrinsics
         intrinsics = intrinsics.resized(target_width, target_height)
     return RgbdFrame(np.ascontiguousarray(color), np.ascontiguousarray(depth), intrinsics)
 

@@ -1,0 +1,115 @@
+"""rgbd_node and pointcloud_node as real processes: the topic contract, and bad input answered by logs."""
+
+import numpy as np
+from geometry_msgs.msg import TransformStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+from groot_perception import topics
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, cloud_to_object_points,
+                                       image_to_array, intrinsics_to_camera_info, matrix_to_transform,
+                                       stamp_to_ns, transform_to_matrix)
+from groot_perception.testing import spin_until
+from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
+
+K = np.array([[615.0, 0, 319.5], [0, 615.0, 239.5], [0, 0, 1]])
+T_BASE_CAMERA = make_transform([0.5, 0.0, 0.6], matrix_to_quaternion(rotation_about_axis([1, 0, 0], np.pi)))
+
+
+def probe(context):
+    node = Node("probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    return node, executor
+
+
+def test_rgbd_node_publishes_synchronized_model_resolution_frames(ros_context, spawn_node):
+    rgbd = spawn_node("groot_perception", "rgbd_node")
+    node, executor = probe(ros_context)
+    got = {}
+    for key, spec in (("color", topics.RGBD_COLOR), ("depth", topics.RGBD_DEPTH), ("info", topics.RGBD_CAMERA_INFO),
+                      ("extrinsics", topics.CAMERA_EXTRINSICS)):
+        node.create_subscription(spec.msg_type, spec.name, lambda m, k=key: got.setdefault(k, []).append(m), spec.qos)
+    color_pub = node.create_publisher(Image, topics.CAMERA_COLOR.name, topics.SENSOR_DATA)
+    depth_pub = node.create_publisher(Image, topics.CAMERA_DEPTH.name, topics.SENSOR_DATA)
+    info_pub = node.create_publisher(CameraInfo, topics.CAMERA_INFO.name, topics.SENSOR_DATA)
+    extrinsics_pub = node.create_publisher(TransformStamped, topics.SOURCE_EXTRINSICS.name, topics.LATCHED)
+    assert spin_until(executor, lambda: color_pub.get_subscription_count() and info_pub.get_subscription_count()
+                      and depth_pub.get_subscription_count(), timeout=30), rgbd.output()
+    color = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    depth = np.full((480, 640), 800, np.uint16)
+    stamp = [1_000_000_000]
+
+    def publish_frame():
+        stamp[0] += 33_000_000
+        for pub, msg in ((color_pub, array_to_image(color, "rgb8", stamp_ns=stamp[0], frame_id="cam")),
+                         (depth_pub, array_to_image(depth, "16UC1", stamp_ns=stamp[0], frame_id="cam")),
+                         (info_pub, intrinsics_to_camera_info(CameraIntrinsics(640, 480, K), stamp_ns=stamp[0],
+                                                              frame_id="cam"))):
+            pub.publish(msg)
+
+    # No extrinsics yet: frames are dropped with a log line.
+    assert spin_until(executor, lambda: publish_frame() or "no T_base_camera yet" in rgbd.output(), timeout=15)
+    assert not got.get("color")
+    extrinsics_pub.publish(matrix_to_transform(T_BASE_CAMERA, "panda_link0", "cam", stamp_ns=1))
+    assert spin_until(executor, lambda: publish_frame() or len(got.get("info", [])) >= 2, timeout=15), rgbd.output()
+    c, d, i = got["color"][-1], got["depth"][-1], got["info"][-1]
+    assert stamp_to_ns(c.header.stamp) == stamp_to_ns(d.header.stamp) == stamp_to_ns(i.header.stamp)
+    assert image_to_array(c).shape == (224, 224, 3) and image_to_array(d).dtype == np.uint16
+    intrinsics = camera_info_to_intrinsics(i)
+    assert intrinsics.width == 224 and np.isclose(intrinsics.fx, 615.0 * 224 / 480)
+    assert np.allclose(transform_to_matrix(got["extrinsics"][-1])[0], T_BASE_CAMERA)
+    # A frame with the wrong depth encoding is refused by name, and nothing is published for it.
+    bad_stamps = set()
+
+    def publish_bad_frame():
+        stamp[0] += 33_000_000
+        bad_stamps.add(stamp[0])
+        depth_pub.publish(array_to_image(color, "rgb8", stamp_ns=stamp[0], frame_id="cam"))
+        color_pub.publish(array_to_image(color, "rgb8", stamp_ns=stamp[0], frame_id="cam"))
+        info_pub.publish(intrinsics_to_camera_info(CameraIntrinsics(640, 480, K), stamp_ns=stamp[0], frame_id="cam"))
+        return "expected encoding 16UC1 or 32FC1, got 'rgb8'" in rgbd.output()
+
+    assert spin_until(executor, publish_bad_frame, timeout=15), rgbd.output()
+    spin_until(executor, lambda: False, timeout=0.5)
+    assert not bad_stamps & {stamp_to_ns(m.header.stamp) for m in got["color"]}
+    assert rgbd.process.poll() is None  # still running
+    executor.shutdown()
+    node.destroy_node()
+
+
+def test_pointcloud_node_publishes_fixed_size_base_frame_objects(ros_context, spawn_node):
+    cloud_node = spawn_node("groot_perception", "pointcloud_node", parameters={"object_ids": [1, 2]})
+    node, executor = probe(ros_context)
+    clouds = []
+    node.create_subscription(PointCloud2, topics.OBJECT_POINTS.name, clouds.append, topics.OBJECT_POINTS.qos)
+    depth_pub = node.create_publisher(Image, topics.RGBD_DEPTH.name, topics.PIPELINE)
+    info_pub = node.create_publisher(CameraInfo, topics.RGBD_CAMERA_INFO.name, topics.PIPELINE)
+    masks_pub = node.create_publisher(Image, topics.MASKS.name, topics.PIPELINE)
+    extrinsics_pub = node.create_publisher(TransformStamped, topics.CAMERA_EXTRINSICS.name, topics.LATCHED)
+    extrinsics_pub.publish(matrix_to_transform(T_BASE_CAMERA, "panda_link0", "cam", stamp_ns=1))
+    assert spin_until(executor, lambda: masks_pub.get_subscription_count() and depth_pub.get_subscription_count()
+                      and info_pub.get_subscription_count(), timeout=30), cloud_node.output()
+    k224 = np.array([[287.0, 0, 111.5], [0, 287.0, 111.5], [0, 0, 1]])
+    depth = np.full((224, 224), 600, np.uint16)  # 0.6 m below the camera: the plane z = 0 in the base frame
+    masks = np.zeros((224, 224), np.uint8)
+    masks[50:80, 50:80], masks[150:170, 150:170], masks[:10] = 1, 2, 3   # 3 = robot, not an object id
+    stamp = [2_000_000_000]
+
+    def publish():
+        stamp[0] += 50_000_000
+        depth_pub.publish(array_to_image(depth, "16UC1", stamp_ns=stamp[0], frame_id="cam"))
+        info_pub.publish(intrinsics_to_camera_info(CameraIntrinsics(224, 224, k224), stamp_ns=stamp[0],
+                                                   frame_id="cam"))
+        masks_pub.publish(array_to_image(masks, "mono8", stamp_ns=stamp[0], frame_id="cam"))
+        return bool(clouds)
+
+    assert spin_until(executor, publish, timeout=20), cloud_node.output()
+    xyz, ids = cloud_to_object_points(clouds[0])
+    assert xyz.shape == (1024, 3) and np.array_equal(ids, np.repeat([1, 2], 512))
+    assert np.allclose(xyz[:, 2], 0.0, atol=1e-3) and clouds[0].header.frame_id == "panda_link0"
+    assert stamp_to_ns(clouds[0].header.stamp) in range(2_000_000_000, stamp[0] + 1)
+    executor.shutdown()
+    node.destroy_node()
