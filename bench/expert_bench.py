@@ -17,11 +17,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from results_io import save_results
+
 
 from groot_perception.runtime import resolve_executable, ros_child_environment
 
 REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "bench" / "results"
 ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
 
 
@@ -55,13 +56,8 @@ def main() -> None:
     table = ("| task | success | mean steps (min-max) | wall s / episode |\n|---|---|---|---|\n" + "\n".join(
         f"| {r['task']} | {r['successes']}/{r['episodes']} | {r['mean_steps']:.1f} ({r['min_steps']}-{r['max_steps']})"
         f" | {r['wall_per_episode_s']:.2f} |" for r in rows))
-    print("\n" + table)
-    RESULTS.mkdir(exist_ok=True)
-    record = {"benchmark": "expert", "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "cpus": os.cpu_count(),
-              "loadavg": os.getloadavg(), "clock": "lockstep", "camera": "agentview 224x224 RGB-D", "rows": rows}
-    (RESULTS / "expert.json").write_text(json.dumps(record, indent=2))
-    (RESULTS / "expert.md").write_text(f"Scripted expert through the graph ({record['time']}, lockstep):\n\n{table}\n")
-    print(f"saved {RESULTS / 'expert.json'}")
+    save_results("expert", "Scripted expert through the graph (lockstep, agentview 224x224 RGB-D)", table,
+                 clock="lockstep", rows=rows)
 
 
 if __name__ == "__main__":

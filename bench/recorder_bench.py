@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from results_io import save_results
+
 REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "bench" / "results"
 TOPICS = ["/camera/color/image_raw", "/camera/aligned_depth_to_color/image_raw", "/camera/color/camera_info",
           "/joint_states"]
 LABELS = ["color rgb8", "depth 16UC1", "camera_info", "joint_states"]
@@ -168,15 +169,9 @@ def main() -> None:
     table += "\n".join(f"| {r['subscriber']} | " + " | ".join(f"{r['received'].get(t, 0)}/{count}" for t in TOPICS)
                        + f" | {r['lost']} | {r['cpu_cores']:.3f} ({r['user_cores']:.3f} + {r['system_cores']:.3f}) |"
                        for r in rows)
-    print("\n" + table)
-    RESULTS.mkdir(exist_ok=True)
-    record = {"benchmark": "recorder", "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "cpus": os.cpu_count(),
-              "loadavg": os.getloadavg(), "rate_hz": args.rate, "duration_s": args.duration, "rows": rows}
-    (RESULTS / "recorder.json").write_text(json.dumps(record, indent=2))
-    (RESULTS / "recorder.md").write_text(
-        f"Recorder benchmark ({record['time']}, 640x480 rgb8 + 16UC1 + camera_info + joint_states at "
-        f"{args.rate:g} Hz for {args.duration:g} s):\n\n{table}\n")
-    print(f"saved {RESULTS / 'recorder.json'}")
+    save_results("recorder", f"Recorder benchmark (640x480 rgb8 + 16UC1 + camera_info + joint_states at "
+                 f"{args.rate:g} Hz for {args.duration:g} s)", table, rate_hz=args.rate, duration_s=args.duration,
+                 rows=rows)
 
 
 if __name__ == "__main__":

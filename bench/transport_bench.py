@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -21,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from results_io import RESULTS, save_results
+
 TOPICS = {"color": ("/bench/color", "rgb8"), "depth": ("/bench/depth", "16UC1")}
 SETTLE_S = 1.0
 CONFIGS = {"project profile": "", "Fast DDS defaults": "default"}
@@ -147,16 +147,8 @@ def main() -> None:
     lines = [f"| {r['config']} | {k} 640x480 {TOPICS[k][1]} | {r[k]['received']}/{r['sent']} | "
              f"{r[k]['median_ms']:.2f} | {r[k]['p99_ms']:.2f} | {r[k]['max_ms']:.2f} |" for r in rows for k in TOPICS]
     table = header + "\n".join(lines)
-    print("\n" + table)
-    load = os.getloadavg()
-    record = {"benchmark": "transport", "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "host": platform.node(),
-              "cpus": os.cpu_count(), "loadavg": load, "rate_hz": args.rate, "duration_s": args.duration,
-              "qos": "sensor data (best effort, keep last 1)", "rows": rows}
-    (RESULTS / "transport.json").write_text(json.dumps(record, indent=2))
-    (RESULTS / "transport.md").write_text(
-        f"Transport benchmark ({record['time']}, {record['cpus']} CPUs, load average {load[0]:.2f}):\n\n"
-        f"{table}\n")
-    print(f"\nsaved {RESULTS / 'transport.json'} and {RESULTS / 'transport.md'}")
+    save_results("transport", "Transport benchmark", table, rate_hz=args.rate, duration_s=args.duration,
+                 qos="sensor data (best effort, keep last 1)", rows=rows)
 
 
 if __name__ == "__main__":

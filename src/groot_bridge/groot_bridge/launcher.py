@@ -33,6 +33,7 @@ from typing import Dict, List, Optional, Sequence
 
 import yaml
 
+from groot_perception.config_files import read_yaml
 from groot_perception.runtime import format_parameter, resolve_executable, ros_child_environment
 
 LOG = logging.getLogger("groot.launch")
@@ -62,12 +63,7 @@ class NodeSpec:
 def load_graph(path: os.PathLike, overrides: Sequence[str] = ()) -> List[NodeSpec]:
     """Parse and validate a graph file; ``overrides`` are ``node.param=value`` strings (YAML values)."""
     path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"graph file {path}: not found") from None
-    except yaml.YAMLError as error:
-        raise ValueError(f"graph file {path}: invalid YAML ({error})") from None
+    document = read_yaml(path, "graph file")
     if not isinstance(document, dict) or not isinstance(document.get("nodes"), list) or not document["nodes"]:
         raise ValueError(f"graph file {path}: expected a mapping with a non-empty 'nodes' list")
     specs: List[NodeSpec] = []

@@ -178,3 +178,57 @@ def test_perturbation_parameters_reach_the_scene(ros_context, spawn_node):
     bad = spawn_node("groot_bridge", "sim_bridge_node", parameters={"task": "lift", "object_rgba": [0.1, 0.2]})
     assert bad.process.wait(timeout=60) != 0
     assert "parameter object_rgba: expected 4 values per colour" in bad.output()
+
+
+def test_reset_service_starts_the_next_seed(ros_context, spawn_node):
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+    spawn_node("groot_bridge", "sim_bridge_node", parameters={"task": "lift", "seed": 5, "publish_sim_truth": False})
+    node = Node("reset_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    events = []
+    node.create_subscription(String, topics.EPISODE.name, lambda m: events.append(json.loads(m.data)),
+                             topics.EPISODE.qos)
+    client = node.create_client(Trigger, "/sim_bridge/reset")
+    assert spin_until(executor, lambda: client.service_is_ready() and events, timeout=90)
+    future = client.call_async(Trigger.Request())
+    assert spin_until(executor, lambda: future.done() and len(events) >= 3, timeout=30)
+    assert future.result().success and "seed6" in future.result().message
+    assert [(e["event"], e["seed"]) for e in events[:3]] == [("start", 5), ("end", 5), ("start", 6)]
+    executor.shutdown()
+    node.destroy_node()
+
+
+def test_lockstep_player_waits_for_each_frame_and_relatches_on_offset(ros_context, spawn_node):
+    """A consumer slower than the recording still sees every frame, in order; latched state comes first."""
+    from sensor_msgs.msg import Image
+    from geometry_msgs.msg import TransformStamped
+    bag = REPO / "bags" / "sample" / "lift-canonical-seed7"
+    first_bag_time = next(iter_messages(bag))[2]
+    offset = 0.5  # skips the first frames; the extrinsics published before it must be re-latched
+    expected = [header_stamp_ns(raw) for _, _, bag_time, raw in iter_messages(bag, [topics.CAMERA_COLOR.name])
+                if bag_time >= first_bag_time + offset * 1e9]
+    node = Node("lockstep_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    seen, extrinsics = [], []
+    ack = node.create_publisher(Image, "/test/ack", 10)
+
+    def on_frame(msg):
+        time.sleep(0.02)  # slower than a 20 Hz recording's share of a fast replay
+        seen.append(header_stamp_ns(bytes(msg)) if isinstance(msg, bytes) else
+                    msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        ack.publish(msg)
+
+    node.create_subscription(Image, topics.CAMERA_COLOR.name, on_frame, topics.SENSOR_DATA)
+    node.create_subscription(TransformStamped, topics.SOURCE_EXTRINSICS.name, extrinsics.append, topics.LATCHED)
+    player = spawn_node("groot_bridge", "bag_player", parameters={
+        "bag": str(bag), "lockstep_topic": "/test/ack", "start_offset": offset})
+    assert spin_until(executor, lambda: player.process.poll() is not None, timeout=90), player.output()
+    spin_until(executor, lambda: False, timeout=0.3)
+    assert player.process.returncode == 0, player.output()
+    assert seen == expected
+    assert extrinsics, "the latched extrinsics recorded before the offset were not re-published"
+    executor.shutdown()
+    node.destroy_node()

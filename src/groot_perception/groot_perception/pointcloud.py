@@ -11,9 +11,8 @@ from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
-import yaml
-
 from groot_perception.camera import CameraIntrinsics
+from groot_perception.config_files import read_yaml
 
 POINTS_PER_OBJECT = 512
 NUM_GROUPS = 10
@@ -51,13 +50,11 @@ def default_workspace_path() -> Path:
 def load_workspace(path: Optional[Path] = None) -> Workspace:
     """``config/workspace.yaml``: ``workspace: {min: [x, y, z], max: [x, y, z]}`` (base frame, metres)."""
     path = default_workspace_path() if path is None else path
+    document = read_yaml(path, "workspace file")
     try:
-        document = yaml.safe_load(Path(path).read_text())
         bounds = document["workspace"]
         return Workspace(tuple(bounds["min"]), tuple(bounds["max"]))
-    except FileNotFoundError:
-        raise ValueError(f"workspace file {path}: not found") from None
-    except (KeyError, TypeError, yaml.YAMLError) as error:
+    except (KeyError, TypeError) as error:
         raise ValueError(f"workspace file {path}: expected 'workspace: {{min: [x, y, z], max: [x, y, z]}}' "
                          f"({error})") from None
 

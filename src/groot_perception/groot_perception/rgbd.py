@@ -14,9 +14,8 @@ from typing import Optional, Tuple
 
 import cv2
 import numpy as np
-import yaml
-
 from groot_perception.camera import CameraIntrinsics
+from groot_perception.config_files import read_yaml
 from groot_perception.transforms import make_transform
 
 
@@ -101,12 +100,7 @@ def load_calibration(path: Path) -> Calibration:
         rotation: [qx, qy, qz, qw]
     """
     path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"calibration file {path}: not found") from None
-    except yaml.YAMLError as error:
-        raise ValueError(f"calibration file {path}: invalid YAML ({error})") from None
+    document = read_yaml(path, "calibration file")
     expected = "parent_frame, child_frame, translation [x, y, z] and rotation [qx, qy, qz, qw]"
     if not isinstance(document, dict) or any(k not in document for k in ("parent_frame", "child_frame",
                                                                           "translation", "rotation")):

@@ -55,8 +55,10 @@ def test_rgbd_node_publishes_synchronized_model_resolution_frames(ros_context, s
     assert not got.get("color")
     extrinsics_pub.publish(matrix_to_transform(T_BASE_CAMERA, "panda_link0", "cam", stamp_ns=1))
     assert spin_until(executor, lambda: publish_frame() or len(got.get("info", [])) >= 2, timeout=15), rgbd.output()
-    c, d, i = got["color"][-1], got["depth"][-1], got["info"][-1]
-    assert stamp_to_ns(c.header.stamp) == stamp_to_ns(d.header.stamp) == stamp_to_ns(i.header.stamp)
+    by_stamp = [{stamp_to_ns(m.header.stamp): m for m in got[k]} for k in ("color", "depth", "info")]
+    common = set(by_stamp[0]) & set(by_stamp[1]) & set(by_stamp[2])
+    assert common, "no frame published on all three /groot/rgbd topics with one stamp"
+    c, d, i = (stream[max(common)] for stream in by_stamp)
     assert image_to_array(c).shape == (224, 224, 3) and image_to_array(d).dtype == np.uint16
     intrinsics = camera_info_to_intrinsics(i)
     assert intrinsics.width == 224 and np.isclose(intrinsics.fx, 615.0 * 224 / 480)

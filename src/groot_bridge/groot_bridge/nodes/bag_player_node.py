@@ -26,6 +26,9 @@ from groot_perception.runtime import describe, node_main
 from groot_perception.topics import import_message_type
 
 
+SETTLE_S = 0.5
+
+
 class BagPlayerNode(Node):
     def __init__(self) -> None:
         super().__init__("bag_player")
@@ -72,6 +75,7 @@ class BagPlayerNode(Node):
         self.wait_for = [n for n in self.names if "*" in wait_for or n in wait_for]
         self.wait_started = time.monotonic()
         self.started = False
+        self.matched_at = None
         self.timer = self.create_timer(0.002, self.tick)
         self.get_logger().info(f"playing {self.bag} ({len(self.names)} topics, "
                                f"{'lockstep on ' + self.lockstep_topic if self.lockstep_topic else f'rate {self.rate:g}'})")
@@ -103,7 +107,11 @@ class BagPlayerNode(Node):
     def ready(self) -> bool:
         waiting = [n for n in self.wait_for if self.publishers_by_topic[n].get_subscription_count() == 0]
         if not waiting:
-            return True
+            # Matching is reported before the data path is open: best-effort samples sent at once are lost
+            # (measured in bench/transport_bench.py), so playback starts a moment later.
+            if self.matched_at is None:
+                self.matched_at = time.monotonic()
+            return time.monotonic() - self.matched_at >= SETTLE_S
         if time.monotonic() - self.wait_started > self.wait_timeout:
             self.get_logger().warning(f"no subscriber on {waiting} after {self.wait_timeout:g} s: playing anyway")
             return True
