@@ -22,7 +22,7 @@ SETTINGS: Dict[str, Perturbation] = {
     "background-hard": Perturbation(table_texture="wood-tiles", table_rgba=(0.9, 0.8, 0.7, 1.0),
                                     floor_texture="white-bricks", wall_texture="gray-felt",
                                     wall_rgba=(0.6, 0.7, 0.6, 1.0), light_scale=0.75,
-                                    light_direction=(0.4, 0.3, -1.0)),
+                                    light_direction=(0.4, 0.3, -1.0), distractors=2),
     "camera-easy": Perturbation(camera_yaw_deg=CAMERA_EASY_YAW_DEG, camera_pitch_deg=5.0),
     "camera-hard": Perturbation(camera_yaw_deg=CAMERA_HARD_YAW_DEG, camera_pitch_deg=10.0),
     "new-object": Perturbation(object_scale=1.2, object_aspect=1.25,

@@ -65,6 +65,7 @@ class Perturbation:
     floor_texture: Optional[str] = None
     wall_texture: Optional[str] = None
     light_scale: float = 1.0               # multiplies the scene light's diffuse colour
+    distractors: int = 0                   # extra objects placed on the table away from the task objects
     light_direction: Optional[Tuple[float, float, float]] = None
     object_scale: float = 1.0              # task objects scaled (size)
     object_aspect: float = 1.0             # boxes stretched along x, squashed along y (shape within the category)
@@ -72,6 +73,30 @@ class Perturbation:
 
     def is_canonical(self) -> bool:
         return self == Perturbation()
+
+
+MAX_DISTRACTORS = 4
+#: Distractors: small boxes unlike the task objects in colour; unused ones are parked out of view on the floor.
+DISTRACTOR_SIZES = ((0.022, 0.022, 0.022), (0.03, 0.018, 0.02), (0.018, 0.018, 0.035), (0.025, 0.025, 0.015))
+DISTRACTOR_RGBA = ((0.15, 0.35, 0.9, 1.0), (0.95, 0.85, 0.1, 1.0), (0.6, 0.2, 0.7, 1.0), (0.95, 0.95, 0.95, 1.0))
+#: Minimum centre distance (m) between a distractor and a task object or another distractor.
+DISTRACTOR_CLEARANCE = 0.09
+
+
+def _with_distractors(base_cls):
+    """``base_cls`` with MAX_DISTRACTORS extra free boxes merged into its model (robosuite scenes cannot gain
+    bodies at run time, so they are always built and parked when a setting does not use them)."""
+    from robosuite.models.objects import BoxObject
+
+    def _load_model(self):
+        base_cls._load_model(self)
+        self.distractor_objects = [BoxObject(name=f"distractor{i}", size=list(DISTRACTOR_SIZES[i]),
+                                             rgba=list(DISTRACTOR_RGBA[i]), rng=self.rng)
+                                   for i in range(MAX_DISTRACTORS)]
+        self.model.merge_objects(self.distractor_objects)
+
+    # robosuite's metaclass registers every subclass by name; the name says what it is.
+    return type(f"{base_cls.__name__}WithDistractors", (base_cls,), {"_load_model": _load_model})
 
 
 def _robosuite():
@@ -122,7 +147,8 @@ class SimTask:
         if render:
             kwargs.update(camera_names=[camera], camera_heights=self.height, camera_widths=self.width,
                           camera_depths=True, camera_segmentations="instance")
-        self.env = suite.make(self.spec.env_name, **kwargs)
+        from robosuite.environments.base import REGISTERED_ENVS
+        self.env = _with_distractors(REGISTERED_ENVS[self.spec.env_name])(**kwargs)
         self.sim = self.env.sim
         self.model = self.sim.model
         self._mujoco_names()
@@ -192,6 +218,8 @@ class SimTask:
         if perturbation.object_rgba is not None and (
                 not perturbation.object_rgba or any(len(c) != 4 for c in perturbation.object_rgba)):
             raise ValueError(f"object_rgba: expected one or more RGBA colours (used in turn for {self.spec.objects})")
+        if not 0 <= perturbation.distractors <= MAX_DISTRACTORS:
+            raise ValueError(f"distractors: expected 0..{MAX_DISTRACTORS}, got {perturbation.distractors}")
         if not 0.5 <= perturbation.object_scale <= 2.0 or not 0.5 <= perturbation.object_aspect <= 2.0:
             raise ValueError("object_scale and object_aspect: expected values in 0.5..2.0")
         camera_moved = perturbation.camera_yaw_deg or perturbation.camera_pitch_deg or any(perturbation.camera_shift)
@@ -233,6 +261,7 @@ class SimTask:
                     m.geom_matid[g] = -1
                     m.geom_rgba[g] = perturbation.object_rgba[k % len(perturbation.object_rgba)]
         self.perturbation = perturbation
+        self._place_distractors()
         self.sim.forward()
 
     def _texture_id(self, name: str) -> int:
@@ -269,6 +298,37 @@ class SimTask:
         new_pos = centre + offset + np.asarray(p.camera_shift, dtype=np.float64)
         qx, qy, qz, qw = matrix_to_quaternion(rot)
         return new_pos, np.array([qw, qx, qy, qz])
+
+    def distractor_region(self) -> Tuple[np.ndarray, np.ndarray]:
+        """World xy rectangle (low, high) where distractors may stand: the free table, or the source bin."""
+        if self.spec.env_name == "PickPlaceCan":
+            centre, half = np.asarray(self.env.bin1_pos[:2]), np.asarray(self.env.bin_size[:2]) / 2 - 0.04
+        else:
+            centre, half = np.asarray(self.env.table_offset[:2]) + [0.05, 0.0], np.array([0.22, 0.3])
+        return centre - half, centre + half
+
+    def _place_distractors(self) -> None:
+        """Put the first ``distractors`` boxes on the table, clear of the task objects; park the rest."""
+        count = self.perturbation.distractors
+        rng = np.random.default_rng(self.seed + 7919)  # per episode, independent of the task's own sampling
+        taken = [self.sim.data.xpos[b][:2].copy() for b in self._object_bodies]
+        low, high = self.distractor_region()
+        table_z = (self.env.bin1_pos[2] if self.spec.env_name == "PickPlaceCan" else self.env.table_offset[2])
+        for i, obj in enumerate(self.env.distractor_objects):
+            if i < count:
+                for _ in range(200):
+                    xy = rng.uniform(low, high)
+                    if all(np.linalg.norm(xy - other) > DISTRACTOR_CLEARANCE for other in taken):
+                        break
+                taken.append(xy)
+                z = table_z + DISTRACTOR_SIZES[i][2] + 0.005
+                yaw = rng.uniform(0, np.pi)
+                quat = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]  # MuJoCo order w, x, y, z
+                position = [xy[0], xy[1], z]
+            else:
+                position, quat = [10.0 + i, 10.0, 0.05], [1.0, 0.0, 0.0, 0.0]  # on the floor, out of view
+            self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([position, quat]))
+            self.sim.data.set_joint_qvel(obj.joints[0], np.zeros(6))
 
     # --- episode -----------------------------------------------------------------------------------------
     def reset(self, seed: Optional[int] = None) -> Observation:

@@ -149,3 +149,19 @@ def test_bad_commands_are_rejected_or_clamped():
                                            ([0.1, 0, 0], 0.0, "camera_link", "frame_id 'camera_link'")]:
         check = check_twist_command(linear, [0, 0, 0], gripper, frame, base_frame=BASE_FRAME)
         assert check.action is None and reason in check.reason
+
+
+def test_distractors_stand_on_the_table_clear_of_the_task_objects(stack):
+    canonical = stack.reset(seed=3)
+    stack.set_perturbation(Perturbation(distractors=3))
+    shifted = stack.reset(seed=3)
+    bodies = [stack.model.body_name2id(o.root_body) for o in stack.env.distractor_objects]
+    on_table = [stack.sim.data.xpos[b] for b in bodies[:3]]
+    parked = stack.sim.data.xpos[bodies[3]]
+    assert all(abs(p[2] - TABLE_TOP_WORLD_Z) < 0.05 for p in on_table) and parked[0] > 5.0
+    world_objects = [stack.sim.data.xpos[b][:2] for b in stack._object_bodies]
+    assert all(np.linalg.norm(p[:2] - o) > 0.08 for p in on_table for o in world_objects)
+    assert np.array_equal(shifted.masks, canonical.masks)  # distractors are background, objects unchanged
+    assert np.abs(shifted.rgb.astype(int) - canonical.rgb.astype(int)).max(-1)[canonical.masks == 0].mean() > 1
+    stack.set_perturbation(Perturbation())
+    assert stack.sim.data.xpos[bodies[0]][0] > 5.0  # parked again

@@ -45,8 +45,8 @@ PERTURBATION_PARAMETERS = {
     "camera_yaw_deg": "float", "camera_pitch_deg": "float", "camera_shift": "xyz", "table_rgba": "rgba",
     "floor_rgba": "rgba", "wall_rgba": "rgba", "table_texture": "texture", "floor_texture": "texture",
     "wall_texture": "texture", "light_scale": "float", "light_direction": "xyz", "object_scale": "float",
-    "object_aspect": "float", "object_rgba": "rgba list"}
-PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "texture": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
+    "object_aspect": "float", "object_rgba": "rgba list", "distractors": "int"}
+PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER, "texture": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
                    "rgba": Parameter.Type.DOUBLE_ARRAY, "rgba list": Parameter.Type.DOUBLE_ARRAY}
 SIM_MASKS = TopicSpec("/sim/masks", "sensor_msgs/msg/Image", topics.PIPELINE)
 SIM_OBJECT_POSES = TopicSpec("/sim/object_poses", "geometry_msgs/msg/PoseArray", topics.PIPELINE)
@@ -155,6 +155,8 @@ class SimBridgeNode(Node):
                 continue
             if kind == "float":
                 overrides[f.name] = float(value)
+            elif kind == "int":
+                overrides[f.name] = int(value)
             elif kind == "texture":
                 overrides[f.name] = value or None
             else:
