@@ -1,0 +1,106 @@
+"""``groot_annotate``: name the task's objects once, on one frame of a recorded bag.
+
+    groot_annotate BAG --scribbles scribbles.yaml --out annotations/stack
+    groot_annotate BAG --scribbles-from-sim-masks --names "red cube,green cube,robot" --out annotations/stack
+    groot_annotate BAG --export-frame frame.png      # the frame to scribble on, for a drawing tool
+
+The frame is the first color image of the bag in which every object is visible (judged by the simulator's
+masks when the bag has them, else the first frame). Scribbles become masks through the weight-free GrabCut
+path (:mod:`groot_perception.annotation`); the folder holds the frame, the id mask, a preview PNG and a YAML
+with the object names, the source bag and the frame's stamp.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Optional, Sequence, Tuple
+
+import cv2
+import numpy as np
+
+from groot_perception import topics
+from groot_perception.annotation import (iou, load_scribbles, masks_from_scribbles, save_scribbles,
+                                         scribbles_from_masks, write_annotation)
+from groot_perception.bags import BagError, deserialize, iter_messages
+from groot_perception.messages import image_to_array, stamp_to_ns
+
+LOG = logging.getLogger("groot.annotate")
+SIM_MASKS_TOPIC = "/sim/masks"
+
+
+def first_visible_frame(bag: Path, object_count: Optional[int]) -> Tuple[np.ndarray, int, Optional[np.ndarray]]:
+    """(RGB frame, stamp ns, sim masks or None) of the first frame where all ``object_count`` objects show;
+    with ``object_count`` None, the bag's first color frame. Colors and masks are paired by header stamp."""
+    colors, masks = {}, {}
+    for topic, type_name, _, raw in iter_messages(bag, [topics.CAMERA_COLOR.name, SIM_MASKS_TOPIC]):
+        msg = deserialize(raw, type_name)
+        stamp = stamp_to_ns(msg.header.stamp)
+        if topic == SIM_MASKS_TOPIC:
+            masks[stamp] = image_to_array(msg, source=f"{bag}:{topic}").copy()
+        else:
+            color = image_to_array(msg, source=f"{bag}:{topic}", expected_encodings=("rgb8", "bgr8"))
+            colors[stamp] = (color[:, :, ::-1] if msg.encoding == "bgr8" else color).copy()
+            if object_count is None:
+                return colors[stamp], stamp, None
+        if stamp in colors and stamp in masks:
+            if all((masks[stamp] == k).sum() >= 20 for k in range(1, object_count + 1)):
+                return colors[stamp], stamp, masks[stamp]
+            del colors[stamp], masks[stamp]
+    if object_count is not None and not masks:
+        raise ValueError(f"bag {bag}: no {SIM_MASKS_TOPIC} recorded; --scribbles-from-sim-masks needs a sim bag")
+    raise ValueError(f"bag {bag}: no color frame" + (f" in which all {object_count} objects are visible"
+                                                     if object_count else ""))
+
+
+def main(argv: Optional[Sequence[str]] = None) -> None:
+    parser = argparse.ArgumentParser(prog="groot_annotate", description=__doc__.split("\n")[0])
+    parser.add_argument("bag", type=Path, help="episode bag (rosbag2 folder)")
+    parser.add_argument("--out", type=Path, help="annotation folder to create")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--scribbles", type=Path, help="scribbles YAML (see groot_perception.annotation)")
+    source.add_argument("--scribbles-from-sim-masks", action="store_true",
+                        help="draw scribbles from the simulator's masks (unattended sim runs)")
+    parser.add_argument("--names", default="", help="comma-separated object names for --scribbles-from-sim-masks, "
+                                                    "in mask-id order; name the robot last to annotate it")
+    parser.add_argument("--export-frame", type=Path, help="write the chosen frame as PNG and exit")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated scribbles")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+    try:
+        names = [n.strip() for n in args.names.split(",") if n.strip()]
+        if args.scribbles_from_sim_masks and not names:
+            raise ValueError("--scribbles-from-sim-masks needs --names (e.g. \"red cube,green cube,robot\")")
+        scribbles = load_scribbles(args.scribbles) if args.scribbles else None
+        count = len(names) if args.scribbles_from_sim_masks else None
+        frame, stamp, sim_masks = first_visible_frame(args.bag, count)
+        if args.export_frame:
+            cv2.imwrite(str(args.export_frame), frame[:, :, ::-1])
+            print(f"frame {stamp} of {args.bag} written to {args.export_frame}")
+            return
+        if args.out is None or (scribbles is None and not args.scribbles_from_sim_masks):
+            raise ValueError("expected --out and one of --scribbles FILE or --scribbles-from-sim-masks")
+        if scribbles is None:
+            scribbles = scribbles_from_masks(sim_masks, names, np.random.default_rng(args.seed))
+        labels = masks_from_scribbles(frame, scribbles)
+        extra = {"scribbles": "simulated from /sim/masks" if args.scribbles_from_sim_masks else str(args.scribbles)}
+        if sim_masks is not None:
+            extra["iou_vs_sim"] = {o.name: round(iou(labels == k, sim_masks == k), 4)
+                                   for k, o in enumerate(scribbles, start=1)}
+        folder = write_annotation(args.out, frame, labels, [o.name for o in scribbles], source_bag=str(args.bag),
+                                  stamp_ns=stamp, extra=extra)
+        save_scribbles(folder / "scribbles.yaml", scribbles)
+    except (ValueError, BagError, FileExistsError) as error:
+        sys.exit(f"groot_annotate: {error}")
+    for k, obj in enumerate(scribbles, start=1):
+        line = f"  {k}: {obj.name:<12} {int((labels == k).sum()):6d} px"
+        if "iou_vs_sim" in extra:
+            line += f"   IoU vs sim {extra['iou_vs_sim'][obj.name]:.3f}"
+        print(line)
+    print(f"annotation written to {folder} (preview: {folder / 'mask_preview.png'})")
+
+
+if __name__ == "__main__":
+    main()
