@@ -32,14 +32,17 @@ def test_sim_scribbles_give_masks_matching_the_simulator(setting):
 
 
 def test_contested_pixels_stay_with_the_earlier_object():
-    rgb = np.zeros((60, 60, 3), np.uint8)
-    rgb[20:40, 20:40] = (200, 30, 30)
+    rgb = np.full((60, 60, 3), 90, np.uint8)
+    rgb[20:40, 20:40] = (200, 30, 30)   # the cube
+    rgb[15:45, 40:56] = (230, 230, 230)  # the gripper right beside it
     truth = np.zeros((60, 60), np.uint8)
     truth[20:40, 20:40] = 1
     objects = scribbles_from_masks(truth, ["cube"], np.random.default_rng(0))
-    objects.append(type(objects[0])("robot", [np.array([[30, 30]], np.int32)]))  # a careless stroke on the cube
+    objects.append(type(objects[0])("robot", [np.array([[48, 30]], np.int32), np.array([[48, 20]], np.int32)]))
     labels = masks_from_scribbles(rgb, objects)
-    assert iou(labels == 1, truth == 1) > 0.9 and (labels == 2).sum() < 10
+    assert iou(labels == 1, truth == 1) > 0.9
+    assert not np.any((labels == 2) & (truth == 1))  # the robot (later) never takes the cube's pixels
+    assert (labels == 2).sum() > 200
 
 
 def test_bad_scribbles_are_refused(tmp_path):
