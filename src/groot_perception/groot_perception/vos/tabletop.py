@@ -1,0 +1,239 @@
+"""``tabletop``: the weight-free default VOS for RGB-D tabletop scenes (colour + depth + motion).
+
+At reset the table plane is fitted to the depth of the annotated frame's background (RANSAC), and a
+chromaticity histogram (Lab a, b) is learned per annotated id, plus one for the unannotated clutter standing on
+the table (distractors) and one for the table itself. Each step:
+
+1. **Depth**: pixels standing above the table plane, whose foot lies on the table seen at reset, are
+   foreground; everything else is background. Lighting and texture changes of the background cannot leak in.
+2. **Colour**: each foreground pixel is given to the class (object k, the robot, clutter) whose histogram
+   explains it best, weighted by
+3. **Motion**: a 3-D Gaussian around each object's predicted position (last centroid + damped velocity).
+   Pixels of object k are kept only within a gate around the prediction, as connected parts near it.
+
+An object with too few pixels is *hidden* (held by the gripper, behind the arm): its prediction stays put and the
+gate widens every frame until, when it reappears, its colour is found again anywhere on the table. Memory is
+the histograms and a few vectors per object: bounded for any episode length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import cv2
+import numpy as np
+
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.vos.protocol import VosNotPrimedError, check_reset_inputs
+
+BINS = 32                     # per chroma axis
+ABOVE_TABLE_M = 0.003         # foreground threshold over the fitted plane
+TABLE_SIGMA_M = 0.004         # the table class only explains pixels this close to the plane
+MAX_HEIGHT_M = 0.6
+GATE_M = 0.06                 # motion gate radius around a visible object's prediction
+GATE_GROWTH_M = 0.02          # per frame while hidden
+HIDDEN_FRACTION = 0.15        # below this fraction of its reset pixel count an object is hidden
+VELOCITY_DAMPING = 0.5
+OPEN_MIN_PIXELS = 150
+
+
+def lab_chroma_index(rgb: np.ndarray) -> np.ndarray:
+    """Flat histogram bin of each pixel's (a, b) chroma; brightness (L) is left out on purpose."""
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB)
+    a = lab[..., 1].astype(np.int32) * BINS // 256
+    b = lab[..., 2].astype(np.int32) * BINS // 256
+    return a * BINS + b
+
+
+def histogram(indices: np.ndarray) -> np.ndarray:
+    counts = np.bincount(indices, minlength=BINS * BINS).astype(np.float32).reshape(BINS, BINS)
+    counts = cv2.GaussianBlur(counts, (3, 3), 0.8)  # neighbouring chroma bins share evidence
+    total = counts.sum()
+    return ((counts / total) if total else counts).reshape(-1) + 1e-5
+
+
+def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 200, tolerance: float = 0.004):
+    """RANSAC plane (unit normal n, offset d with n·p + d = 0) of (N, 3) points, normal towards the camera."""
+    best, best_count = None, -1
+    for _ in range(iterations):
+        sample = points[rng.choice(len(points), 3, replace=False)]
+        normal = np.cross(sample[1] - sample[0], sample[2] - sample[0])
+        norm = np.linalg.norm(normal)
+        if norm < 1e-9:
+            continue
+        normal /= norm
+        offset = -normal @ sample[0]
+        count = int((np.abs(points @ normal + offset) < tolerance).sum())
+        if count > best_count:
+            best, best_count = (normal, offset), count
+    normal, offset = best
+    inliers = points[np.abs(points @ normal + offset) < tolerance]
+    centre = inliers.mean(0)
+    normal = np.linalg.svd(inliers - centre)[2][-1]       # least-squares refit on the inliers
+    offset = -normal @ centre
+    if offset < 0:  # the camera (origin) must be on the positive side: heights above the table are positive
+        normal, offset = -normal, -offset
+    return normal.astype(np.float32), np.float32(offset)
+
+
+@dataclass
+class TrackedObject:
+    object_id: int
+    histogram: np.ndarray
+    reset_pixels: int
+    position: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
+    hidden_frames: int = 0
+
+
+class TabletopVos:
+    name = "tabletop"
+
+    def __init__(self, robot_id: Optional[int] = None, seed: int = 0) -> None:
+        """``robot_id``: the annotation id of the robot (tracked as a class, never as an object); by the
+        annotation convention the last id. ``None`` = the last id of the reset mask when there are several."""
+        self.robot_id_setting = robot_id
+        self.rng = np.random.default_rng(seed)
+        self.objects: List[TrackedObject] = []
+        self.primed = False
+
+    # --- reset ---------------------------------------------------------------------------------------
+    def reset(self, frame: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, *,
+              intrinsics: Optional[CameraIntrinsics] = None) -> None:
+        ids = check_reset_inputs(frame, depth_m, mask)
+        if intrinsics is None:
+            raise ValueError("tabletop VOS: reset needs the camera intrinsics (depth is back-projected)")
+        if (intrinsics.width, intrinsics.height) != (frame.shape[1], frame.shape[0]):
+            raise ValueError(f"tabletop VOS: intrinsics {intrinsics.width}x{intrinsics.height} do not match the "
+                             f"{frame.shape[1]}x{frame.shape[0]} frame")
+        self.intrinsics = intrinsics
+        h, w = depth_m.shape
+        v, u = np.indices((h, w))
+        self._rays = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy,
+                               np.ones((h, w))], -1).astype(np.float32)
+        self.robot_id = self.robot_id_setting if self.robot_id_setting is not None else (
+            ids[-1] if len(ids) > 1 else None)
+        points, valid = self._points(depth_m)
+        background = valid & (mask == 0)
+        candidates = points[background]
+        if len(candidates) < 100:
+            raise ValueError("tabletop VOS: too little valid background depth to find the table plane")
+        sample = candidates[self.rng.choice(len(candidates), min(5000, len(candidates)), replace=False)]
+        self.normal, self.offset = fit_plane(sample, self.rng)
+        height = points @ self.normal + self.offset
+        table = valid & (np.abs(height) < 0.006) & (mask == 0)
+        # The table's extent, as the region of the image its surface covers, grown to take in object footprints.
+        self._table_region = cv2.dilate(table.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+        self._table_region = self._fill(self._table_region)
+        chroma = lab_chroma_index(frame)
+        above = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M)
+        self.clutter_histogram = histogram(chroma[above & (mask == 0)]) if np.any(above & (mask == 0)) else None
+        self.table_histogram = histogram(chroma[table])
+        self.robot_histogram = histogram(chroma[mask == self.robot_id]) if self.robot_id in ids else None
+        self.objects = []
+        for object_id in ids:
+            if object_id == self.robot_id:
+                continue
+            region = mask == object_id
+            own = region & valid
+            position = points[own].mean(0) if own.any() else np.zeros(3, np.float32)
+            self.objects.append(TrackedObject(object_id, histogram(chroma[region]), int(region.sum()),
+                                              position.astype(np.float32)))
+        self.primed = True
+
+    @staticmethod
+    def _fill(region: np.ndarray) -> np.ndarray:
+        """Fill holes (object footprints, the arm's shadowless base) of the table region."""
+        contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        filled = np.zeros(region.shape, np.uint8)
+        cv2.drawContours(filled, contours, -1, 1, thickness=-1)
+        return filled > 0
+
+    def _points(self, depth_m: np.ndarray):
+        valid = np.isfinite(depth_m) & (depth_m > 0)
+        points = self._rays * np.where(valid, depth_m, 0.0)[..., None].astype(np.float32)
+        return points, valid
+
+    # --- step ----------------------------------------------------------------------------------------
+    def step(self, frame: np.ndarray, depth_m: np.ndarray, *, stamp_ns: Optional[int] = None) -> np.ndarray:
+        if not self.primed:
+            raise VosNotPrimedError("tabletop VOS: reset() with the annotation frame and mask first")
+        if frame.shape[:2] != depth_m.shape or depth_m.shape != self._rays.shape[:2]:
+            raise ValueError(f"tabletop VOS: frame {frame.shape[:2]} and depth {depth_m.shape}: expected "
+                             f"{self._rays.shape[:2]} as at reset")
+        points, valid = self._points(depth_m)
+        height = points @ self.normal + self.offset
+        foreground = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M) & self._table_region
+        out = np.zeros(depth_m.shape, np.uint8)
+        if not foreground.any():
+            for obj in self.objects:
+                obj.hidden_frames += 1
+            return out
+        rows, cols = np.nonzero(foreground)
+        chroma = lab_chroma_index(frame)[rows, cols]
+        fg_points = points[rows, cols]
+        fg_height = height[rows, cols]
+        scores, labels = [], []
+        for obj in self.objects:
+            gate = GATE_M + GATE_GROWTH_M * obj.hidden_frames
+            predicted = obj.position + obj.velocity
+            d2 = np.sum((fg_points - predicted) ** 2, axis=1)
+            prior = np.exp(-0.5 * d2 / (gate * gate))
+            score = obj.histogram[chroma] * np.maximum(prior, 1e-3 if obj.hidden_frames > 3 else 0.0)
+            scores.append(np.where(d2 <= (3 * gate) ** 2 if obj.hidden_frames <= 3 else True, score, 0.0))
+            labels.append(obj.object_id)
+        table_prior = np.exp(-0.5 * (fg_height / TABLE_SIGMA_M) ** 2)
+        for hist, label, prior in ((self.robot_histogram, self.robot_id or 0, 0.5), (self.clutter_histogram, 0, 0.5),
+                                   (self.table_histogram, 0, 0.5 * table_prior)):
+            if hist is not None:
+                scores.append(hist[chroma] * prior)
+                labels.append(label)
+        winner = np.argmax(np.stack(scores), axis=0)
+        assigned = np.asarray(labels, np.uint8)[winner]
+        out[rows, cols] = assigned
+        kernel = np.ones((3, 3), np.uint8)
+        for obj in self.objects:
+            region = (out == obj.object_id).astype(np.uint8)
+            if region.sum() > OPEN_MIN_PIXELS:  # speckle removal; small regions are slivers of an occluded object
+                region = cv2.morphologyEx(region, cv2.MORPH_OPEN, kernel)
+            region = self._near_prediction(region, points, obj)
+            out[(out == obj.object_id) & ~region] = 0
+            out[region & (out == 0)] = obj.object_id
+            self._update(obj, region, points, valid)
+        return out
+
+    def _near_prediction(self, region: np.ndarray, points: np.ndarray, obj: TrackedObject) -> np.ndarray:
+        """Connected parts of ``region`` whose 3-D centroid lies within the object's gate (all when hidden)."""
+        count, components, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
+        if count <= 1:
+            return region > 0
+        keep = np.zeros(count, bool)
+        gate = 3 * (GATE_M + GATE_GROWTH_M * obj.hidden_frames)
+        predicted = obj.position + obj.velocity
+        best, best_size = 0, 0
+        for c in range(1, count):
+            part = components == c
+            size = int(stats[c, cv2.CC_STAT_AREA])
+            centroid = points[part].mean(0)
+            near = np.linalg.norm(centroid - predicted) <= gate
+            if near and size >= 3:
+                keep[c] = True
+            if size > best_size:
+                best, best_size = c, size
+        if not keep.any() and obj.hidden_frames > 0 and best_size >= 3:
+            keep[best] = True  # found again away from where it was lost: its colour, anywhere on the table
+        return keep[components]
+
+    def _update(self, obj: TrackedObject, region: np.ndarray, points: np.ndarray, valid: np.ndarray) -> None:
+        pixels = region & valid
+        if pixels.sum() < max(4, HIDDEN_FRACTION * obj.reset_pixels):
+            obj.hidden_frames += 1
+            obj.velocity *= 0.0
+            return
+        centroid = points[pixels].mean(0)
+        velocity = centroid - obj.position
+        obj.velocity = (VELOCITY_DAMPING * velocity).astype(np.float32) if obj.hidden_frames == 0 else \
+            np.zeros(3, np.float32)
+        obj.position = centroid.astype(np.float32)
+        obj.hidden_frames = 0
