@@ -28,27 +28,32 @@ from groot_perception.camera import CameraIntrinsics
 from groot_perception.vos.protocol import VosNotPrimedError, check_reset_inputs
 
 BINS = 32                     # per chroma axis
+L_BINS = 4                    # coarse lightness: tells a dark face of a coloured object from the black arm
 ABOVE_TABLE_M = 0.003         # foreground threshold over the fitted plane
 TABLE_SIGMA_M = 0.004         # the table class only explains pixels this close to the plane
 MAX_HEIGHT_M = 0.6
 GATE_M = 0.06                 # motion gate radius around a visible object's prediction
 GATE_GROWTH_M = 0.02          # per frame while hidden
+GATE_MAX_M = 0.15
+REFIND_FRACTION = 0.03        # a hidden object is found again by a part of at least this share of its reset size
 HIDDEN_FRACTION = 0.15        # below this fraction of its reset pixel count an object is hidden
 VELOCITY_DAMPING = 0.5
 OPEN_MIN_PIXELS = 150
 
 
 def lab_chroma_index(rgb: np.ndarray) -> np.ndarray:
-    """Flat histogram bin of each pixel's (a, b) chroma; brightness (L) is left out on purpose."""
+    """Flat histogram bin of each pixel's (coarse L, a, b): mostly chroma, so lighting changes matter little."""
     lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB)
+    lightness = lab[..., 0].astype(np.int32) * L_BINS // 256
     a = lab[..., 1].astype(np.int32) * BINS // 256
     b = lab[..., 2].astype(np.int32) * BINS // 256
-    return a * BINS + b
+    return (lightness * BINS + a) * BINS + b
 
 
 def histogram(indices: np.ndarray) -> np.ndarray:
-    counts = np.bincount(indices, minlength=BINS * BINS).astype(np.float32).reshape(BINS, BINS)
-    counts = cv2.GaussianBlur(counts, (3, 3), 0.8)  # neighbouring chroma bins share evidence
+    counts = np.bincount(indices, minlength=L_BINS * BINS * BINS).astype(np.float32).reshape(L_BINS, BINS, BINS)
+    counts = np.stack([cv2.GaussianBlur(c, (3, 3), 0.8) for c in counts])  # neighbouring chroma bins share
+    counts = counts + 0.5 * (np.roll(counts, 1, 0) + np.roll(counts, -1, 0))  # ... and neighbouring lightness
     total = counts.sum()
     return ((counts / total) if total else counts).reshape(-1) + 1e-5
 
@@ -176,7 +181,7 @@ class TabletopVos:
         fg_height = height[rows, cols]
         scores, labels = [], []
         for obj in self.objects:
-            gate = GATE_M + GATE_GROWTH_M * obj.hidden_frames
+            gate = self._gate(obj)
             predicted = obj.position + obj.velocity
             d2 = np.sum((fg_points - predicted) ** 2, axis=1)
             prior = np.exp(-0.5 * d2 / (gate * gate))
@@ -203,25 +208,30 @@ class TabletopVos:
             self._update(obj, region, points, valid)
         return out
 
+    @staticmethod
+    def _gate(obj: TrackedObject) -> float:
+        return min(GATE_M + GATE_GROWTH_M * obj.hidden_frames, GATE_MAX_M)
+
     def _near_prediction(self, region: np.ndarray, points: np.ndarray, obj: TrackedObject) -> np.ndarray:
         """Connected parts of ``region`` whose 3-D centroid lies within the object's gate (all when hidden)."""
         count, components, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
         if count <= 1:
             return region > 0
         keep = np.zeros(count, bool)
-        gate = 3 * (GATE_M + GATE_GROWTH_M * obj.hidden_frames)
+        gate = 3 * self._gate(obj)
         predicted = obj.position + obj.velocity
+        min_size = 3 if obj.hidden_frames == 0 else max(3, int(REFIND_FRACTION * obj.reset_pixels))
         best, best_size = 0, 0
         for c in range(1, count):
             part = components == c
             size = int(stats[c, cv2.CC_STAT_AREA])
             centroid = points[part].mean(0)
             near = np.linalg.norm(centroid - predicted) <= gate
-            if near and size >= 3:
+            if near and size >= min_size:
                 keep[c] = True
             if size > best_size:
                 best, best_size = c, size
-        if not keep.any() and obj.hidden_frames > 0 and best_size >= 3:
+        if not keep.any() and obj.hidden_frames > 0 and best_size >= min_size:
             keep[best] = True  # found again away from where it was lost: its colour, anywhere on the table
         return keep[components]
 
