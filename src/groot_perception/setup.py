@@ -21,6 +21,7 @@ setup(
         "console_scripts": [
             "rgbd_node = groot_perception.nodes.rgbd_node:main",
             "pointcloud_node = groot_perception.nodes.pointcloud_node:main",
+            "vos_node = groot_perception.nodes.vos_node:main",
             "groot_annotate = groot_perception.annotate_tool:main",
         ],
         # Test fixtures (fresh rclpy Context, unique domain id, node subprocesses) for every package's tests.

@@ -31,6 +31,23 @@ LOG = logging.getLogger("groot.annotate")
 SIM_MASKS_TOPIC = "/sim/masks"
 
 
+def frame_depth_and_k(bag: Path, stamp: int) -> Tuple[Optional[np.ndarray], Optional[np.ndarray]]:
+    """The depth (16UC1 mm) and camera matrix recorded with the color frame stamped ``stamp``."""
+    depth, k = None, None
+    for topic, type_name, _, raw in iter_messages(bag, [topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name]):
+        msg = deserialize(raw, type_name)
+        if stamp_to_ns(msg.header.stamp) != stamp:
+            continue
+        if topic == topics.CAMERA_INFO.name:
+            k = np.asarray(msg.k, float).reshape(3, 3)
+        else:
+            array = image_to_array(msg, source=f"{bag}:{topic}", expected_encodings=("16UC1", "32FC1"))
+            depth = array.copy() if array.dtype == np.uint16 else np.round(np.nan_to_num(array) * 1000).astype(np.uint16)
+        if depth is not None and k is not None:
+            break
+    return depth, k
+
+
 def first_visible_frame(bag: Path, object_count: Optional[int]) -> Tuple[np.ndarray, int, Optional[np.ndarray]]:
     """(RGB frame, stamp ns, sim masks or None) of the first frame where all ``object_count`` objects show;
     with ``object_count`` None, the bag's first color frame. Colors and masks are paired by header stamp."""
@@ -89,8 +106,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         if sim_masks is not None:
             extra["iou_vs_sim"] = {o.name: round(iou(labels == k, sim_masks == k), 4)
                                    for k, o in enumerate(scribbles, start=1)}
+        depth, k = frame_depth_and_k(args.bag, stamp)
         folder = write_annotation(args.out, frame, labels, [o.name for o in scribbles], source_bag=str(args.bag),
-                                  stamp_ns=stamp, extra=extra)
+                                  stamp_ns=stamp, extra=extra, depth_mm=depth, intrinsics_k=k)
         save_scribbles(folder / "scribbles.yaml", scribbles)
     except (ValueError, BagError, FileExistsError) as error:
         sys.exit(f"groot_annotate: {error}")

@@ -174,9 +174,13 @@ def palette_image(labels: np.ndarray) -> np.ndarray:
 
 
 def write_annotation(folder: Path, frame: np.ndarray, labels: np.ndarray, names: Sequence[str], *,
-                     source_bag: str = "", stamp_ns: int = 0, backend: str = "grabcut", extra: Optional[Dict] = None
-                     ) -> Path:
-    """Write ``frame.png``, ``mask.png`` (ids), ``mask_preview.png`` and ``annotation.yaml`` atomically."""
+                     source_bag: str = "", stamp_ns: int = 0, backend: str = "grabcut", extra: Optional[Dict] = None,
+                     depth_mm: Optional[np.ndarray] = None, intrinsics_k: Optional[np.ndarray] = None) -> Path:
+    """Write ``frame.png``, ``mask.png`` (ids), ``mask_preview.png``, ``annotation.yaml`` and, when given, the
+    frame's ``depth.png`` (16-bit mm) and camera matrix, atomically (VOS backends prime on frame + depth)."""
+    extra = dict(extra or {})
+    if intrinsics_k is not None:
+        extra["camera_k"] = np.asarray(intrinsics_k, float).reshape(-1).tolist()
     folder = Path(folder)
     if folder.exists():
         raise FileExistsError(f"annotation folder {folder}: already exists, refusing to overwrite")
@@ -184,6 +188,11 @@ def write_annotation(folder: Path, frame: np.ndarray, labels: np.ndarray, names:
     staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
     try:
         _write_annotation_files(staging, frame, labels, names, source_bag, stamp_ns, backend, extra)
+        if depth_mm is not None:
+            if depth_mm.dtype != np.uint16 or depth_mm.shape != labels.shape:
+                raise ValueError(f"annotation depth: expected uint16 mm of shape {labels.shape}, got "
+                                 f"{depth_mm.dtype} {depth_mm.shape}")
+            cv2.imwrite(str(staging / "depth.png"), depth_mm)
         os.rename(staging, folder)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -209,6 +218,12 @@ class Annotation:
     labels: np.ndarray
     names: List[str]
     info: Dict
+    depth_mm: Optional[np.ndarray] = None
+
+    @property
+    def camera_k(self) -> Optional[np.ndarray]:
+        k = self.info.get("camera_k")
+        return None if k is None else np.asarray(k, float).reshape(3, 3)
 
 
 def load_annotation(folder: Path) -> Annotation:
@@ -219,4 +234,5 @@ def load_annotation(folder: Path) -> Annotation:
     if frame is None or labels is None:
         raise ValueError(f"annotation {folder}: expected frame.png and mask.png")
     names = [o["name"] for o in sorted(info["objects"], key=lambda o: o["id"])]
-    return Annotation(frame[:, :, ::-1].copy(), labels, names, info)
+    depth = cv2.imread(str(folder / "depth.png"), cv2.IMREAD_UNCHANGED) if (folder / "depth.png").is_file() else None
+    return Annotation(frame[:, :, ::-1].copy(), labels, names, info, depth)

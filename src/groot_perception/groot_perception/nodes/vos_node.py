@@ -1,0 +1,107 @@
+"""``vos_node``: streams ``/groot/masks`` (mono8 ids, the color stamp) from ``/groot/rgbd/*`` (DESIGN §3, §6).
+
+Primed, as the authors do, with the annotation folder's frame, depth and mask at start and on ``~/reset``; then
+each synchronized color + depth frame is segmented by the configured backend: ``tabletop`` (weight-free
+default) or ``oracle`` (the simulator's ``/sim/masks``, for ablations and measurement only). The backend in use
+and the per-frame time are logged.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+from std_srvs.srv import Trigger
+
+from groot_perception import topics
+from groot_perception.annotation import load_annotation
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
+                                       stamp_to_ns)
+from groot_perception.runtime import describe, node_main
+from groot_perception.sync import StampSynchronizer
+from groot_perception.topics import TopicSpec
+from groot_perception.vos.oracle import OracleVos
+from groot_perception.vos.tabletop import TabletopVos
+
+SIM_MASKS = TopicSpec("/sim/masks", "sensor_msgs/msg/Image", topics.PIPELINE)
+BACKENDS = ("tabletop", "oracle")
+THROTTLE_S = 2.0
+
+
+class VosNode(Node):
+    def __init__(self) -> None:
+        super().__init__("vos_node")
+        p = self.declare_parameter
+        self.backend_name = p("backend", "tabletop", describe(f"VOS backend: {' | '.join(BACKENDS)}",
+                                                              read_only=True)).value
+        folder = p("annotation", "", describe("annotation folder (groot_annotate)", read_only=True)).value
+        if self.backend_name not in BACKENDS:
+            raise ValueError(f"vos_node backend {self.backend_name!r}: expected one of {', '.join(BACKENDS)}")
+        if not folder:
+            raise ValueError("vos_node: parameter 'annotation' is required (a folder written by groot_annotate)")
+        self.annotation = load_annotation(folder)
+        if self.annotation.depth_mm is None or self.annotation.camera_k is None:
+            raise ValueError(f"annotation {folder}: no depth.png / camera_k; re-run groot_annotate on the bag")
+        self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
+        self.primed = False
+        self.frame_ms = deque(maxlen=1000)
+        self.publisher = self.create_publisher(Image, topics.MASKS.name, topics.MASKS.qos)
+        self.sync = StampSynchronizer(["color", "depth", "info"], slop=0.0, queue_size=4, on_match=self.on_frame)
+        for stream, spec in (("color", topics.RGBD_COLOR), ("depth", topics.RGBD_DEPTH),
+                             ("info", topics.RGBD_CAMERA_INFO)):
+            self.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)
+        if self.backend_name == "oracle":
+            self.create_subscription(Image, SIM_MASKS.name, self.on_sim_mask, SIM_MASKS.qos)
+        self.create_service(Trigger, "~/reset", self.on_reset)
+        self.get_logger().info(f"VOS backend '{self.backend_name}', annotation {folder} "
+                               f"({', '.join(self.annotation.names)})")
+
+    def prime(self) -> None:
+        a = self.annotation
+        k = a.camera_k
+        intrinsics = CameraIntrinsics(a.frame.shape[1], a.frame.shape[0], k)
+        self.backend.reset(a.frame, depth_to_metres(a.depth_mm, "16UC1"), a.labels, intrinsics=intrinsics)
+        self.primed = True
+
+    def on_reset(self, request, response):
+        self.primed = False
+        self.sync.reset()
+        response.success, response.message = True, f"VOS '{self.backend_name}' re-primed from the annotation"
+        return response
+
+    def on_sim_mask(self, msg: Image) -> None:
+        self.backend.feed(stamp_to_ns(msg.header.stamp), image_to_array(msg, source=SIM_MASKS.name).copy())
+
+    def on_frame(self, color_msg, depth_msg, info_msg) -> None:
+        log = self.get_logger()
+        try:
+            if not self.primed:
+                self.prime()
+            color = image_to_array(color_msg, source=topics.RGBD_COLOR.name, expected_encodings=("rgb8",))
+            depth = depth_to_metres(image_to_array(depth_msg, source=topics.RGBD_DEPTH.name,
+                                                   expected_encodings=("16UC1", "32FC1")), depth_msg.encoding)
+            intrinsics = camera_info_to_intrinsics(info_msg, source=topics.RGBD_CAMERA_INFO.name)
+            if (intrinsics.width, intrinsics.height) != (self.annotation.frame.shape[1], self.annotation.frame.shape[0]):
+                raise ValueError(f"frames are {intrinsics.width}x{intrinsics.height} but the annotation is "
+                                 f"{self.annotation.frame.shape[1]}x{self.annotation.frame.shape[0]}: annotate "
+                                 f"at the model resolution")
+            start = time.perf_counter()
+            mask = self.backend.step(color, depth, stamp_ns=stamp_to_ns(color_msg.header.stamp))
+            self.frame_ms.append((time.perf_counter() - start) * 1e3)
+        except (ValueError, LookupError) as error:
+            log.error(f"{error}; no mask for this frame", throttle_duration_sec=THROTTLE_S)
+            return
+        self.publisher.publish(array_to_image(np.ascontiguousarray(mask, np.uint8), "mono8", header=color_msg.header))
+        if len(self.frame_ms) % 200 == 0:
+            log.info(f"{self.backend_name}: median {np.median(self.frame_ms):.1f} ms per frame "
+                     f"(p99 {np.percentile(self.frame_ms, 99):.1f} ms)")
+
+
+main = node_main(VosNode)
+
+if __name__ == "__main__":
+    main()

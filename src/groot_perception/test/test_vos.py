@@ -1,0 +1,111 @@
+"""VOS protocol contract and the weight-free tabletop tracker on scripted scenes (occlusion included)."""
+
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groot_perception.annotation import iou
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.vos import VosNotPrimedError
+from groot_perception.vos.oracle import OracleVos
+from groot_perception.vos.tabletop import TabletopVos
+
+SIZE = 96
+K = CameraIntrinsics(SIZE, SIZE, np.array([[100.0, 0, 47.5], [0, 100.0, 47.5], [0, 0, 1]]))
+TABLE = (150, 150, 150)
+
+
+def scene(cube_xy, occluder=None, with_robot=True):
+    """A camera 1 m above a grey table; a red 12 px cube 4 cm high at ``cube_xy``; a white arm block 30 cm
+    above the table; optionally an occluding block over ``occluder`` (x0, y0, x1, y1)."""
+    rgb = np.zeros((SIZE, SIZE, 3), np.uint8)
+    rgb[:] = TABLE
+    rgb += np.random.default_rng(int(cube_xy[0] * 7 + cube_xy[1])).integers(0, 6, rgb.shape, dtype=np.uint8)
+    depth = np.full((SIZE, SIZE), 1.0, np.float32)
+    truth = np.zeros((SIZE, SIZE), np.uint8)
+    x, y = cube_xy
+    rgb[y:y + 12, x:x + 12] = (200, 30, 30)
+    depth[y:y + 12, x:x + 12] = 0.96
+    truth[y:y + 12, x:x + 12] = 1
+    if with_robot:
+        rgb[0:15, 30:60] = (235, 235, 235)
+        depth[0:15, 30:60] = 0.7
+        truth[0:15, 30:60] = 2
+    if occluder is not None:
+        x0, y0, x1, y1 = occluder
+        rgb[y0:y1, x0:x1] = (235, 235, 235)
+        depth[y0:y1, x0:x1] = 0.85
+        truth[y0:y1, x0:x1] = 2
+    return rgb, depth, truth
+
+
+@pytest.mark.parametrize("backend", [TabletopVos(), OracleVos()], ids=["tabletop", "oracle"])
+def test_step_before_reset_is_refused(backend):
+    rgb, depth, _ = scene((40, 40))
+    with pytest.raises(VosNotPrimedError, match="reset"):
+        backend.step(rgb, depth, stamp_ns=1)
+
+
+def test_reset_refuses_an_empty_mask_and_mismatched_sizes():
+    rgb, depth, truth = scene((40, 40))
+    with pytest.raises(ValueError, match="no object"):
+        TabletopVos().reset(rgb, depth, np.zeros_like(truth), intrinsics=K)
+    with pytest.raises(ValueError, match="expected one size"):
+        TabletopVos().reset(rgb, depth[:50], truth, intrinsics=K)
+    with pytest.raises(ValueError, match="needs the camera intrinsics"):
+        TabletopVos().reset(rgb, depth, truth)
+
+
+def test_tracks_a_moving_object_and_keeps_the_annotation_ids():
+    vos = TabletopVos()
+    rgb, depth, truth = scene((20, 50))
+    vos.reset(rgb, depth, truth, intrinsics=K)
+    for step in range(1, 40):
+        rgb, depth, truth = scene((20 + step, 50 - step // 2))
+        out = vos.step(rgb, depth)
+        assert set(np.unique(out)) <= {0, 1, 2}
+        assert iou(out == 1, truth == 1) > 0.9, step
+        assert not np.any((out == 1) & (truth == 2)), step  # the arm is never taken for the object
+
+
+def test_object_hidden_under_the_gripper_is_found_again_after_it_moved():
+    vos = TabletopVos()
+    rgb, depth, truth = scene((30, 50))
+    vos.reset(rgb, depth, truth, intrinsics=K)
+    for step in range(8):  # the gripper covers the cube fully while it is carried 24 px away
+        rgb, depth, truth = scene((30 + 3 * step, 50), occluder=(25 + 3 * step, 45, 47 + 3 * step, 67))
+        out = vos.step(rgb, depth)
+        assert (truth == 1).sum() == 0 and (out == 1).sum() == 0  # hidden: nothing claimed
+    found = []
+    for step in range(5):
+        rgb, depth, truth = scene((54, 50))
+        found.append(iou(vos.step(rgb, depth) == 1, truth == 1))
+    assert found[0] > 0.8 and min(found) > 0.8, found
+
+
+def test_memory_stays_bounded_over_5000_frames():
+    vos = TabletopVos()
+    rgb, depth, truth = scene((30, 40))
+    vos.reset(rgb, depth, truth, intrinsics=K)
+    frames = [scene((30 + (i % 20), 40)) for i in range(20)]
+    for i in range(200):
+        vos.step(*frames[i % 20][:2])
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for i in range(5000):
+        vos.step(*frames[i % 20][:2])
+    growth = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(before, "filename"))
+    tracemalloc.stop()
+    assert growth < 1_000_000, f"{growth} bytes retained over 5000 frames"
+
+
+def test_oracle_returns_the_fed_mask_for_its_stamp():
+    vos = OracleVos()
+    rgb, depth, truth = scene((30, 40))
+    vos.reset(rgb, depth, truth)
+    vos.feed(42, truth)
+    assert np.array_equal(vos.step(rgb, depth, stamp_ns=42), truth)
+    with pytest.raises(LookupError, match="no simulator mask for stamp 43"):
+        vos.step(rgb, depth, stamp_ns=43)
