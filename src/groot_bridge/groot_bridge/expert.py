@@ -49,11 +49,14 @@ class ScriptedExpert:
     """``act(ee_pose, object_poses, target_pose) -> action``; one instance per episode (or call reset)."""
 
     def __init__(self, task: str, *, approach_height: float = 0.10, lift_height: float = 0.15,
-                 gain: float = 0.05) -> None:
+                 gain: float = 0.05, object_scale: float = 1.0) -> None:
+        """``object_scale``: the size factor of the task objects (privileged, from the episode's perturbation);
+        it sets how high cubeA is released above cubeB."""
         if task not in ("lift", "stack", "pick_place_can"):
             raise ValueError(f"expert task {task!r}: expected lift, stack or pick_place_can")
         self.task = task
         self.approach_height, self.lift_height, self.gain = approach_height, lift_height, gain
+        self.object_scale = object_scale
         self.reset()
 
     def reset(self) -> None:
@@ -112,7 +115,8 @@ class ScriptedExpert:
             if phase.name == "carry":
                 return b + [0, 0, 0.10]
             if phase.name == "lower":
-                return b + [0, 0, 0.055]   # cubeA centre resting on cubeB: half sizes 0.02 + 0.025, plus margin
+                # cubeA's centre resting on cubeB: half sizes 0.02 + 0.025 (canonical), scaled, plus a margin.
+                return b + [0, 0, 0.045 * self.object_scale + 0.01]
             if phase.name == "release":
                 return ee[:3, 3]
             return b + [0, 0, 0.15]

@@ -187,7 +187,7 @@ class SimTask:
             "mat_rgba": m.mat_rgba.copy(), "mat_texid": m.mat_texid.copy(),
             "light_diffuse": m.light_diffuse.copy(), "light_dir": m.light_dir.copy(),
             "geom_size": m.geom_size.copy(), "geom_rgba": m.geom_rgba.copy(), "geom_matid": m.geom_matid.copy(),
-            "geom_rbound": m.geom_rbound.copy(),
+            "geom_rbound": m.geom_rbound.copy(), "geom_aabb": m._model.geom_aabb.copy(),
         }
 
     def _fast_render(self) -> None:
@@ -250,6 +250,7 @@ class SimTask:
         # Objects: size, shape within the category, colour.
         m.geom_size[:], m.geom_rgba[:], m.geom_matid[:], m.geom_rbound[:] = (
             c["geom_size"], c["geom_rgba"], c["geom_matid"], c["geom_rbound"])
+        m._model.geom_aabb[:] = c["geom_aabb"]
         for k, geoms in enumerate(self._object_geoms):
             for g in geoms:
                 scale = np.array([perturbation.object_aspect, 1.0 / perturbation.object_aspect, 1.0])
@@ -257,6 +258,8 @@ class SimTask:
                     scale = np.ones(3)  # cylinders/meshes: scale uniformly only
                 m.geom_size[g] = c["geom_size"][g] * scale * perturbation.object_scale
                 m.geom_rbound[g] = c["geom_rbound"][g] * perturbation.object_scale * max(scale)
+                # The collision midphase reads the geom's bounding box: it must grow with the geom.
+                m._model.geom_aabb[g, 3:] = c["geom_aabb"][g, 3:] * scale * perturbation.object_scale
                 if perturbation.object_rgba is not None:
                     m.geom_matid[g] = -1
                     m.geom_rgba[g] = perturbation.object_rgba[k % len(perturbation.object_rgba)]

@@ -115,3 +115,54 @@ def test_pointcloud_node_publishes_fixed_size_base_frame_objects(ros_context, sp
     assert stamp_to_ns(clouds[0].header.stamp) in range(2_000_000_000, stamp[0] + 1)
     executor.shutdown()
     node.destroy_node()
+
+
+def test_vos_node_streams_masks_with_the_color_stamp(ros_context, spawn_node, tmp_path):
+    """The sample bag's frames through vos_node (tabletop), primed from an annotation of its first frame."""
+    import subprocess
+    from pathlib import Path
+
+    from groot_perception.annotation import iou
+    from groot_perception.bags import deserialize, iter_messages
+    from groot_perception.runtime import resolve_executable
+
+    bag = Path(__file__).resolve().parents[3] / "bags" / "sample" / "lift-canonical-seed7"
+    annotation = tmp_path / "annotation"
+    made = subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(bag),
+                           "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation)],
+                          capture_output=True, text=True, timeout=120)
+    assert made.returncode == 0, made.stderr
+    frames = {}
+    for topic, type_name, _, raw in iter_messages(bag, [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name,
+                                                        topics.CAMERA_INFO.name, "/sim/masks"]):
+        msg = deserialize(raw, type_name)
+        frames.setdefault(stamp_to_ns(msg.header.stamp), {})[topic] = raw
+    ordered = [frames[s] for s in sorted(frames) if len(frames[s]) == 4]
+    vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(annotation)})
+    node, executor = probe(ros_context)
+    masks = {}
+    node.create_subscription(Image, topics.MASKS.name, lambda m: masks.__setitem__(stamp_to_ns(m.header.stamp), m),
+                             topics.MASKS.qos)
+    pubs = {topics.CAMERA_COLOR.name: node.create_publisher(Image, topics.RGBD_COLOR.name, topics.PIPELINE),
+            topics.CAMERA_DEPTH.name: node.create_publisher(Image, topics.RGBD_DEPTH.name, topics.PIPELINE),
+            topics.CAMERA_INFO.name: node.create_publisher(CameraInfo, topics.RGBD_CAMERA_INFO.name, topics.PIPELINE)}
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30), \
+        vos.output()
+    scores = []
+    for frame in ordered[:30]:
+        stamp = stamp_to_ns(deserialize(frame[topics.CAMERA_COLOR.name], "sensor_msgs/msg/Image").header.stamp)
+        for topic, publisher in pubs.items():
+            publisher.publish(frame[topic])  # the recorded bytes: same messages the bag player would send
+        assert spin_until(executor, lambda: stamp in masks, timeout=10), vos.output()
+        truth = image_to_array(deserialize(frame["/sim/masks"], "sensor_msgs/msg/Image"))
+        scores.append(iou(image_to_array(masks[stamp]) == 1, truth == 1))
+    assert np.mean(scores) > 0.85, scores
+    assert "VOS backend 'tabletop'" in vos.output()
+    executor.shutdown()
+    node.destroy_node()
+
+
+def test_vos_node_refuses_a_missing_annotation(spawn_node, tmp_path):
+    vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(tmp_path / "none")})
+    assert vos.process.wait(timeout=60) != 0
+    assert "annotation" in vos.output() and "not found" in vos.output()

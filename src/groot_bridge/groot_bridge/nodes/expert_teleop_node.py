@@ -44,6 +44,9 @@ class ExpertTeleopNode(Node):
     def on_episode(self, msg: String) -> None:
         info = json.loads(msg.data)
         if info.get("event") == "start":
+            scale = float(info.get("perturbation", {}).get("object_scale", 1.0))
+            if scale != self.expert.object_scale:
+                self.expert = ScriptedExpert(self.task, object_scale=scale)
             self.expert.reset()
             self.sync.reset()
             self.get_logger().info(f"new episode {info.get('episode_id')}: expert reset")

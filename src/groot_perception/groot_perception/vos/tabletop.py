@@ -32,6 +32,7 @@ L_BINS = 4                    # coarse lightness: tells a dark face of a coloure
 ABOVE_TABLE_M = 0.003         # foreground threshold over the fitted plane
 TABLE_SIGMA_M = 0.004         # the table class only explains pixels this close to the plane
 MAX_HEIGHT_M = 0.6
+SUPPORT_RADIUS_M = 0.25       # background within this distance of the objects holds the supporting plane
 GATE_M = 0.06                 # motion gate radius around a visible object's prediction
 GATE_GROWTH_M = 0.02          # per frame while hidden
 GATE_MAX_M = 0.15
@@ -121,6 +122,12 @@ class TabletopVos:
             ids[-1] if len(ids) > 1 else None)
         points, valid = self._points(depth_m)
         background = valid & (mask == 0)
+        # The supporting surface is the background near the objects (not the room's floor or a far wall).
+        centroids = [points[(mask == i) & valid].mean(0) for i in ids if i != self.robot_id and
+                     np.any((mask == i) & valid)]
+        if centroids:
+            near = np.min([np.linalg.norm(points - c, axis=-1) for c in centroids], axis=0) < SUPPORT_RADIUS_M
+            background &= near
         candidates = points[background]
         if len(candidates) < 100:
             raise ValueError("tabletop VOS: too little valid background depth to find the table plane")

@@ -1,0 +1,164 @@
+#!/usr/bin/env python3
+"""VOS quality and speed over recorded sim episodes in every generalization setting.
+
+Episodes are collected through the real graph (``make collect``-style: bridge + expert + recorder) into
+``bench/data/vos/<task>/<setting>/`` the first time, then reused. Each backend is primed with the first frame
+and its simulator mask (measuring the tracker itself), steps through the whole episode (grasp and carry
+included), and is scored per object by IoU against ``/sim/masks``: the mean over all frames, and over frames
+where the object shows at least 50 pixels. Speed: frames per second at 224×224 and at 640×480 (frames upscaled).
+Results: bench/results/vos.{json,md} and vos_overlays.png.
+
+    .venv/bin/python bench/vos_bench.py [--episodes 3] [--tasks stack pick_place_can] [--settings ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from results_io import RESULTS, save_results
+from tqdm import tqdm
+
+from groot_perception import topics
+from groot_perception.annotation import iou, palette_image
+from groot_perception.bags import deserialize, iter_messages
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.messages import camera_info_to_intrinsics, depth_to_metres, image_to_array, stamp_to_ns
+from groot_perception.runtime import resolve_executable, ros_child_environment
+from groot_perception.vos.tabletop import TabletopVos
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "bench" / "data" / "vos"
+SETTINGS = ["canonical", "background-easy", "background-hard", "camera-easy", "camera-hard", "new-object"]
+VISIBLE_PIXELS = 50
+
+
+def collect(task: str, setting: str, episodes: int, domain_id: int) -> Path:
+    out = DATA / task / setting
+    if out.is_dir() and len([p for p in out.iterdir() if (p / "metadata.yaml").is_file()]) >= episodes:
+        return out
+    command = [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/collect.yaml"),
+               "-p", f"sim_bridge.task={task}", "-p", f"expert_teleop.task={task}", "-p",
+               f"sim_bridge.episodes={episodes}", "-p", f"sim_bridge.setting={setting}", "-p",
+               f"sim_bridge.seed=500", "-p", f"recorder.output_dir={out}"]
+    result = subprocess.run(command, env=ros_child_environment(domain_id=domain_id), capture_output=True, text=True,
+                            timeout=3600)
+    if result.returncode != 0:
+        sys.exit(f"collection failed for {task}/{setting}:\n{result.stdout[-2000:]}")
+    return out
+
+
+def load_frames(bag: Path):
+    frames = {}
+    wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name, "/sim/masks"]
+    for topic, type_name, _, raw in iter_messages(bag, wanted):
+        msg = deserialize(raw, type_name)
+        entry = frames.setdefault(stamp_to_ns(msg.header.stamp), {})
+        if topic == topics.CAMERA_INFO.name:
+            entry["intrinsics"] = camera_info_to_intrinsics(msg)
+        elif topic == "/sim/masks":
+            entry["truth"] = image_to_array(msg).copy()
+        elif topic == topics.CAMERA_DEPTH.name:
+            entry["depth"] = depth_to_metres(image_to_array(msg), msg.encoding)
+        else:
+            entry["rgb"] = image_to_array(msg).copy()
+    return [frames[s] for s in sorted(frames) if len(frames[s]) == 4]
+
+
+def evaluate(frames, object_ids):
+    vos = TabletopVos()
+    first = frames[0]
+    vos.reset(first["rgb"], first["depth"], first["truth"], intrinsics=first["intrinsics"])
+    scores = {k: [] for k in object_ids}
+    visible = {k: [] for k in object_ids}
+    times, outputs = [], []
+    for frame in frames[1:]:
+        start = time.perf_counter()
+        out = vos.step(frame["rgb"], frame["depth"])
+        times.append(time.perf_counter() - start)
+        outputs.append(out)
+        for k in object_ids:
+            score = iou(out == k, frame["truth"] == k)
+            scores[k].append(score)
+            if (frame["truth"] == k).sum() >= VISIBLE_PIXELS:
+                visible[k].append(score)
+    return scores, visible, times, outputs
+
+
+def speed_at(frames, width, height, repeats=60):
+    """Frames per second of the tracker on frames resized to ``width``×``height``."""
+    def scale(f):
+        k = f["intrinsics"].resized(width, height)
+        return (cv2.resize(f["rgb"], (width, height), interpolation=cv2.INTER_LINEAR),
+                cv2.resize(f["depth"], (width, height), interpolation=cv2.INTER_NEAREST),
+                cv2.resize(f["truth"], (width, height), interpolation=cv2.INTER_NEAREST), k)
+    scaled = [scale(f) for f in frames[: repeats + 1]]
+    vos = TabletopVos()
+    vos.reset(scaled[0][0], scaled[0][1], scaled[0][2], intrinsics=scaled[0][3])
+    times = []
+    for rgb, depth, _, _ in scaled[1:]:
+        start = time.perf_counter()
+        vos.step(rgb, depth)
+        times.append(time.perf_counter() - start)
+    return 1.0 / float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--tasks", nargs="+", default=["stack", "pick_place_can"])
+    parser.add_argument("--settings", nargs="+", default=SETTINGS)
+    args = parser.parse_args()
+    rows, overlays = [], []
+    jobs = [(t, s) for t in args.tasks for s in args.settings]
+    for index, (task, setting) in enumerate(tqdm(jobs, desc="collect + evaluate")):
+        folder = collect(task, setting, args.episodes, 140 + index)
+        bags = sorted(p for p in folder.iterdir() if (p / "metadata.yaml").is_file())[: args.episodes]
+        per_object, per_object_visible, all_times = {}, {}, []
+        for bag in bags:
+            frames = load_frames(bag)
+            object_ids = [k for k in np.unique(frames[0]["truth"]) if 0 < k < frames[0]["truth"].max()]
+            scores, visible, times, outputs = evaluate(frames, object_ids)
+            for k in object_ids:
+                per_object.setdefault(int(k), []).extend(scores[k])
+                per_object_visible.setdefault(int(k), []).extend(visible[k])
+            all_times += times
+            if bag == bags[0]:
+                picks = np.linspace(0, len(outputs) - 1, 4).astype(int)
+                strip = [np.concatenate([frames[i + 1]["rgb"], (0.5 * frames[i + 1]["rgb"] +
+                                         0.5 * palette_image(outputs[i])).astype(np.uint8)], 0) for i in picks]
+                overlays.append((f"{task} / {setting}", np.concatenate(strip, 1)))
+        rows.append({"task": task, "setting": setting, "episodes": len(bags), "frames": len(all_times),
+                     "iou_all": {k: float(np.mean(v)) for k, v in per_object.items()},
+                     "iou_visible": {k: float(np.mean(v)) for k, v in per_object_visible.items()},
+                     "iou_min": {k: float(np.min(v)) for k, v in per_object.items()},
+                     "fps_224": 1.0 / float(np.median(all_times)),
+                     "ms_p99_224": float(np.percentile(all_times, 99) * 1e3)})
+    sample = load_frames(sorted(p for p in (DATA / args.tasks[0] / args.settings[0]).iterdir()
+                                if (p / "metadata.yaml").is_file())[0])
+    fps_640 = speed_at(sample, 640, 480)
+    table = ("| task | setting | frames | IoU per object, all frames | IoU, frames with >= 50 px visible | "
+             "fps 224 (p99 ms) |\n|---|---|---|---|---|---|\n")
+    table += "\n".join(
+        f"| {r['task']} | {r['setting']} | {r['frames']} | "
+        + ", ".join(f"{v:.3f}" for v in r["iou_all"].values()) + " | "
+        + ", ".join(f"{v:.3f}" for v in r["iou_visible"].values())
+        + f" | {r['fps_224']:.0f} ({r['ms_p99_224']:.1f}) |" for r in rows)
+    table += f"\n\ntabletop at 640x480: {fps_640:.0f} frames/s (median)."
+    save_results("vos", "Weight-free tabletop VOS vs simulator masks (primed with the first frame's true mask)",
+                 table, backend="tabletop", rows=rows, fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
+    if overlays:
+        width = max(o.shape[1] for _, o in overlays)
+        canvas = [cv2.putText(np.pad(o, ((24, 0), (0, width - o.shape[1]), (0, 0))), title, (4, 17),
+                              cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1) for title, o in overlays]
+        cv2.imwrite(str(RESULTS / "vos_overlays.png"), np.concatenate(canvas, 0)[:, :, ::-1])
+        print(f"overlays: {RESULTS / 'vos_overlays.png'}")
+
+
+if __name__ == "__main__":
+    main()
