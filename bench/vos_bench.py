@@ -129,10 +129,12 @@ def main() -> None:
                 per_object_visible.setdefault(int(k), []).extend(visible[k])
             all_times += times
             if bag == bags[0]:
-                picks = np.linspace(0, len(outputs) - 1, 4).astype(int)
+                picks = np.linspace(0, len(outputs) - 1, 5).astype(int)[1:]  # approach, grasp, carry, place
                 strip = [np.concatenate([frames[i + 1]["rgb"], (0.5 * frames[i + 1]["rgb"] +
                                          0.5 * palette_image(outputs[i])).astype(np.uint8)], 0) for i in picks]
-                overlays.append((f"{task} / {setting}", np.concatenate(strip, 1)))
+                strip = np.concatenate(strip, 1)
+                overlays.append((f"{task} / {setting}", cv2.resize(strip, (strip.shape[1] // 2, strip.shape[0] // 2),
+                                                                    interpolation=cv2.INTER_AREA)))
         rows.append({"task": task, "setting": setting, "episodes": len(bags), "frames": len(all_times),
                      "iou_all": {k: float(np.mean(v)) for k, v in per_object.items()},
                      "iou_visible": {k: float(np.mean(v)) for k, v in per_object_visible.items()},
@@ -155,7 +157,7 @@ def main() -> None:
     if overlays:
         width = max(o.shape[1] for _, o in overlays)
         canvas = [cv2.putText(np.pad(o, ((24, 0), (0, width - o.shape[1]), (0, 0))), title, (4, 17),
-                              cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1) for title, o in overlays]
+                              cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1) for title, o in overlays]
         cv2.imwrite(str(RESULTS / "vos_overlays.png"), np.concatenate(canvas, 0)[:, :, ::-1])
         print(f"overlays: {RESULTS / 'vos_overlays.png'}")
 
