@@ -5,8 +5,9 @@ durability it was recorded with, so transient-local topics (extrinsics, episode 
 on a start offset or a loop the newest latched message before that point is re-published first.
 
 Timing: recorded timing scaled by ``rate``; or, with ``lockstep_topic`` set, one camera frame at a time: the
-player publishes everything up to the next ``/camera/color/image_raw`` and waits until a message stamped with
+player publishes one camera frame's group and waits until a message stamped with
 that frame's stamp appears on ``lockstep_topic`` (e.g. ``/groot/masks``), so a slow graph sees every frame.
+A frame's group is everything recorded from its color image up to the next one (its depth, camera_info, …).
 """
 
 from __future__ import annotations
@@ -66,12 +67,11 @@ class BagPlayerNode(Node):
         self.played = 0
         self.loops = 0
         self.finished = Future() if not self.loop else None
-        self.waiting_stamp: Optional[int] = None
+        self.waiting_stamp: Optional[int] = None   # lockstep: frame whose result is awaited
+        self.open_frame: Optional[int] = None      # lockstep: frame published, its companions still going out
         self.waiting_since = 0.0
         self.lockstep_seen: set = set()
-        if self.lockstep_topic:
-            lockstep_type = self.lockstep_message_type()
-            self.create_subscription(lockstep_type, self.lockstep_topic, self.on_lockstep, 10)
+        self.lockstep_subscription = None
         self.wait_for = [n for n in self.names if "*" in wait_for or n in wait_for]
         self.wait_started = time.monotonic()
         self.started = False
@@ -80,11 +80,16 @@ class BagPlayerNode(Node):
         self.get_logger().info(f"playing {self.bag} ({len(self.names)} topics, "
                                f"{'lockstep on ' + self.lockstep_topic if self.lockstep_topic else f'rate {self.rate:g}'})")
 
-    def lockstep_message_type(self):
+    def subscribe_lockstep(self) -> bool:
+        """Subscribe the lockstep topic once a publisher shows its type; False while it is not there yet."""
+        if self.lockstep_subscription is not None:
+            return True
         for name, types in self.get_topic_names_and_types():
             if name == self.lockstep_topic:
-                return import_message_type(types[0])
-        return import_message_type("sensor_msgs/msg/Image")  # the pipeline topics lockstep waits on are images
+                self.lockstep_subscription = self.create_subscription(
+                    import_message_type(types[0]), self.lockstep_topic, self.on_lockstep, 10)
+                return True
+        return False
 
     # --- playback --------------------------------------------------------------------------------------
     def start_pass(self) -> None:
@@ -106,6 +111,10 @@ class BagPlayerNode(Node):
 
     def ready(self) -> bool:
         waiting = [n for n in self.wait_for if self.publishers_by_topic[n].get_subscription_count() == 0]
+        if self.lockstep_topic and not self.subscribe_lockstep():
+            waiting.append(f"(a publisher of {self.lockstep_topic})")
+        elif self.lockstep_subscription is not None and self.lockstep_subscription.get_publisher_count() == 0:
+            waiting.append(f"(matching {self.lockstep_topic})")
         if not waiting:
             # Matching is reported before the data path is open: best-effort samples sent at once are lost
             # (measured in bench/transport_bench.py), so playback starts a moment later.
@@ -144,6 +153,9 @@ class BagPlayerNode(Node):
                 return
         while self.next_message is not None:
             topic, type_name, timestamp, raw = self.next_message
+            if self.lockstep_topic and topic == self.frame_topic and self.open_frame is not None:
+                self.wait_for_frame()  # the previous frame and its depth/info are out: wait for its result
+                return
             if not self.lockstep_topic:
                 due = self.wall_start + (timestamp - self.pass_start) / 1e9 / self.rate
                 if time.monotonic() < due:
@@ -152,15 +164,20 @@ class BagPlayerNode(Node):
             self.played += 1
             self.next_message = next(self.messages, None)
             if self.lockstep_topic and topic == self.frame_topic:
-                self.waiting_stamp = stamp_to_ns(deserialize(raw, type_name).header.stamp)
-                self.waiting_since = time.monotonic()
-                return
+                self.open_frame = stamp_to_ns(deserialize(raw, type_name).header.stamp)
+        if self.open_frame is not None:
+            self.wait_for_frame()
+            return
         if self.loop:
             self.loops += 1
             self.start_pass()
         elif self.finished is not None and not self.finished.done():
             self.get_logger().info(f"done: {self.played} messages played")
             self.finished.set_result(0)
+
+    def wait_for_frame(self) -> None:
+        self.waiting_stamp, self.open_frame = self.open_frame, None
+        self.waiting_since = time.monotonic()
 
     def on_lockstep(self, msg) -> None:
         self.lockstep_seen.add(stamp_to_ns(msg.header.stamp))

@@ -1,0 +1,31 @@
+# Replay a recorded episode through the perception pipeline, one frame at a time:
+#   bag_player -> rgbd_node -> vos_node -> pointcloud_node, with the recorder keeping what perception made.
+# Set the bag, the annotation (groot_annotate on that bag) and the object ids, e.g.
+#   groot_launch config/graphs/perception_replay.yaml -p player.bag=bags/sample/lift-canonical-seed7 \
+#     -p vos_node.annotation=annotations/lift -p pointcloud_node.object_ids=[1] \
+#     -p rgbd_node.width=128 -p rgbd_node.height=128 -p recorder.output_dir=/tmp/perception
+nodes:
+  - name: recorder
+    package: groot_bridge
+    executable: recorder_node
+    parameters:
+      topics: ["/groot/episode", "/groot/rgbd/color", "/groot/masks", "/groot/object_points",
+               "/groot/camera_extrinsics", "/sim/masks"]
+      output_dir: "bags/perception"
+  - name: rgbd_node
+    package: groot_perception
+    executable: rgbd_node
+  - name: vos_node
+    package: groot_perception
+    executable: vos_node
+    parameters: {backend: "tabletop"}
+  - name: pointcloud_node
+    package: groot_perception
+    executable: pointcloud_node
+  - name: player
+    package: groot_bridge
+    executable: bag_player
+    parameters:
+      lockstep_topic: "/groot/object_points"
+      wait_for_topics: ["/camera/color/image_raw", "/groot/episode"]
+    required: true
