@@ -9,6 +9,7 @@ from groot_perception import topics
 from groot_perception.annotation import iou
 from groot_perception.bags import bag_topics, deserialize, header_stamp_ns, iter_messages
 from groot_perception.messages import cloud_to_object_points, image_to_array, pose_to_matrix
+from groot_perception.rgbd import crop_resize
 from groot_perception.runtime import resolve_executable
 
 REPO = Path(__file__).resolve().parents[1]
@@ -18,22 +19,22 @@ SAMPLE = REPO / "bags" / "sample" / "lift-canonical-seed7"
 def test_every_frame_becomes_object_points(tmp_path, ros_env):
     annotation = tmp_path / "annotation"
     made = subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(SAMPLE),
-                           "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation)],
+                           "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation), "--width", "224",
+                           "--height", "224"],  # the model resolution rgbd_node outputs by default
                           capture_output=True, text=True, timeout=120, env=ros_env)
     assert made.returncode == 0, made.stderr
     out = tmp_path / "perception"
     launch = subprocess.run(
         [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),
          "-p", f"player.bag={SAMPLE}", "-p", f"vos_node.annotation={annotation}", "-p",
-         "pointcloud_node.object_ids=[1]", "-p", "rgbd_node.width=128", "-p", "rgbd_node.height=128", "-p",
-         f"recorder.output_dir={out}"], capture_output=True, text=True, timeout=300, env=ros_env)
+         "pointcloud_node.object_ids=[1]", "-p", f"recorder.output_dir={out}"], capture_output=True, text=True, timeout=300, env=ros_env)
     assert launch.returncode == 0, launch.stdout[-4000:]
     assert "lockstep: nothing on" not in launch.stdout, launch.stdout[-4000:]  # no frame was skipped
     bag = next(p for p in out.iterdir() if (p / "metadata.yaml").is_file())
     source_frames = [header_stamp_ns(raw) for *_, raw in iter_messages(SAMPLE, [topics.CAMERA_COLOR.name])]
     counts = {t.name: t.count for t in bag_topics(bag)}
     assert counts[topics.OBJECT_POINTS.name] == len(source_frames)
-    truth = {header_stamp_ns(raw): image_to_array(deserialize(raw, t))
+    truth = {header_stamp_ns(raw): crop_resize(image_to_array(deserialize(raw, t)), 224, 224, nearest=True)
              for _, t, _, raw in iter_messages(bag, ["/sim/masks"])}
     scores = []
     for _, type_name, _, raw in iter_messages(bag, [topics.MASKS.name]):

@@ -3,6 +3,7 @@
     groot_annotate BAG --scribbles scribbles.yaml --out annotations/stack
     groot_annotate BAG --scribbles-from-sim-masks --names "red cube,green cube,robot" --out annotations/stack
     groot_annotate BAG --export-frame frame.png      # the frame to scribble on, for a drawing tool
+    groot_annotate BAG ... --width 224 --height 224  # at the model resolution (as rgbd_node crops and resizes)
 
 The frame is the first color image of the bag in which every object is visible (judged by the simulator's
 masks when the bag has them, else the first frame). Scribbles become masks through the weight-free GrabCut
@@ -25,6 +26,8 @@ from groot_perception import topics
 from groot_perception.annotation import (iou, load_scribbles, masks_from_scribbles, save_scribbles,
                                          scribbles_from_masks, write_annotation)
 from groot_perception.bags import BagError, deserialize, iter_messages
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
 from groot_perception.messages import image_to_array, stamp_to_ns
 
 LOG = logging.getLogger("groot.annotate")
@@ -84,6 +87,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                                                     "in mask-id order; name the robot last to annotate it")
     parser.add_argument("--export-frame", type=Path, help="write the chosen frame as PNG and exit")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated scribbles")
+    parser.add_argument("--width", type=int, default=0, help="annotate at this model width, cropped and resized as "
+                        "rgbd_node does (default: the recorded size)")
+    parser.add_argument("--height", type=int, default=0, help="model height (with --width)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     try:
@@ -93,6 +99,17 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         scribbles = load_scribbles(args.scribbles) if args.scribbles else None
         count = len(names) if args.scribbles_from_sim_masks else None
         frame, stamp, sim_masks = first_visible_frame(args.bag, count)
+        depth, k = frame_depth_and_k(args.bag, stamp)
+        if bool(args.width) != bool(args.height):
+            raise ValueError("--width and --height go together")
+        if args.width and (args.width, args.height) != (frame.shape[1], frame.shape[0]):
+            if depth is None or k is None:
+                raise ValueError(f"bag {args.bag}: no depth/camera_info for the annotation frame; cannot resize")
+            prepared = prepare_frame(RgbdFrame(frame, depth, CameraIntrinsics(frame.shape[1], frame.shape[0], k)),
+                                     args.width, args.height)
+            frame, depth, k = prepared.color, prepared.depth, prepared.intrinsics.k
+            if sim_masks is not None:
+                sim_masks = crop_resize(sim_masks, args.width, args.height, nearest=True)
         if args.export_frame:
             cv2.imwrite(str(args.export_frame), frame[:, :, ::-1])
             print(f"frame {stamp} of {args.bag} written to {args.export_frame}")
@@ -106,7 +123,6 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         if sim_masks is not None:
             extra["iou_vs_sim"] = {o.name: round(iou(labels == k, sim_masks == k), 4)
                                    for k, o in enumerate(scribbles, start=1)}
-        depth, k = frame_depth_and_k(args.bag, stamp)
         folder = write_annotation(args.out, frame, labels, [o.name for o in scribbles], source_bag=str(args.bag),
                                   stamp_ns=stamp, extra=extra, depth_mm=depth, intrinsics_k=k)
         save_scribbles(folder / "scribbles.yaml", scribbles)

@@ -50,18 +50,27 @@ def crop_box(width: int, height: int, target_width: int, target_height: int) -> 
     return 0, (height - h) // 2, width, h
 
 
+def crop_resize(image: np.ndarray, target_width: int, target_height: int, *, nearest: bool) -> np.ndarray:
+    """Centre-crop ``image`` to the target aspect and resize it: area averaging for color, centre-aligned nearest
+    (no invented values) for depth and label masks."""
+    h, w = image.shape[:2]
+    x0, y0, cw, ch = crop_box(w, h, target_width, target_height)
+    out = image[y0:y0 + ch, x0:x0 + cw]
+    if (cw, ch) != (target_width, target_height):
+        out = cv2.resize(out, (target_width, target_height),
+                         interpolation=cv2.INTER_NEAREST_EXACT if nearest else cv2.INTER_AREA)
+    return np.ascontiguousarray(out)
+
+
 def prepare_frame(frame: RgbdFrame, target_width: int, target_height: int) -> RgbdFrame:
     check_frame(frame.color, frame.depth, frame.intrinsics)
     h, w = frame.color.shape[:2]
     x0, y0, cw, ch = crop_box(w, h, target_width, target_height)
-    color = frame.color[y0:y0 + ch, x0:x0 + cw]
-    depth = frame.depth[y0:y0 + ch, x0:x0 + cw]
     intrinsics = frame.intrinsics.cropped(x0, y0, cw, ch)
     if (cw, ch) != (target_width, target_height):
-        color = cv2.resize(color, (target_width, target_height), interpolation=cv2.INTER_AREA)
-        depth = cv2.resize(depth, (target_width, target_height), interpolation=cv2.INTER_NEAREST_EXACT)  # centre-aligned, like the intrinsics
         intrinsics = intrinsics.resized(target_width, target_height)
-    return RgbdFrame(np.ascontiguousarray(color), np.ascontiguousarray(depth), intrinsics)
+    return RgbdFrame(crop_resize(frame.color, target_width, target_height, nearest=False),
+                     crop_resize(frame.depth, target_width, target_height, nearest=True), intrinsics)
 
 
 class StampGuard:
