@@ -4,8 +4,8 @@ At reset the table plane is fitted to the depth of the annotated frame's backgro
 chromaticity histogram (Lab a, b) is learned per annotated id, plus one for the unannotated clutter standing on
 the table (distractors) and one for the table itself. Each step:
 
-1. **Depth**: pixels standing above the table plane, whose foot lies on the table seen at reset, are
-   foreground; everything else is background. Lighting and texture changes of the background cannot leak in.
+1. **Depth**: pixels standing above the table plane whose foot on the plane lies on the table seen at reset
+   (an occupancy grid in plane coordinates) are foreground; everything else is background. Lighting and texture changes of the background cannot leak in.
 2. **Colour**: each foreground pixel is given to the class (object k, the robot, clutter) whose histogram
    explains it best, weighted by
 3. **Motion**: a 3-D Gaussian around each object's predicted position (last centroid + damped velocity).
@@ -32,7 +32,9 @@ L_BINS = 4                    # coarse lightness: tells a dark face of a coloure
 ABOVE_TABLE_M = 0.003         # foreground threshold over the fitted plane
 TABLE_SIGMA_M = 0.004         # the table class only explains pixels this close to the plane
 MAX_HEIGHT_M = 0.6
-SUPPORT_RADIUS_M = 0.25       # background within this distance of the objects holds the supporting plane
+SUPPORT_RADIUS_M = 0.25
+GRID_CELL_M = 0.01            # table extent grid
+TABLE_MARGIN_M = 0.03       # background within this distance of the objects holds the supporting plane
 GATE_M = 0.06                 # motion gate radius around a visible object's prediction
 GATE_GROWTH_M = 0.02          # per frame while hidden
 GATE_MAX_M = 0.15
@@ -135,9 +137,7 @@ class TabletopVos:
         self.normal, self.offset = fit_plane(sample, self.rng)
         height = points @ self.normal + self.offset
         table = valid & (np.abs(height) < 0.006) & (mask == 0)
-        # The table's extent, as the region of the image its surface covers, grown to take in object footprints.
-        self._table_region = cv2.dilate(table.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
-        self._table_region = self._fill(self._table_region)
+        self._build_table_extent(points[table])
         chroma = lab_chroma_index(frame)
         above = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M)
         self.clutter_histogram = histogram(chroma[above & (mask == 0)]) if np.any(above & (mask == 0)) else None
@@ -154,13 +154,33 @@ class TabletopVos:
                                               position.astype(np.float32)))
         self.primed = True
 
-    @staticmethod
-    def _fill(region: np.ndarray) -> np.ndarray:
-        """Fill holes (object footprints, the arm's shadowless base) of the table region."""
-        contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        filled = np.zeros(region.shape, np.uint8)
-        cv2.drawContours(filled, contours, -1, 1, thickness=-1)
-        return filled > 0
+    def _build_table_extent(self, table_points: np.ndarray) -> None:
+        """The table as an occupancy grid in plane coordinates (1 cm cells), holes filled and grown by a margin:
+        a point is over the table when its foot on the plane falls in it — wherever it shows in the image, so
+        an object lifted in front of the wall still counts."""
+        helper = np.array([1.0, 0.0, 0.0]) if abs(self.normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        self._e1 = np.cross(self.normal, helper).astype(np.float32)
+        self._e1 /= np.linalg.norm(self._e1)
+        self._e2 = np.cross(self.normal, self._e1).astype(np.float32)
+        uv = np.stack([table_points @ self._e1, table_points @ self._e2], -1)
+        self._grid_origin = uv.min(0) - TABLE_MARGIN_M
+        size = np.ceil((uv.max(0) + TABLE_MARGIN_M - self._grid_origin) / GRID_CELL_M).astype(int) + 1
+        grid = np.zeros((size[1], size[0]), np.uint8)
+        cells = ((uv - self._grid_origin) / GRID_CELL_M).astype(int)
+        grid[cells[:, 1], cells[:, 0]] = 1
+        margin = int(round(TABLE_MARGIN_M / GRID_CELL_M)) * 2 + 1
+        grid = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
+        contours, _ = cv2.findContours(grid, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(grid, contours, -1, 1, thickness=-1)
+        self._table_grid = cv2.dilate(grid, np.ones((margin, margin), np.uint8)) > 0
+
+    def _over_table(self, points: np.ndarray) -> np.ndarray:
+        cells = ((np.stack([points @ self._e1, points @ self._e2], -1) - self._grid_origin) / GRID_CELL_M).astype(int)
+        h, w = self._table_grid.shape
+        inside = (cells[..., 0] >= 0) & (cells[..., 0] < w) & (cells[..., 1] >= 0) & (cells[..., 1] < h)
+        out = np.zeros(points.shape[:-1], bool)
+        out[inside] = self._table_grid[cells[..., 1][inside], cells[..., 0][inside]]
+        return out
 
     def _points(self, depth_m: np.ndarray):
         valid = np.isfinite(depth_m) & (depth_m > 0)
@@ -176,7 +196,8 @@ class TabletopVos:
                              f"{self._rays.shape[:2]} as at reset")
         points, valid = self._points(depth_m)
         height = points @ self.normal + self.offset
-        foreground = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M) & self._table_region
+        foreground = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M)
+        foreground[foreground] = self._over_table(points[foreground])
         out = np.zeros(depth_m.shape, np.uint8)
         if not foreground.any():
             for obj in self.objects:

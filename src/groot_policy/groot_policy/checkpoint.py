@@ -1,0 +1,73 @@
+"""Policy checkpoints: the weights with the full model and normalization configuration, loaded safely.
+
+A checkpoint is a plain dict saved with ``torch.save`` and read with ``weights_only=True`` (no pickled code
+runs): ``format``, ``config`` (PolicyConfig fields), ``workspace`` (normalization bounds), ``state_dict`` and
+free-form ``metadata``. Loading into an expected configuration that differs is refused with the differing
+fields named.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Dict, Optional, Tuple
+
+import torch
+
+from groot_perception.pointcloud import Workspace
+from groot_policy.model import GrootPolicyNet, PolicyConfig
+
+FORMAT = 1
+
+
+def save_checkpoint(path: Path, net: GrootPolicyNet, workspace: Workspace, metadata: Optional[Dict] = None) -> None:
+    """Atomic: written to a temporary file beside ``path`` and renamed into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    config = {k: list(v) if isinstance(v, tuple) else v for k, v in net.config.to_dict().items()}
+    document = {"format": FORMAT, "config": config,
+                "workspace": {"min": list(workspace.minimum), "max": list(workspace.maximum)},
+                "state_dict": net.state_dict(), "metadata": dict(metadata or {})}
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(handle)
+    try:
+        torch.save(document, temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def _config_from(document: Dict, path: Path) -> PolicyConfig:
+    fields = PolicyConfig.__dataclass_fields__
+    raw = document.get("config")
+    if not isinstance(raw, dict) or set(raw) - set(fields):
+        raise ValueError(f"checkpoint {path}: config fields {sorted(set(raw or {}) - set(fields))} are unknown to "
+                         f"this version of groot_policy")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+    return PolicyConfig(**values)
+
+
+def load_checkpoint(path: Path, expected: Optional[PolicyConfig] = None, map_location="cpu"
+                    ) -> Tuple[GrootPolicyNet, Workspace, Dict]:
+    """(network in eval mode, workspace, metadata). ``expected``: refuse a checkpoint of another configuration."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {path}: not found")
+    try:
+        document = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:
+        raise ValueError(f"checkpoint {path}: unreadable ({type(error).__name__}: {error})") from None
+    if not isinstance(document, dict) or document.get("format") != FORMAT:
+        raise ValueError(f"checkpoint {path}: not a groot_policy checkpoint of format {FORMAT}")
+    config = _config_from(document, path)
+    if expected is not None and expected != config:
+        differing = {k: (getattr(config, k), getattr(expected, k)) for k in PolicyConfig.__dataclass_fields__
+                     if getattr(config, k) != getattr(expected, k)}
+        raise ValueError(f"checkpoint {path}: configuration differs from the expected one: " + ", ".join(
+            f"{k} is {have!r}, expected {want!r}" for k, (have, want) in differing.items()))
+    net = GrootPolicyNet(config)
+    net.load_state_dict(document["state_dict"])
+    bounds = document["workspace"]
+    return net.eval(), Workspace(tuple(bounds["min"]), tuple(bounds["max"])), document.get("metadata", {})

@@ -1,0 +1,249 @@
+"""The GROOT policy network (DESIGN §7, numbers from the authors' code; notes/reference-codebases.md §1.2).
+
+Per step: each task object's point cloud is grouped (FPS centres × kNN neighbourhoods, done outside the model
+by :func:`groot_perception.pointcloud.group_points`), each neighbourhood is encoded by a small PointNet plus a
+centre embedding into one token, a random subset of an object's group tokens is kept (masking, training
+only by default), and the step's tokens are ``[action, joints, gripper, visible groups of every object]``.
+A block-causal transformer over the history (a step sees its own and earlier steps) reads the action token,
+and a GMM head gives the action distribution.
+
+Shapes (B batch, T steps, O objects, G groups, K neighbours): ``neighbourhoods`` (B, T, O, G, K, 3),
+``centres`` (B, T, O, G, 3), ``joints`` (B, T, 7), ``gripper`` (B, T, 1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+from typing import Dict, Optional, Tuple
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    name: str = "paper"
+    num_objects: int = 2
+    num_groups: int = 10
+    group_size: int = 64
+    encoder_widths: Tuple[int, int, int] = (128, 256, 512)   # Conv1d 3→128→256, [local, global] → 512
+    embed_dim: int = 64
+    centre_hidden: int = 128
+    mask_ratio: float = 0.6                                  # 0.75 on the real robot in the authors' config
+    mask_at_inference: bool = False                          # the authors mask at inference too; see README
+    history: int = 10
+    layers: int = 4
+    heads: int = 6
+    head_dim: int = 64
+    mlp_dim: int = 256
+    dropout: float = 0.1
+    temporal_frequency_factor: float = 10.0
+    gmm_modes: int = 5
+    gmm_hidden: Tuple[int, int] = (1024, 1024)
+    gmm_min_std: float = 1e-4
+    action_dim: int = 7
+    joint_dim: int = 7
+    gripper_dim: int = 1
+
+    @property
+    def visible_groups(self) -> int:
+        """Group tokens kept per object when masking: the authors' ``G - int(ratio * G)``."""
+        return self.num_groups - int(self.mask_ratio * self.num_groups)
+
+    def to_dict(self) -> Dict:
+        return asdict(self)
+
+
+#: Named configurations. ``cpu`` narrows only the point encoder (the cost that dominates a CPU step) and keeps
+#: every interface, token count and the temporal model of ``paper``.
+CONFIGS = {
+    "paper": PolicyConfig(),
+    "cpu": PolicyConfig(name="cpu", encoder_widths=(32, 64, 128)),
+}
+
+
+def config_named(name: str, **overrides) -> PolicyConfig:
+    if name not in CONFIGS:
+        raise ValueError(f"policy configuration {name!r}: expected one of {', '.join(CONFIGS)}")
+    return replace(CONFIGS[name], **overrides)
+
+
+class GroupEncoder(nn.Module):
+    """Point-MAE's mini-PointNet over one neighbourhood: Conv1d 3→c1→c2, max-pool, [local, global] → c3 → E."""
+
+    def __init__(self, widths: Tuple[int, int, int], embed_dim: int) -> None:
+        super().__init__()
+        c1, c2, c3 = widths
+        self.first = nn.Sequential(nn.Conv1d(3, c1, 1), nn.BatchNorm1d(c1), nn.ReLU(inplace=True), nn.Conv1d(c1, c2, 1))
+        self.second = nn.Sequential(nn.Conv1d(2 * c2, c3, 1), nn.BatchNorm1d(c3), nn.ReLU(inplace=True),
+                                    nn.Conv1d(c3, embed_dim, 1))
+
+    def forward(self, neighbourhoods: torch.Tensor) -> torch.Tensor:
+        """(N, K, 3) → (N, E)."""
+        x = self.first(neighbourhoods.transpose(1, 2))                       # (N, c2, K)
+        pooled = x.max(dim=2, keepdim=True).values.expand(-1, -1, x.shape[2])
+        x = self.second(torch.cat([pooled, x], dim=1))                       # (N, E, K)
+        return x.max(dim=2).values
+
+
+class SinusoidalTemporalEncoding(nn.Module):
+    """LIBERO's SinusoidalPositionEncoding: one code per step (added to every token of that step)."""
+
+    def __init__(self, dim: int, factor: float) -> None:
+        super().__init__()
+        inv_freq = 1.0 / (factor ** (torch.arange(0, dim, 2).float() / dim))
+        self.register_buffer("inv_freq", inv_freq, persistent=False)
+
+    def forward(self, steps: int) -> torch.Tensor:
+        t = torch.arange(steps, device=self.inv_freq.device, dtype=self.inv_freq.dtype)
+        angles = t[:, None] * self.inv_freq[None, :]
+        return torch.cat([angles.sin(), angles.cos()], dim=-1)               # (T, dim)
+
+
+class TransformerBlock(nn.Module):
+    """Pre-norm attention (heads × head_dim inner width) + GELU MLP, as LIBERO's TransformerDecoder layer."""
+
+    def __init__(self, dim: int, heads: int, head_dim: int, mlp_dim: int, dropout: float) -> None:
+        super().__init__()
+        self.heads, self.head_dim = heads, head_dim
+        self.norm1 = nn.LayerNorm(dim)
+        self.qkv = nn.Linear(dim, 3 * heads * head_dim, bias=False)
+        self.out = nn.Sequential(nn.Linear(heads * head_dim, dim), nn.Dropout(dropout))
+        self.attn_dropout = dropout
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, mlp_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(mlp_dim, dim),
+                                 nn.Dropout(dropout))
+
+    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+        b, n, _ = x.shape
+        q, k, v = self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        attended = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed,
+                                                  dropout_p=self.attn_dropout if self.training else 0.0)
+        x = x + self.out(attended.transpose(1, 2).reshape(b, n, -1))
+        return x + self.mlp(self.norm2(x))
+
+
+def block_causal_mask(steps: int, tokens_per_step: int, device=None) -> torch.Tensor:
+    """(T·N, T·N) bool, True where attention is allowed: every token sees its own step and earlier steps."""
+    step_of = torch.arange(steps * tokens_per_step, device=device) // tokens_per_step
+    return step_of[None, :] <= step_of[:, None]
+
+
+class GMMHead(nn.Module):
+    """5-mode Gaussian mixture over the action: 2×1024 ReLU MLP, tanh means, softplus std (+ min std)."""
+
+    def __init__(self, dim: int, config: PolicyConfig) -> None:
+        super().__init__()
+        layers, width = [], dim
+        for hidden in config.gmm_hidden:
+            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True)]
+            width = hidden
+        self.trunk = nn.Sequential(*layers)
+        self.modes, self.action_dim, self.min_std = config.gmm_modes, config.action_dim, config.gmm_min_std
+        self.means = nn.Linear(width, self.modes * self.action_dim)
+        self.stds = nn.Linear(width, self.modes * self.action_dim)
+        self.logits = nn.Linear(width, self.modes)
+
+    def forward(self, x: torch.Tensor) -> Dict[str, torch.Tensor]:
+        h = self.trunk(x)
+        shape = (*x.shape[:-1], self.modes, self.action_dim)
+        return {"means": torch.tanh(self.means(h)).view(shape),
+                "stds": (F.softplus(self.stds(h)) + self.min_std).view(shape),
+                "logits": self.logits(h)}
+
+
+def gmm_log_prob(params: Dict[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
+    """log p(action) under the mixture of diagonal Gaussians; ``actions`` (..., A) → (...)."""
+    a = actions.unsqueeze(-2)                                                 # (..., 1, A)
+    z = (a - params["means"]) / params["stds"]
+    per_mode = (-0.5 * z.pow(2) - params["stds"].log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+    return torch.logsumexp(torch.log_softmax(params["logits"], dim=-1) + per_mode, dim=-1)
+
+
+def gmm_sample(params: Dict[str, torch.Tensor], generator: Optional[torch.Generator] = None,
+               mode: bool = False) -> torch.Tensor:
+    """A sample of the mixture, or with ``mode=True`` the mean of its most likely component."""
+    if mode:
+        best = params["logits"].argmax(-1)
+        return torch.gather(params["means"], -2, best[..., None, None].expand(*best.shape, 1,
+                                                                            params["means"].shape[-1])).squeeze(-2)
+    probabilities = torch.softmax(params["logits"], dim=-1)
+    flat = probabilities.reshape(-1, probabilities.shape[-1])
+    component = torch.multinomial(flat, 1, generator=generator).view(probabilities.shape[:-1])
+    index = component[..., None, None].expand(*component.shape, 1, params["means"].shape[-1])
+    mean = torch.gather(params["means"], -2, index).squeeze(-2)
+    std = torch.gather(params["stds"], -2, index).squeeze(-2)
+    noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    return mean + std * noise
+
+
+class GrootPolicyNet(nn.Module):
+    def __init__(self, config: PolicyConfig) -> None:
+        super().__init__()
+        self.config = config
+        e = config.embed_dim
+        self.group_encoder = GroupEncoder(config.encoder_widths, e)
+        self.centre_embedding = nn.Sequential(nn.Linear(3, config.centre_hidden), nn.GELU(),
+                                              nn.Linear(config.centre_hidden, e))
+        self.action_token = nn.Parameter(torch.zeros(e))
+        nn.init.normal_(self.action_token, std=0.02)
+        self.joint_token = nn.Linear(config.joint_dim, e)
+        self.gripper_token = nn.Linear(config.gripper_dim, e)
+        self.temporal = SinusoidalTemporalEncoding(e, config.temporal_frequency_factor)
+        self.blocks = nn.ModuleList(TransformerBlock(e, config.heads, config.head_dim, config.mlp_dim,
+                                                     config.dropout) for _ in range(config.layers))
+        self.norm = nn.LayerNorm(e)
+        self.head = GMMHead(e, config)
+
+    @property
+    def tokens_per_step(self) -> int:
+        return 3 + self.config.num_objects * self.groups_kept()
+
+    def groups_kept(self) -> int:
+        masking = self.training or self.config.mask_at_inference
+        return self.config.visible_groups if masking else self.config.num_groups
+
+    def encode_step_tokens(self, neighbourhoods: torch.Tensor, centres: torch.Tensor, joints: torch.Tensor,
+                           gripper: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """Tokens of each step, before temporal encoding: (B, T, tokens_per_step, E)."""
+        c = self.config
+        b, t, o, g, k, _ = neighbourhoods.shape
+        if (o, g, k) != (c.num_objects, c.num_groups, c.group_size):
+            raise ValueError(f"point groups {(o, g, k)}: expected (objects, groups, neighbours) = "
+                             f"{(c.num_objects, c.num_groups, c.group_size)} for the '{c.name}' configuration")
+        groups = self.group_encoder(neighbourhoods.reshape(-1, k, 3)).view(b, t, o, g, -1)
+        groups = groups + self.centre_embedding(centres)
+        kept = self.groups_kept()
+        if kept < g:  # random subset of each object's groups, exactly `kept` of them
+            scores = torch.rand(b, t, o, g, generator=generator, device=groups.device)
+            index = scores.argsort(dim=-1)[..., :kept]
+            groups = torch.gather(groups, 3, index[..., None].expand(-1, -1, -1, -1, groups.shape[-1]))
+        action = self.action_token.expand(b, t, 1, -1)
+        step = torch.cat([action, self.joint_token(joints)[:, :, None], self.gripper_token(gripper)[:, :, None],
+                          groups.reshape(b, t, o * kept, -1)], dim=2)
+        return step
+
+    def temporal_forward(self, step_tokens: torch.Tensor) -> torch.Tensor:
+        """(B, T, N, E) step tokens → (B, T, E) action-token outputs, block-causal over T."""
+        b, t, n, e = step_tokens.shape
+        x = (step_tokens + self.temporal(t)[None, :, None, :]).reshape(b, t * n, e)
+        allowed = block_causal_mask(t, n, device=x.device)
+        for block in self.blocks:
+            x = block(x, allowed)
+        return self.norm(x).view(b, t, n, e)[:, :, 0]
+
+    def forward(self, batch: Dict[str, torch.Tensor], generator: Optional[torch.Generator] = None
+                ) -> Dict[str, torch.Tensor]:
+        tokens = self.encode_step_tokens(batch["neighbourhoods"], batch["centres"], batch["joints"], batch["gripper"],
+                                         generator)
+        return self.head(self.temporal_forward(tokens))
+
+    def loss(self, batch: Dict[str, torch.Tensor], generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """Mean GMM negative log-likelihood of ``batch['actions']`` (B, T, A) over steps where ``batch['valid']``."""
+        log_prob = gmm_log_prob(self(batch, generator), batch["actions"])
+        valid = batch.get("valid")
+        if valid is None:
+            return -log_prob.mean()
+        return -(log_prob * valid).sum() / valid.sum().clamp(min=1)

@@ -1,0 +1,123 @@
+"""The GROOT network: shapes, block-causal history, GMM likelihood, group masking, learning at all."""
+
+import pytest
+import torch
+
+from groot_policy.model import (CONFIGS, GrootPolicyNet, block_causal_mask, config_named, gmm_log_prob,
+                                gmm_sample)
+
+SMALL = config_named("cpu", num_objects=2, group_size=16, gmm_hidden=(64, 64))
+
+
+def batch(config, b=2, t=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"neighbourhoods": torch.randn(b, t, config.num_objects, config.num_groups, config.group_size, 3,
+                                          generator=g) * 0.01,
+            "centres": torch.rand(b, t, config.num_objects, config.num_groups, 3, generator=g),
+            "joints": torch.randn(b, t, config.joint_dim, generator=g),
+            "gripper": torch.randn(b, t, config.gripper_dim, generator=g),
+            "actions": torch.rand(b, t, config.action_dim, generator=g) * 2 - 1}
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_shapes_through_the_whole_model(name):
+    config = config_named(name, group_size=16)  # fewer neighbours keep the test fast; widths are the config's
+    net = GrootPolicyNet(config).eval()
+    out = net(batch(config))
+    assert out["means"].shape == (2, 4, config.gmm_modes, config.action_dim)
+    assert out["stds"].shape == out["means"].shape and out["logits"].shape == (2, 4, config.gmm_modes)
+    assert torch.all(out["means"].abs() <= 1) and torch.all(out["stds"] >= config.gmm_min_std)
+
+
+def test_paper_configuration_is_the_authors():
+    c = CONFIGS["paper"]
+    assert (c.num_groups, c.group_size, c.encoder_widths, c.embed_dim) == (10, 64, (128, 256, 512), 64)
+    assert (c.layers, c.heads, c.head_dim, c.mlp_dim, c.dropout, c.history) == (4, 6, 64, 256, 0.1, 10)
+    assert (c.gmm_modes, c.gmm_hidden, c.gmm_min_std, c.mask_ratio, c.temporal_frequency_factor) == \
+        (5, (1024, 1024), 1e-4, 0.6, 10.0)
+    assert CONFIGS["cpu"].encoder_widths == (32, 64, 128)
+
+
+def test_block_causal_mask_hides_the_future():
+    net = GrootPolicyNet(SMALL).eval()
+    data = batch(SMALL, t=5)
+    before = net(data)["means"]
+    data["joints"][:, 3:] += 5.0          # change steps 3 and 4 only
+    data["centres"][:, 3:] += 0.3
+    after = net(data)["means"]
+    assert torch.allclose(after[:, :3], before[:, :3], atol=1e-6)
+    assert not torch.allclose(after[:, 3:], before[:, 3:])
+    allowed = block_causal_mask(3, 2)
+    assert allowed[0, :2].all() and not allowed[0, 2:].any() and allowed[5].all()
+
+
+def test_gmm_log_prob_equals_torch_distributions():
+    g = torch.Generator().manual_seed(1)
+    params = {"means": torch.rand(3, 4, 5, 7, generator=g) * 2 - 1, "stds": torch.rand(3, 4, 5, 7, generator=g) + 0.05,
+              "logits": torch.randn(3, 4, 5, generator=g)}
+    actions = torch.rand(3, 4, 7, generator=g) * 2 - 1
+    reference = torch.distributions.MixtureSameFamily(
+        torch.distributions.Categorical(logits=params["logits"]),
+        torch.distributions.Independent(torch.distributions.Normal(params["means"], params["stds"]), 1))
+    assert torch.allclose(gmm_log_prob(params, actions), reference.log_prob(actions), atol=1e-5)
+
+
+def test_sampling_and_mode():
+    params = {"means": torch.tensor([[[0.5] * 7, [-0.5] * 7]]), "stds": torch.full((1, 2, 7), 1e-3),
+              "logits": torch.tensor([[5.0, -5.0]])}
+    assert torch.allclose(gmm_sample(params, mode=True), torch.full((1, 7), 0.5))
+    samples = torch.stack([gmm_sample(params, torch.Generator().manual_seed(s)) for s in range(20)])
+    assert (samples - 0.5).abs().max() < 0.02
+
+
+def test_masking_keeps_exactly_the_configured_number_of_groups():
+    net = GrootPolicyNet(SMALL)
+    data = batch(SMALL)
+    net.train()
+    tokens = net.encode_step_tokens(data["neighbourhoods"], data["centres"], data["joints"], data["gripper"])
+    assert tokens.shape[2] == 3 + SMALL.num_objects * SMALL.visible_groups == 3 + 2 * 4
+    net.eval()  # no masking at inference unless mask_at_inference
+    tokens = net.encode_step_tokens(data["neighbourhoods"], data["centres"], data["joints"], data["gripper"])
+    assert tokens.shape[2] == 3 + 2 * 10
+    masked = GrootPolicyNet(config_named("cpu", group_size=16, mask_at_inference=True)).eval()
+    assert masked.groups_kept() == 4
+
+
+def test_wrong_point_layout_is_refused():
+    net = GrootPolicyNet(SMALL)
+    data = batch(config_named("cpu", num_objects=3, group_size=16))
+    with pytest.raises(ValueError, match=r"point groups \(3, 10, 16\): expected .* \(2, 10, 16\)"):
+        net(data)
+
+
+def test_a_tiny_dataset_is_fit():
+    torch.manual_seed(0)
+    net = GrootPolicyNet(SMALL)
+    data = batch(SMALL, b=4, t=4, seed=3)
+    optimiser = torch.optim.AdamW(net.parameters(), lr=1e-3)
+    first = net.loss(data).item()
+    for _ in range(150):
+        optimiser.zero_grad()
+        loss = net.loss(data)
+        loss.backward()
+        optimiser.step()
+    assert loss.item() < first - 5.0, (first, loss.item())
+
+
+def test_checkpoint_round_trip_and_refusal(tmp_path):
+    from groot_perception.pointcloud import load_workspace
+    from groot_policy.checkpoint import load_checkpoint, save_checkpoint
+    net = GrootPolicyNet(SMALL).eval()
+    path = tmp_path / "policy.pt"
+    save_checkpoint(path, net, load_workspace(), {"dataset_sha256": "abc"})
+    loaded, workspace, metadata = load_checkpoint(path, expected=SMALL)
+    data = batch(SMALL)
+    assert torch.equal(loaded(data)["means"], net(data)["means"])
+    assert workspace == load_workspace() and metadata == {"dataset_sha256": "abc"}
+    with pytest.raises(ValueError, match=r"configuration differs.*encoder_widths is \(32, 64, 128\), expected "
+                                         r"\(128, 256, 512\)"):
+        load_checkpoint(path, expected=config_named("paper", group_size=16, gmm_hidden=(64, 64)))
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ValueError, match="unreadable"):
+        load_checkpoint(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.pt"]  # no temporary left behind
