@@ -213,13 +213,15 @@ class GrootPolicyNet(nn.Module):
         if (o, g, k) != (c.num_objects, c.num_groups, c.group_size):
             raise ValueError(f"point groups {(o, g, k)}: expected (objects, groups, neighbours) = "
                              f"{(c.num_objects, c.num_groups, c.group_size)} for the '{c.name}' configuration")
-        groups = self.group_encoder(neighbourhoods.reshape(-1, k, 3)).view(b, t, o, g, -1)
-        groups = groups + self.centre_embedding(centres)
         kept = self.groups_kept()
-        if kept < g:  # random subset of each object's groups, exactly `kept` of them
-            scores = torch.rand(b, t, o, g, generator=generator, device=groups.device)
+        if kept < g:  # a random subset of each object's groups, exactly `kept`, chosen before encoding (as
+            # Point-MAE/GROOT encode only the visible groups: the encoder's cost falls with the mask ratio)
+            scores = torch.rand(b, t, o, g, generator=generator, device=neighbourhoods.device)
             index = scores.argsort(dim=-1)[..., :kept]
-            groups = torch.gather(groups, 3, index[..., None].expand(-1, -1, -1, -1, groups.shape[-1]))
+            neighbourhoods = torch.gather(neighbourhoods, 3, index[..., None, None].expand(-1, -1, -1, -1, k, 3))
+            centres = torch.gather(centres, 3, index[..., None].expand(-1, -1, -1, -1, 3))
+        groups = self.group_encoder(neighbourhoods.reshape(-1, k, 3)).view(b, t, o, kept, -1)
+        groups = groups + self.centre_embedding(centres)
         action = self.action_token.expand(b, t, 1, -1)
         step = torch.cat([action, self.joint_token(joints)[:, :, None], self.gripper_token(gripper)[:, :, None],
                           groups.reshape(b, t, o * kept, -1)], dim=2)
