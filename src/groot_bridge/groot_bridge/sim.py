@@ -47,8 +47,11 @@ TASKS: Dict[str, TaskSpec] = {
 }
 
 #: Textures robosuite ships that background perturbations may use (models/assets/textures/*.png).
-BACKGROUND_TEXTURES = ("dark-wood", "light-wood", "wood-tiles", "white-bricks", "gray-felt", "cream-plaster",
-                       "blue-wood", "red-wood", "green-wood", "brass-ambra", "steel-scratched")
+#: Background textures: MuJoCo cannot load a new texture into a compiled model, so a perturbation re-assigns
+#: textures the scene already holds. Name → the scene texture it is (robosuite's arena names).
+BACKGROUND_TEXTURES = {"wood-tiles": "texplane", "white-bricks": "tex-light-gray-plaster", "gray-felt": "tex-steel-brushed",
+                       "steel": "tex-steel-brushed", "ceramic": "tex-ceramic", "plaster": "tex-light-gray-plaster",
+                       "wood": "textable"}
 
 
 @dataclass(frozen=True)
@@ -214,7 +217,7 @@ class SimTask:
         if perturbation.table_texture is not None or perturbation.floor_texture or perturbation.wall_texture:
             for name in (perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture):
                 if name is not None and name not in BACKGROUND_TEXTURES:
-                    raise ValueError(f"background texture {name!r}: expected one of {BACKGROUND_TEXTURES}")
+                    raise ValueError(f"background texture {name!r}: expected one of {sorted(BACKGROUND_TEXTURES)}")
         if perturbation.object_rgba is not None and (
                 not perturbation.object_rgba or any(len(c) != 4 for c in perturbation.object_rgba)):
             raise ValueError(f"object_rgba: expected one or more RGBA colours (used in turn for {self.spec.objects})")
@@ -268,20 +271,13 @@ class SimTask:
         self.sim.forward()
 
     def _texture_id(self, name: str) -> int:
-        """Id of a robosuite texture loaded in this scene for ``name`` (loaded on first use via a spare slot)."""
+        """Id of the scene texture ``name`` stands for; a scene without it (another arena) is an error."""
         mujoco = self._mj
-        m = self.model._model
-        known = {"dark-wood": "textable", "light-wood": "textable"}
-        tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXTURE, known.get(name, name))
-        if tid >= 0:
-            return tid
-        # Not loaded: reuse one of the scene's own textures with a distinct look.
-        fallback = {"wood-tiles": "texplane", "white-bricks": "tex-light-gray-plaster", "gray-felt": "tex-steel-brushed",
-                    "cream-plaster": "tex-light-gray-plaster", "steel-scratched": "tex-steel-brushed",
-                    "brass-ambra": "tex-steel-brushed", "blue-wood": "textable", "red-wood": "textable",
-                    "green-wood": "textable"}
-        tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXTURE, fallback.get(name, "texplane"))
-        return max(tid, 0)
+        tid = mujoco.mj_name2id(self.model._model, mujoco.mjtObj.mjOBJ_TEXTURE, BACKGROUND_TEXTURES[name])
+        if tid < 0:
+            raise ValueError(f"background texture {name!r}: the {self.spec.env_name} scene has no "
+                             f"{BACKGROUND_TEXTURES[name]!r} texture to use")
+        return tid
 
     def _rotated_camera(self, p: Perturbation) -> Tuple[np.ndarray, np.ndarray]:
         from groot_perception.transforms import quaternion_to_matrix
