@@ -1,0 +1,77 @@
+#!/usr/bin/env python3
+"""Policy tick benchmark: ``Policy.act`` (grouping + newest-frame encoding + cached history + GMM sample) against
+the same network re-encoding the whole 10-step window each tick (the baseline), in one run, per configuration.
+
+    .venv/bin/python bench/policy_tick_bench.py [--ticks 300]
+
+Two objects × 512 points, a full 10-step history, CPU, torch threads as set by the environment.
+Results: bench/results/policy_tick.{json,md}. DESIGN §9 bar: p99 ≤ 10 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from results_io import save_results
+
+from groot_perception.pointcloud import group_points, load_workspace
+from groot_policy.model import GrootPolicyNet, config_named, gmm_sample
+from groot_policy.policy import Observation, Policy, normalize_groups
+
+
+def stream(count):
+    rng = np.random.default_rng(0)
+    return [Observation(rng.normal([0.5, 0.0, -0.08], 0.03, (2, 512, 3)).astype(np.float32), rng.normal(0, 0.5, 7),
+                        np.array([0.04])) for _ in range(count)]
+
+
+def window_tick(net, workspace, window):
+    """Baseline: group and encode every frame of the window again, then the transformer and a sample."""
+    parts = []
+    for obs in window:
+        centres, neighbourhoods = group_points(obs.object_points)
+        parts.append(normalize_groups(centres, neighbourhoods, workspace) + (obs.joints.astype(np.float32),
+                                                                            obs.gripper.astype(np.float32)))
+    stack = lambda i: torch.from_numpy(np.stack([p[i] for p in parts]))[None]
+    with torch.no_grad():
+        out = net({"neighbourhoods": stack(1), "centres": stack(0), "joints": stack(2), "gripper": stack(3)})
+        return gmm_sample({k: v[:, -1] for k, v in out.items()})
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--ticks", type=int, default=300)
+    args = parser.parse_args()
+    workspace = load_workspace()
+    observations = stream(args.ticks + 10)
+    rows = []
+    for name in ("cpu", "paper"):
+        torch.manual_seed(0)
+        net = GrootPolicyNet(config_named(name)).eval()
+        policy = Policy(net, workspace)
+        for obs in observations[:10]:
+            policy.act(obs)  # fill the history (and warm up)
+        cached, baseline = [], []
+        for t in range(10, 10 + args.ticks):
+            start = time.perf_counter()
+            policy.act(observations[t])
+            cached.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            window_tick(net, workspace, observations[t - 9: t + 1])
+            baseline.append(time.perf_counter() - start)
+        rows.append({"config": name, "cached_median_ms": float(np.median(cached) * 1e3),
+                     "cached_p99_ms": float(np.percentile(cached, 99) * 1e3),
+                     "window_median_ms": float(np.median(baseline) * 1e3),
+                     "window_p99_ms": float(np.percentile(baseline, 99) * 1e3)})
+    table = ("| config | Policy.act median / p99 ms | re-encode window median / p99 ms |\n|---|---|---|\n" + "\n".join(
+        f"| {r['config']} | {r['cached_median_ms']:.2f} / {r['cached_p99_ms']:.2f} | "
+        f"{r['window_median_ms']:.2f} / {r['window_p99_ms']:.2f} |" for r in rows))
+    save_results("policy_tick", f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
+                 f"torch threads", table, ticks=args.ticks, rows=rows)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""``Policy``: the network behind ``reset()`` / ``act(observation) -> action``, owning its history.
+
+Each ``act`` groups the newest point clouds, normalizes them with the fixed workspace (the same
+:func:`normalize_groups` the dataset uses), encodes only that step's tokens and appends them to a bounded cache
+of the last ``history`` steps; the temporal transformer then reads the cached tokens. Encoding every past frame
+again would cost ``history`` times more; the cache gives the same actions (a test holds it to the full forward).
+``reset()`` clears the history (the authors' ``reset()`` never did).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Deque, Optional, Tuple
+
+import numpy as np
+import torch
+
+from groot_perception.pointcloud import Workspace, group_points
+from groot_policy.model import GrootPolicyNet, gmm_sample
+
+
+def normalize_groups(centres: np.ndarray, neighbourhoods: np.ndarray, workspace: Workspace
+                     ) -> Tuple[np.ndarray, np.ndarray]:
+    """Centres → [0, 1] inside the workspace; neighbourhood offsets → the same per-axis scale (no shift)."""
+    scale = np.asarray(workspace.maximum, np.float32) - np.asarray(workspace.minimum, np.float32)
+    return workspace.normalize(centres), (np.asarray(neighbourhoods, np.float32) / scale).astype(np.float32)
+
+
+@dataclass
+class Observation:
+    object_points: np.ndarray   # (O, N, 3) base frame, metres (the /groot/object_points layout)
+    joints: np.ndarray          # (7,) arm joint positions, rad
+    gripper: np.ndarray         # (1,) gripper opening (sum of the two finger positions), m
+
+
+class Policy:
+    def __init__(self, net: GrootPolicyNet, workspace: Workspace, *, sample: bool = True, seed: int = 0,
+                 device: str = "cpu") -> None:
+        self.net = net.to(device).eval()
+        self.workspace = workspace
+        self.sample = sample
+        self.device = device
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        self.history: Deque[torch.Tensor] = deque(maxlen=net.config.history)
+
+    def reset(self) -> None:
+        self.history.clear()
+
+    def observation_tensors(self, observation: Observation):
+        c = self.net.config
+        points = np.asarray(observation.object_points, np.float32)
+        if points.ndim != 3 or points.shape[0] != c.num_objects or points.shape[2] != 3:
+            raise ValueError(f"object points {points.shape}: expected ({c.num_objects}, N, 3) for the policy's "
+                             f"{c.num_objects} objects")
+        joints = np.asarray(observation.joints, np.float32).reshape(-1)
+        gripper = np.asarray(observation.gripper, np.float32).reshape(-1)
+        if joints.shape != (c.joint_dim,) or gripper.shape != (c.gripper_dim,):
+            raise ValueError(f"proprioception: expected {c.joint_dim} joints and {c.gripper_dim} gripper values, "
+                             f"got {joints.shape} and {gripper.shape}")
+        if not (np.all(np.isfinite(points)) and np.all(np.isfinite(joints)) and np.all(np.isfinite(gripper))):
+            raise ValueError("observation: non-finite values")
+        centres, neighbourhoods = group_points(points, c.num_groups, c.group_size)
+        centres, neighbourhoods = normalize_groups(centres, neighbourhoods, self.workspace)
+        as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a))[None, None].to(self.device)
+        return as_tensor(neighbourhoods), as_tensor(centres), as_tensor(joints), as_tensor(gripper)
+
+    @torch.no_grad()
+    def act(self, observation: Observation, mode: Optional[bool] = None) -> np.ndarray:
+        """The 7-D normalized OSC action for the newest observation (sampled, or the GMM mode)."""
+        tokens = self.net.encode_step_tokens(*self.observation_tensors(observation), generator=self.generator)
+        self.history.append(tokens[:, 0])
+        history = torch.stack(list(self.history), dim=1)                       # (1, T, N, E)
+        params = self.net.head(self.net.temporal_forward(history)[:, -1])
+        use_mode = (not self.sample) if mode is None else mode
+        action = gmm_sample(params, generator=self.generator, mode=use_mode)[0]
+        return action.cpu().numpy().astype(np.float64)

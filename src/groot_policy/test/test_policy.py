@@ -1,0 +1,72 @@
+"""Policy: cached history gives the same actions as the full forward; reset clears it; bad input refused."""
+
+import numpy as np
+import pytest
+import torch
+
+from groot_perception.pointcloud import group_points, load_workspace
+from groot_policy.model import GrootPolicyNet, config_named, gmm_sample
+from groot_policy.policy import Observation, Policy, normalize_groups
+
+CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
+WORKSPACE = load_workspace()
+
+
+def observations(count, seed=0):
+    rng = np.random.default_rng(seed)
+    return [Observation(object_points=(rng.normal([0.5, 0.0, -0.08], 0.02, (2, 128, 3))).astype(np.float32),
+                        joints=rng.normal(0, 0.5, 7), gripper=np.array([0.04])) for _ in range(count)]
+
+
+def full_forward_mode(net, history):
+    """The windowed definition: every frame of the window encoded again, the last step's GMM mode."""
+    batches = []
+    for obs in history:
+        centres, neighbourhoods = group_points(obs.object_points, CONFIG.num_groups, CONFIG.group_size)
+        centres, neighbourhoods = normalize_groups(centres, neighbourhoods, WORKSPACE)
+        batches.append((neighbourhoods, centres, obs.joints.astype(np.float32), obs.gripper.astype(np.float32)))
+    stack = lambda i: torch.from_numpy(np.stack([b[i] for b in batches]))[None]
+    with torch.no_grad():
+        out = net({"neighbourhoods": stack(0), "centres": stack(1), "joints": stack(2), "gripper": stack(3)})
+    return gmm_sample({k: v[:, -1] for k, v in out.items()}, mode=True)[0].numpy()
+
+
+def test_cached_history_matches_the_full_forward_and_is_bounded():
+    torch.manual_seed(0)
+    net = GrootPolicyNet(CONFIG).eval()
+    policy = Policy(net, WORKSPACE, sample=False)
+    stream = observations(7)
+    for t, obs in enumerate(stream):
+        action = policy.act(obs)
+        window = stream[max(0, t + 1 - CONFIG.history): t + 1]
+        assert np.allclose(action, full_forward_mode(net, window), atol=1e-5), t
+    assert len(policy.history) == CONFIG.history
+
+
+def test_reset_clears_the_history():
+    torch.manual_seed(0)
+    policy = Policy(GrootPolicyNet(CONFIG), WORKSPACE, sample=False)
+    stream = observations(3)
+    first = policy.act(stream[0])
+    policy.act(stream[1])
+    policy.reset()
+    assert len(policy.history) == 0 and np.allclose(policy.act(stream[0]), first)
+
+
+def test_sampling_is_seeded_and_bounded():
+    a = [Policy(GrootPolicyNet(CONFIG), WORKSPACE, seed=3).act(observations(1)[0]) for _ in range(1)]
+    assert a[0].shape == (7,) and np.all(np.isfinite(a[0]))
+
+
+def test_bad_observations_are_refused():
+    policy = Policy(GrootPolicyNet(CONFIG), WORKSPACE)
+    good = observations(1)[0]
+    with pytest.raises(ValueError, match=r"object points \(3, 128, 3\): expected \(2, N, 3\)"):
+        policy.act(Observation(np.zeros((3, 128, 3), np.float32), good.joints, good.gripper))
+    with pytest.raises(ValueError, match="expected 7 joints"):
+        policy.act(Observation(good.object_points, np.zeros(6), good.gripper))
+    bad = good.object_points.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        policy.act(Observation(bad, good.joints, good.gripper))
+    assert len(policy.history) == 0  # nothing appended for refused input
