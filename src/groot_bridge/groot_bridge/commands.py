@@ -11,7 +11,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from groot_bridge.sim import CONTROL_HZ, OSC_OUTPUT_MAX, twist_to_action
+from groot_perception.osc import CONTROL_HZ, OSC_OUTPUT_MAX, twist_to_action
 
 #: Command magnitudes beyond this multiple of the controller's limit are treated as corrupt, not clamped.
 REJECT_FACTOR = 3.0

@@ -14,7 +14,7 @@ from typing import List, Optional
 import numpy as np
 
 from groot_perception.transforms import matrix_to_quaternion, rotation_about_axis
-from groot_bridge.sim import OSC_OUTPUT_MAX
+from groot_perception.osc import OSC_OUTPUT_MAX
 
 OPEN, CLOSE = -1.0, 1.0
 

@@ -18,13 +18,11 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from groot_perception.osc import CONTROL_HZ
 from groot_perception.transforms import invert_transform, matrix_to_quaternion, rotation_about_axis
 
 LOG = logging.getLogger("groot.sim")
 
-CONTROL_HZ = 20.0
-#: OSC_POSE output limits of robosuite's default Panda controller: action 1.0 = 5 cm or 0.5 rad per step.
-OSC_OUTPUT_MAX = np.array([0.05, 0.05, 0.05, 0.5, 0.5, 0.5])
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 BASE_FRAME = "panda_link0"
@@ -437,19 +435,3 @@ class SimTask:
 
     def close(self) -> None:
         self.env.close()
-
-
-def twist_to_action(linear: np.ndarray, angular: np.ndarray, gripper: float,
-                    period: float = 1.0 / CONTROL_HZ, *, clip: bool = True) -> np.ndarray:
-    """Cartesian velocity (m/s, rad/s, base frame) + gripper → 7-D normalized OSC action (delta × period ÷
-    output limits), clipped to [-1, 1] unless ``clip=False``."""
-    delta = np.concatenate([np.asarray(linear, dtype=np.float64), np.asarray(angular, dtype=np.float64)]) * period
-    action = np.concatenate([delta / OSC_OUTPUT_MAX, [float(gripper)]])
-    return np.clip(action, -1.0, 1.0) if clip else action
-
-
-def action_to_twist(action: np.ndarray, period: float = 1.0 / CONTROL_HZ) -> Tuple[np.ndarray, np.ndarray, float]:
-    """The inverse of :func:`twist_to_action`: 7-D normalized action → (linear m/s, angular rad/s, gripper)."""
-    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-    delta = a[:6] * OSC_OUTPUT_MAX / period
-    return delta[:3], delta[3:], float(a[6])

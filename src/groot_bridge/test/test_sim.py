@@ -6,7 +6,8 @@ import pytest
 from groot_bridge.commands import check_twist_command, twist_limits
 from groot_bridge.expert import ScriptedExpert
 from groot_bridge.settings import SETTINGS, perturbation_for
-from groot_bridge.sim import BASE_FRAME, Perturbation, SimTask, action_to_twist, twist_to_action
+from groot_bridge.sim import BASE_FRAME, Perturbation, SimTask
+from groot_perception.osc import action_to_twist, twist_to_action
 from groot_perception.transforms import apply_transform
 
 TABLE_TOP_WORLD_Z = 0.8  # robosuite's table_offset for Lift/Stack

@@ -31,7 +31,8 @@ from std_srvs.srv import Trigger
 
 from groot_bridge.commands import check_twist_command
 from groot_bridge.settings import SETTINGS, perturbation_for
-from groot_bridge.sim import (ARM_JOINTS, BASE_FRAME, CAMERA_FRAME, CONTROL_HZ, FINGER_JOINTS, TASKS, Observation,
+from groot_perception.osc import CONTROL_HZ
+from groot_bridge.sim import (ARM_JOINTS, BASE_FRAME, CAMERA_FRAME, FINGER_JOINTS, TASKS, Observation,
                               Perturbation, SimTask)
 from groot_perception import topics
 from groot_perception.camera import CameraIntrinsics
