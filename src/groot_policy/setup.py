@@ -16,5 +16,5 @@ setup(
     description="GROOT policy: model, dataset, training, bag-to-dataset, policy node",
     license="MIT",
     tests_require=["pytest"],
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["groot_bag2dataset = groot_policy.bag2dataset:main"]},
 )

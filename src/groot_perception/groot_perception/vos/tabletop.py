@@ -236,6 +236,13 @@ class TabletopVos:
             self._update(obj, region, points, valid)
         return out
 
+    def forget_positions(self) -> None:
+        """Keep the appearance and the table learned at reset but not where the objects were: the next frame is
+        another scene of the same setup (a new demo), so each object is searched for by colour over the table."""
+        for obj in self.objects:
+            obj.hidden_frames = int(np.ceil((GATE_MAX_M - GATE_M) / GATE_GROWTH_M)) + 1
+            obj.velocity = np.zeros(3, np.float32)
+
     @staticmethod
     def _gate(obj: TrackedObject) -> float:
         return min(GATE_M + GATE_GROWTH_M * obj.hidden_frames, GATE_MAX_M)

@@ -1,0 +1,165 @@
+"""Episode bags + an annotation → per-demo arrays for training (``groot_bag2dataset``'s core; no ROS).
+
+Streams are aligned on the camera frame's header stamp: depth, camera_info, joint states and the end-effector
+pose carry it, and a teleop/policy twist is stamped with the observation it answered, so each frame's action is
+exactly the command computed from it (the gripper value, unstamped, is the newest one recorded before that
+twist). Idle frames before the motion starts are skipped. Masks come from the configured VOS backend primed with
+the annotation (memory cleared per demo), then the same back-projection and grouping as the live pipeline.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from groot_perception import topics
+from groot_perception.annotation import Annotation
+from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, pose_to_matrix,
+                                       transform_to_matrix)
+from groot_perception.osc import twist_to_action
+from groot_perception.pointcloud import ObjectCloudState, Workspace, group_points, object_points
+from groot_perception.transforms import matrix_to_quaternion
+from groot_perception.vos.oracle import OracleVos
+from groot_perception.vos.tabletop import TabletopVos
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+IDLE_THRESHOLD = 1e-3   # |action[:6]| below this before the first motion: idle (the authors' rule)
+SIM_MASKS = "/sim/masks"
+EXTRINSICS_TOPICS = (topics.SOURCE_EXTRINSICS.name, topics.CAMERA_EXTRINSICS.name)
+
+
+@dataclass
+class Demo:
+    bag: Path
+    stamps: np.ndarray            # (T,) ns
+    object_points: np.ndarray     # (T, O, 512, 3) base frame, m
+    centres: np.ndarray           # (T, O, G, 3)
+    neighbourhoods: np.ndarray    # (T, O, G, K, 3), centred
+    joint_states: np.ndarray      # (T, 7)
+    gripper_states: np.ndarray    # (T, 1): finger opening (sum of the two finger joints), m
+    ee_pos: np.ndarray            # (T, 3)
+    ee_quat: np.ndarray           # (T, 4) x, y, z, w
+    actions: np.ndarray           # (T, 7) normalized OSC
+    intrinsics: CameraIntrinsics
+    T_base_camera: np.ndarray
+    skipped_idle: int = 0
+    reused_points: Dict[int, int] = field(default_factory=dict)
+    bag_sha256: str = ""
+
+
+def bag_digest(bag: Path) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(Path(bag).iterdir()):
+        if path.is_file():
+            with open(path, "rb") as handle:
+                for block in iter(lambda: handle.read(1 << 20), b""):
+                    digest.update(block)
+    return digest.hexdigest()
+
+
+def read_episode(bag: Path):
+    """Everything a demo needs from one bag, keyed by header stamp."""
+    wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,
+              topics.JOINT_STATES_TOPIC.name, topics.EE_POSE.name, topics.CMD_TWIST.name, topics.CMD_GRIPPER.name,
+              SIM_MASKS, *EXTRINSICS_TOPICS]
+    frames: Dict[int, Dict] = {}
+    actions: Dict[int, np.ndarray] = {}
+    gripper, extrinsics = -1.0, None
+    for topic, type_name, _, raw in iter_messages(bag, wanted):
+        if topic == topics.CMD_GRIPPER.name:
+            gripper = float(deserialize(raw, type_name).data)
+            continue
+        msg = deserialize(raw, type_name)
+        if topic in EXTRINSICS_TOPICS:
+            extrinsics = transform_to_matrix(msg, source=f"{bag}:{topic}")[0]
+            continue
+        stamp = header_stamp_ns(raw)
+        if topic == topics.CMD_TWIST.name:
+            lin, ang = msg.twist.linear, msg.twist.angular
+            actions[stamp] = twist_to_action([lin.x, lin.y, lin.z], [ang.x, ang.y, ang.z], gripper)
+            continue
+        entry = frames.setdefault(stamp, {})
+        where = f"{bag}:{topic}"
+        if topic == topics.CAMERA_COLOR.name:
+            entry["rgb"] = image_to_array(msg, source=where, expected_encodings=("rgb8",)).copy()
+        elif topic == topics.CAMERA_DEPTH.name:
+            entry["depth"] = depth_to_metres(image_to_array(msg, source=where, expected_encodings=("16UC1", "32FC1")),
+                                             msg.encoding)
+        elif topic == topics.CAMERA_INFO.name:
+            entry["intrinsics"] = camera_info_to_intrinsics(msg, source=where)
+        elif topic == topics.JOINT_STATES_TOPIC.name:
+            names = list(msg.name)
+            index = {n: i for i, n in enumerate(names)}
+            missing = [n for n in ARM_JOINTS + FINGER_JOINTS if n not in index]
+            if missing:
+                raise ValueError(f"{where}: joints {missing} missing, expected {ARM_JOINTS + FINGER_JOINTS}")
+            position = np.asarray(msg.position, dtype=np.float64)
+            entry["joints"] = position[[index[n] for n in ARM_JOINTS]]
+            entry["fingers"] = position[[index[n] for n in FINGER_JOINTS]]
+        elif topic == topics.EE_POSE.name:
+            entry["ee"] = pose_to_matrix(msg.pose)
+        elif topic == SIM_MASKS:
+            entry["sim_masks"] = image_to_array(msg, source=where).copy()
+    if extrinsics is None:
+        raise ValueError(f"bag {bag}: no T_base_camera ({' or '.join(EXTRINSICS_TOPICS)}); record it or calibrate")
+    return frames, actions, extrinsics
+
+
+def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], workspace: Workspace,
+                  backend: str = "tabletop", num_groups: int = 10, group_size: int = 64, seed: int = 0) -> Demo:
+    frames, actions, T = read_episode(bag)
+    required = ("rgb", "depth", "intrinsics", "joints", "ee")
+    stamps = [s for s in sorted(frames) if all(k in frames[s] for k in required) and s in actions]
+    if not stamps:
+        raise ValueError(f"bag {bag}: no frame with color, depth, camera_info, joints, ee pose and a command")
+    first_motion = next((i for i, s in enumerate(stamps) if np.abs(actions[s][:6]).max() >= IDLE_THRESHOLD), None)
+    if first_motion is None:
+        raise ValueError(f"bag {bag}: the arm never moves (every command below {IDLE_THRESHOLD})")
+    stamps = stamps[first_motion:]
+    first = frames[stamps[0]]
+    if backend == "oracle":
+        if "sim_masks" not in first:
+            raise ValueError(f"bag {bag}: --vos oracle needs /sim/masks in the bag")
+        vos = OracleVos()
+        vos.reset(first["rgb"], first["depth"], first["sim_masks"])
+    elif backend == "tabletop":
+        if annotation.depth_mm is None or annotation.camera_k is None:
+            raise ValueError("annotation: no depth.png / camera_k (re-run groot_annotate)")
+        if annotation.frame.shape[:2] != first["rgb"].shape[:2]:
+            raise ValueError(f"annotation {annotation.frame.shape[1]}x{annotation.frame.shape[0]} and bag {bag} frames "
+                             f"{first['rgb'].shape[1]}x{first['rgb'].shape[0]}: expected the same resolution")
+        vos = TabletopVos()
+        a = annotation
+        vos.reset(a.frame, depth_to_metres(a.depth_mm, "16UC1"), a.labels,
+                  intrinsics=CameraIntrinsics(a.frame.shape[1], a.frame.shape[0], a.camera_k))
+        vos.forget_positions()  # another demo: its objects stand elsewhere; find them by appearance first
+    else:
+        raise ValueError(f"VOS backend {backend!r}: expected tabletop or oracle")
+    state, rng = ObjectCloudState(), np.random.default_rng(seed)
+    points = []
+    for s in stamps:
+        f = frames[s]
+        if backend == "oracle":
+            vos.feed(s, f["sim_masks"])
+        masks = vos.step(f["rgb"], f["depth"], stamp_ns=s)
+        points.append(object_points(f["depth"], masks, f["intrinsics"], T, object_ids, workspace=workspace,
+                                    state=state, rng=rng))
+    points = np.stack(points)
+    centres, neighbourhoods = group_points(points, num_groups, group_size)
+    ee = np.stack([frames[s]["ee"] for s in stamps])
+    return Demo(bag=Path(bag), stamps=np.asarray(stamps, np.int64), object_points=points, centres=centres,
+                neighbourhoods=neighbourhoods,
+                joint_states=np.stack([frames[s]["joints"] for s in stamps]).astype(np.float32),
+                gripper_states=np.stack([[frames[s]["fingers"].sum()] for s in stamps]).astype(np.float32),
+                ee_pos=ee[:, :3, 3].astype(np.float32),
+                ee_quat=np.stack([matrix_to_quaternion(m[:3, :3]) for m in ee]).astype(np.float32),
+                actions=np.stack([actions[s] for s in stamps]).astype(np.float32), intrinsics=first["intrinsics"],
+                T_base_camera=T, skipped_idle=first_motion, reused_points=dict(state.reused),
+                bag_sha256=bag_digest(bag))

@@ -1,0 +1,100 @@
+"""groot_bag2dataset on the sample bags: layout, alignment, VOS vs the oracle, atomic output, bad bags."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from groot_perception import topics
+from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
+from groot_perception.osc import twist_to_action
+from groot_perception.runtime import resolve_executable
+
+REPO = Path(__file__).resolve().parents[1]
+BAGS = [REPO / "bags" / "sample" / "lift-canonical-seed7", REPO / "bags" / "sample" / "lift-canonical-seed8"]
+
+
+@pytest.fixture(scope="module")
+def converted(tmp_path_factory):
+    work = tmp_path_factory.mktemp("dataset")
+    annotation = work / "annotation"
+    tool = resolve_executable("groot_perception", "groot_annotate")
+    made = subprocess.run([tool, str(BAGS[0]), "--scribbles-from-sim-masks", "--names", "cube,robot", "--out",
+                           str(annotation)], capture_output=True, text=True, timeout=120)
+    assert made.returncode == 0, made.stderr
+    convert = resolve_executable("groot_policy", "groot_bag2dataset")
+    out = {}
+    for backend in ("tabletop", "oracle"):
+        path = work / f"{backend}.hdf5"
+        run = subprocess.run([convert, *map(str, BAGS), "--annotation", str(annotation), "--out", str(path), "--vos",
+                              backend], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr + run.stdout
+        out[backend] = path
+    return work, annotation, out
+
+
+def test_robomimic_layout_with_annotation_and_provenance(converted):
+    _, _, paths = converted
+    with h5py.File(paths["tabletop"]) as f:
+        data = f["data"]
+        assert data.attrs["num_demos"] == 2
+        assert data.attrs["total"] == sum(data[f"demo_{i}"].attrs["num_samples"] for i in range(2))
+        demo = data["demo_0"]
+        t = demo.attrs["num_samples"]
+        assert demo["obs/object_points"].shape == (t, 1, 512, 3)
+        assert demo["obs/centres"].shape == (t, 1, 10, 3) and demo["obs/neighbourhoods"].shape == (t, 1, 10, 64, 3)
+        assert demo["obs/joint_states"].shape == (t, 7) and demo["obs/gripper_states"].shape == (t, 1)
+        assert demo["actions"].shape == (t, 7) and np.abs(demo["actions"][:]).max() <= 1.0
+        assert f["annotation/frame"].shape == (128, 128, 3) and json.loads(f["annotation"].attrs["names"]) == \
+            ["cube", "robot"]
+        provenance = json.loads(f.attrs["provenance"])
+        assert provenance["vos_backend"] == "tabletop" and len(provenance["bags"][0]["sha256"]) == 64
+
+
+def test_each_action_is_the_command_computed_from_its_frame(converted):
+    _, _, paths = converted
+    recorded = {}
+    gripper = -1.0
+    for topic, type_name, _, raw in iter_messages(BAGS[0], [topics.CMD_TWIST.name, topics.CMD_GRIPPER.name]):
+        msg = deserialize(raw, type_name)
+        if topic == topics.CMD_GRIPPER.name:
+            gripper = msg.data
+            continue
+        lin, ang = msg.twist.linear, msg.twist.angular
+        recorded[header_stamp_ns(raw)] = twist_to_action([lin.x, lin.y, lin.z], [ang.x, ang.y, ang.z], gripper)
+    with h5py.File(paths["tabletop"]) as f:
+        demo = f["data/demo_0"]
+        for stamp, action in zip(demo["stamps_ns"][:], demo["actions"][:]):
+            assert np.allclose(action, recorded[int(stamp)], atol=1e-6)
+
+
+def test_weight_free_vos_points_agree_with_the_oracle(converted):
+    _, _, paths = converted
+    with h5py.File(paths["tabletop"]) as a, h5py.File(paths["oracle"]) as b:
+        for i in range(2):
+            ours = a[f"data/demo_{i}/obs/object_points"][:].mean(axis=2)
+            truth = b[f"data/demo_{i}/obs/object_points"][:].mean(axis=2)
+            assert np.median(np.linalg.norm(ours - truth, axis=-1)) < 0.01
+
+
+def test_a_truncated_bag_is_named_and_can_be_skipped(converted, tmp_path):
+    _, annotation, _ = converted
+    broken = tmp_path / "broken"
+    shutil.copytree(BAGS[1], broken)
+    mcap = next(broken.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 3])
+    convert = resolve_executable("groot_policy", "groot_bag2dataset")
+    out = tmp_path / "out.hdf5"
+    fail = subprocess.run([convert, str(BAGS[0]), str(broken), "--annotation", str(annotation), "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert fail.returncode != 0 and str(broken) in fail.stderr and "--skip-bad" in fail.stderr
+    assert not out.exists() and not list(tmp_path.glob(".out.hdf5*"))  # nothing half-written
+    skip = subprocess.run([convert, str(BAGS[0]), str(broken), "--annotation", str(annotation), "--out", str(out),
+                           "--skip-bad"], capture_output=True, text=True, timeout=300)
+    assert skip.returncode == 0 and f"skipped {broken}" in skip.stdout
+    with h5py.File(out) as f:
+        assert f["data"].attrs["num_demos"] == 1
