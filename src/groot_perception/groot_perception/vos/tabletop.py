@@ -64,8 +64,9 @@ def histogram(indices: np.ndarray) -> np.ndarray:
 def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 200, tolerance: float = 0.004):
     """RANSAC plane (unit normal n, offset d with n·p + d = 0) of (N, 3) points, normal towards the camera."""
     best, best_count = None, -1
-    for _ in range(iterations):
-        sample = points[rng.choice(len(points), 3, replace=False)]
+    triples = rng.integers(0, len(points), (iterations, 3))  # a repeated index gives a degenerate triple: skipped
+    for triple in triples:
+        sample = points[triple]
         normal = np.cross(sample[1] - sample[0], sample[2] - sample[0])
         norm = np.linalg.norm(normal)
         if norm < 1e-9:
