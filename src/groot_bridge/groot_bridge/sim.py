@@ -18,13 +18,11 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from groot_perception.osc import CONTROL_HZ
+from groot_perception.osc import ARM_JOINT_NAMES as ARM_JOINTS, CONTROL_HZ, FINGER_JOINT_NAMES as FINGER_JOINTS
 from groot_perception.transforms import invert_transform, matrix_to_quaternion, rotation_about_axis
 
 LOG = logging.getLogger("groot.sim")
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 BASE_FRAME = "panda_link0"
 CAMERA_FRAME = "camera_color_optical_frame"
 ROBOT_INSTANCES = ("Panda0", "PandaGripper0_right", "RethinkMount0")

@@ -31,7 +31,7 @@ from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
 from groot_perception.messages import image_to_array, stamp_to_ns
 
 LOG = logging.getLogger("groot.annotate")
-SIM_MASKS_TOPIC = "/sim/masks"
+SIM_MASKS_TOPIC = topics.SIM_MASKS.name
 
 
 def frame_depth_and_k(bag: Path, stamp: int) -> Tuple[Optional[np.ndarray], Optional[np.ndarray]]:

@@ -1,4 +1,4 @@
-"""The command contract between policy/teleop and the arm (DESIGN §3): Cartesian velocity = OSC delta ÷ period.
+"""The robot-side contract (DESIGN §3): Cartesian velocity = OSC delta ÷ period, and the joint names.
 
 The robot side (robosuite's OSC pose controller in delta mode, or deoxys on a Franka) takes a 7-D normalized
 action: position delta ÷ 0.05 m, axis-angle delta ÷ 0.5 rad, both per 20 Hz step, and the gripper −1 … +1.
@@ -11,6 +11,9 @@ from typing import Tuple
 import numpy as np
 
 CONTROL_HZ = 20.0
+#: ``/joint_states``: 7 arm joints and the two gripper fingers (Franka names).
+ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
 #: OSC_POSE output limits of robosuite's default Panda controller: action 1.0 = 5 cm or 0.5 rad per step.
 OSC_OUTPUT_MAX = np.array([0.05, 0.05, 0.05, 0.5, 0.5, 0.5])
 

@@ -70,6 +70,10 @@ TOPICS: Dict[str, TopicSpec] = {spec.name: spec for spec in (
     TopicSpec("/groot/cmd/twist", "geometry_msgs/msg/TwistStamped", COMMAND),
     TopicSpec("/groot/cmd/gripper", "std_msgs/msg/Float32", COMMAND),
     TopicSpec("/groot/episode", "std_msgs/msg/String", LATCHED),
+    # The simulator's truth, for measuring perception only (never an input of the pipeline's defaults):
+    # instance masks in the annotation's ids, and the task objects' poses (then the place target, if any).
+    TopicSpec("/sim/masks", "sensor_msgs/msg/Image", PIPELINE),
+    TopicSpec("/sim/object_poses", "geometry_msgs/msg/PoseArray", PIPELINE),
 )}
 
 CAMERA_COLOR = TOPICS["/camera/color/image_raw"]
@@ -87,3 +91,5 @@ EE_POSE = TOPICS["/robot/ee_pose"]
 CMD_TWIST = TOPICS["/groot/cmd/twist"]
 CMD_GRIPPER = TOPICS["/groot/cmd/gripper"]
 EPISODE = TOPICS["/groot/episode"]
+SIM_MASKS = TOPICS["/sim/masks"]
+SIM_OBJECT_POSES = TOPICS["/sim/object_poses"]

@@ -22,16 +22,15 @@ from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, pose_to_matrix,
                                        transform_to_matrix)
-from groot_perception.osc import twist_to_action
+from groot_perception.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, twist_to_action
 from groot_perception.pointcloud import ObjectCloudState, Workspace, group_points, object_points
 from groot_perception.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import TabletopVos
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+ARM_JOINTS, FINGER_JOINTS = ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 IDLE_THRESHOLD = 1e-3   # |action[:6]| below this before the first motion: idle (the authors' rule)
-SIM_MASKS = "/sim/masks"
+SIM_MASKS = topics.SIM_MASKS.name
 EXTRINSICS_TOPICS = (topics.SOURCE_EXTRINSICS.name, topics.CAMERA_EXTRINSICS.name)
 
 

@@ -29,7 +29,7 @@ from groot_perception.topics import import_message_type
 DEFAULT_TOPICS = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,
                   topics.SOURCE_EXTRINSICS.name, topics.JOINT_STATES_TOPIC.name, topics.EE_POSE.name,
                   topics.CMD_TWIST.name, topics.CMD_GRIPPER.name, topics.EPISODE.name,
-                  "/sim/masks", "/sim/object_poses"]
+                  topics.SIM_MASKS.name, topics.SIM_OBJECT_POSES.name]
 
 
 class RecorderNode(Node):

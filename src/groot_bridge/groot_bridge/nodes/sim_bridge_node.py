@@ -49,8 +49,7 @@ PERTURBATION_PARAMETERS = {
     "object_aspect": "float", "object_rgba": "rgba list", "distractors": "int"}
 PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER, "texture": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
                    "rgba": Parameter.Type.DOUBLE_ARRAY, "rgba list": Parameter.Type.DOUBLE_ARRAY}
-SIM_MASKS = TopicSpec("/sim/masks", "sensor_msgs/msg/Image", topics.PIPELINE)
-SIM_OBJECT_POSES = TopicSpec("/sim/object_poses", "geometry_msgs/msg/PoseArray", topics.PIPELINE)
+SIM_MASKS, SIM_OBJECT_POSES = topics.SIM_MASKS, topics.SIM_OBJECT_POSES
 CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", topics.STATE)
 #: Lockstep sim time starts here so that stamps are never zero (0 reads as "unset" in many tools).
 SIM_EPOCH_NS = 1_000_000_000

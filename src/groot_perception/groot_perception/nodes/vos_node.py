@@ -27,7 +27,7 @@ from groot_perception.topics import TopicSpec
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import TabletopVos
 
-SIM_MASKS = TopicSpec("/sim/masks", "sensor_msgs/msg/Image", topics.PIPELINE)
+SIM_MASKS = topics.SIM_MASKS
 BACKENDS = ("tabletop", "oracle")
 THROTTLE_S = 2.0
 
