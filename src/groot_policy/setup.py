@@ -16,5 +16,6 @@ setup(
     description="GROOT policy: model, dataset, training, bag-to-dataset, policy node",
     license="MIT",
     tests_require=["pytest"],
-    entry_points={"console_scripts": ["groot_bag2dataset = groot_policy.bag2dataset:main"]},
+    entry_points={"console_scripts": ["groot_bag2dataset = groot_policy.bag2dataset:main",
+                                      "groot_train = groot_policy.train:main"]},
 )

@@ -27,7 +27,8 @@ def save_checkpoint(path: Path, net: GrootPolicyNet, workspace: Workspace, metad
     path.parent.mkdir(parents=True, exist_ok=True)
     config = {k: list(v) if isinstance(v, tuple) else v for k, v in net.config.to_dict().items()}
     document = {"format": FORMAT, "config": config,
-                "workspace": {"min": list(workspace.minimum), "max": list(workspace.maximum)},
+                "workspace": {"min": [float(v) for v in workspace.minimum],
+                              "max": [float(v) for v in workspace.maximum]},
                 "state_dict": net.state_dict(), "metadata": dict(metadata or {})}
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     os.close(handle)

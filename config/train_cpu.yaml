@@ -1,0 +1,9 @@
+# groot_train defaults for this 2-core CPU: the `cpu` model (narrower PointNet), otherwise the authors' recipe.
+model: cpu
+epochs: 100
+batch_size: 16
+lr: 0.0001
+weight_decay: 0.0001
+grad_clip: 100.0
+restart_epochs: 25
+seed: 0

@@ -1,0 +1,193 @@
+"""``groot_train``: behaviour cloning of the GROOT policy on a ``groot_bag2dataset`` HDF5 file.
+
+    groot_train --config config/train_cpu.yaml --dataset data/stack.hdf5 --out runs/stack
+    groot_train --config config/train_cpu.yaml --dataset ... --out runs/stack --set epochs=20 --set lr=3e-4
+    groot_train ... --resume                      # continue from runs/stack/last.pt
+
+AdamW (lr 1e-4, weight decay 1e-4), batch 16, 100 epochs, gradient clip 100, cosine annealing with warm
+restarts stepped every batch, non-overlapping windows with a random offset each epoch (see windows.py). Keeps
+``best.pt``, the checkpoint with the lowest epoch loss over all demos, and ``last.pt`` (with the optimizer,
+scheduler and RNG state) to resume. Seeded; CUDA when present. Writes ``log.json`` and ``loss.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import h5py
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from groot_perception.config_files import read_yaml
+from groot_perception.pointcloud import Workspace
+from groot_policy.checkpoint import save_checkpoint
+from groot_policy.model import GrootPolicyNet, config_named
+from groot_policy.policy import normalize_groups
+from groot_policy.windows import Window, epoch_windows, gather, valid_mask
+
+LOG = logging.getLogger("groot.train")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: str = "cpu"              # a name in groot_policy.model.CONFIGS
+    epochs: int = 100
+    batch_size: int = 16
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    grad_clip: float = 100.0
+    restart_epochs: int = 25        # cosine warm-restart period (T_0), in epochs
+    seed: int = 0
+
+
+def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainConfig:
+    values = read_yaml(path, "training config") if path else {}
+    values = dict(values or {})
+    known = {f.name: f.type for f in fields(TrainConfig)}
+    for override in overrides:
+        key, sep, value = override.partition("=")
+        if not sep:
+            raise ValueError(f"--set {override!r}: expected KEY=VALUE")
+        values[key] = yaml.safe_load(value)
+    unknown = set(values) - set(known)
+    if unknown:
+        raise ValueError(f"training config: unknown keys {sorted(unknown)}, expected some of {sorted(known)}")
+    config = TrainConfig()
+    return replace(config, **{k: type(getattr(config, k))(v) for k, v in values.items()})
+
+
+class DemoSet:
+    """A dataset file in memory, normalized once with its workspace (the same normalization as the Policy)."""
+
+    def __init__(self, path: Path) -> None:
+        with h5py.File(path, "r") as f:
+            data = f["data"]
+            self.workspace = Workspace(tuple(float(v) for v in data.attrs["workspace_min"]),
+                                       tuple(float(v) for v in data.attrs["workspace_max"]))
+            self.demos = []
+            for i in range(int(data.attrs["num_demos"])):
+                d = data[f"demo_{i}"]
+                centres, neighbourhoods = normalize_groups(d["obs/centres"][:], d["obs/neighbourhoods"][:],
+                                                           self.workspace)
+                self.demos.append({"centres": centres, "neighbourhoods": neighbourhoods,
+                                   "joints": d["obs/joint_states"][:], "gripper": d["obs/gripper_states"][:],
+                                   "actions": d["actions"][:]})
+        self.lengths = [len(d["actions"]) for d in self.demos]
+        self.num_objects = self.demos[0]["centres"].shape[1]
+        self.group_size = self.demos[0]["neighbourhoods"].shape[3]
+
+    def batch(self, windows: List[Window], device) -> Dict[str, torch.Tensor]:
+        keys = ("centres", "neighbourhoods", "joints", "gripper", "actions")
+        out = {k: torch.from_numpy(np.stack([gather(self.demos[w.demo][k], w) for w in windows])).to(device)
+               for k in keys}
+        out["valid"] = torch.from_numpy(np.stack([valid_mask(w, self.lengths[w.demo]) for w in windows])).to(device)
+        return out
+
+
+def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = False) -> Dict:
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    data = DemoSet(dataset_path)
+    model_config = config_named(config.model, num_objects=data.num_objects, group_size=data.group_size)
+    net = GrootPolicyNet(model_config).to(device)
+    optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    batches_per_epoch = max(1, int(np.ceil(sum(int(np.ceil((n + model_config.history - 1) / model_config.history))
+                                               for n in data.lengths) / config.batch_size)))
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(optimizer, T_0=config.restart_epochs *
+                                                                     batches_per_epoch)
+    out.mkdir(parents=True, exist_ok=True)
+    log = {"config": config.__dict__, "model": model_config.to_dict(), "dataset": str(dataset_path), "epochs": [],
+           "device": device}
+    start_epoch, best = 0, float("inf")
+    if resume and (out / "last.pt").is_file():
+        state = torch.load(out / "last.pt", map_location=device, weights_only=True)
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        start_epoch, best, log = state["epoch"] + 1, state["best"], state["log"]
+        LOG.info("resumed at epoch %d (best loss %.4f)", start_epoch, best)
+    for epoch in tqdm(range(start_epoch, config.epochs), desc="epochs", initial=start_epoch, total=config.epochs):
+        net.train()
+        windows = epoch_windows(data.lengths, model_config.history, rng)
+        started, losses, targets = time.monotonic(), [], 0
+        for i in range(0, len(windows), config.batch_size):
+            batch = data.batch(windows[i:i + config.batch_size], device)
+            loss = net.loss(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
+            optimizer.step()
+            scheduler.step()
+            losses.append(loss.item() * float(batch["valid"].sum()))
+            targets += int(batch["valid"].sum())
+        epoch_loss = sum(losses) / max(targets, 1)
+        wall = time.monotonic() - started
+        log["epochs"].append({"epoch": epoch, "loss": epoch_loss, "wall_s": wall, "targets_per_s": targets / wall,
+                              "lr": scheduler.get_last_lr()[0]})
+        if epoch_loss < best:
+            best = epoch_loss
+            save_checkpoint(out / "best.pt", net, data.workspace, {"epoch": epoch, "loss": epoch_loss,
+                                                                  "dataset": str(dataset_path)})
+        torch.save({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                    "epoch": epoch, "best": best, "log": log}, out / "last.pt")
+        (out / "log.json").write_text(json.dumps(log, indent=2))
+    plot_losses(log, out / "loss.png")
+    return log
+
+
+def plot_losses(log: Dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    epochs = [e["epoch"] for e in log["epochs"]]
+    figure, axis = plt.subplots(figsize=(6, 3.5))
+    axis.plot(epochs, [e["loss"] for e in log["epochs"]])
+    axis.set_xlabel("epoch")
+    axis.set_ylabel("GMM negative log-likelihood")
+    axis.set_title(f"{log['model']['name']} on {Path(log['dataset']).name}")
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> None:
+    parser = argparse.ArgumentParser(prog="groot_train", description=__doc__.split("\n")[0])
+    parser.add_argument("--dataset", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True, help="run folder: best.pt, last.pt, log.json, loss.png")
+    parser.add_argument("--config", type=Path, help="training YAML (keys of TrainConfig)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+    try:
+        config = load_train_config(args.config, args.set)
+        if not args.dataset.is_file():
+            raise ValueError(f"dataset {args.dataset}: not found")
+        log = train(args.dataset, args.out, config, resume=args.resume)
+    except (ValueError, KeyError, OSError) as error:
+        sys.exit(f"groot_train: {error}")
+    last = log["epochs"][-1] if log["epochs"] else None
+    if last:
+        best = min(log["epochs"], key=lambda e: e["loss"])
+        print(f"\n| epochs | first loss | last loss | best (epoch) | s/epoch | targets/s |\n|---|---|---|---|---|---|\n"
+              f"| {len(log['epochs'])} | {log['epochs'][0]['loss']:.3f} | {last['loss']:.3f} | {best['loss']:.3f} "
+              f"({best['epoch']}) | {np.median([e['wall_s'] for e in log['epochs']]):.1f} | "
+              f"{np.median([e['targets_per_s'] for e in log['epochs']]):.0f} |")
+    print(f"run folder: {args.out} (best.pt, last.pt, log.json, loss.png)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+"""groot_train end to end on a tiny dataset: loss falls, checkpoints load, resume continues, bad config refused."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from groot_policy.checkpoint import load_checkpoint
+from groot_policy.model import config_named
+from groot_policy.train import load_train_config
+from groot_perception.runtime import resolve_executable
+
+REPO = Path(__file__).resolve().parents[1]
+BAGS = [REPO / "bags" / "sample" / "lift-canonical-seed7", REPO / "bags" / "sample" / "lift-canonical-seed8"]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    work = tmp_path_factory.mktemp("train")
+    annotation = work / "annotation"
+    subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(BAGS[0]),
+                    "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation)], check=True,
+                   capture_output=True, timeout=120)
+    path = work / "lift.hdf5"
+    subprocess.run([resolve_executable("groot_policy", "groot_bag2dataset"), *map(str, BAGS), "--annotation",
+                    str(annotation), "--out", str(path), "--vos", "oracle"], check=True, capture_output=True,
+                   timeout=300)
+    return path
+
+
+def test_training_lowers_the_loss_keeps_the_best_and_resumes(dataset, tmp_path):
+    tool = resolve_executable("groot_policy", "groot_train")
+    out = tmp_path / "run"
+    base = [tool, "--config", str(REPO / "config" / "train_cpu.yaml"), "--dataset", str(dataset), "--out", str(out),
+            "--set", "lr=0.001"]
+    first = subprocess.run(base + ["--set", "epochs=6"], capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr
+    log = json.loads((out / "log.json").read_text())
+    losses = [e["loss"] for e in log["epochs"]]
+    assert len(losses) == 6 and min(losses[-2:]) < losses[0] - 0.5, losses
+    net, workspace, metadata = load_checkpoint(out / "best.pt", expected=config_named("cpu", num_objects=1))
+    assert metadata["loss"] == min(losses) and (out / "loss.png").stat().st_size > 1000
+    again = subprocess.run(base + ["--set", "epochs=8", "--resume"], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert [e["epoch"] for e in json.loads((out / "log.json").read_text())["epochs"]] == list(range(8))
+
+
+def test_bad_training_config_is_refused(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown keys \['learning_rate'\]"):
+        load_train_config(None, ["learning_rate=1"])
+    with pytest.raises(ValueError, match="expected KEY=VALUE"):
+        load_train_config(None, ["epochs"])
+    assert load_train_config(REPO / "config" / "train_paper.yaml", ["epochs=3"]).model == "paper"
