@@ -71,21 +71,27 @@ def config_named(name: str, **overrides) -> PolicyConfig:
 
 
 class GroupEncoder(nn.Module):
-    """Point-MAE's mini-PointNet over one neighbourhood: Conv1d 3→c1→c2, max-pool, [local, global] → c3 → E."""
+    """Point-MAE's mini-PointNet over one neighbourhood: shared per-point layers 3→c1→c2, max-pool,
+    [global, local] → c3 → E, max-pool. The authors write the per-point layers as Conv1d with kernel 1; the same
+    maps as Linear over channels-last points are ~2× faster on CPU (mkldnn's 1×1 convolutions are slow here)."""
 
     def __init__(self, widths: Tuple[int, int, int], embed_dim: int) -> None:
         super().__init__()
         c1, c2, c3 = widths
-        self.first = nn.Sequential(nn.Conv1d(3, c1, 1), nn.BatchNorm1d(c1), nn.ReLU(inplace=True), nn.Conv1d(c1, c2, 1))
-        self.second = nn.Sequential(nn.Conv1d(2 * c2, c3, 1), nn.BatchNorm1d(c3), nn.ReLU(inplace=True),
-                                    nn.Conv1d(c3, embed_dim, 1))
+        self.lift1, self.norm1, self.lift2 = nn.Linear(3, c1), nn.BatchNorm1d(c1), nn.Linear(c1, c2)
+        self.lift3, self.norm2, self.lift4 = nn.Linear(2 * c2, c3), nn.BatchNorm1d(c3), nn.Linear(c3, embed_dim)
+
+    @staticmethod
+    def _per_point(norm: nn.BatchNorm1d, x: torch.Tensor) -> torch.Tensor:
+        return norm(x.reshape(-1, x.shape[-1])).view(x.shape)
 
     def forward(self, neighbourhoods: torch.Tensor) -> torch.Tensor:
         """(N, K, 3) → (N, E)."""
-        x = self.first(neighbourhoods.transpose(1, 2))                       # (N, c2, K)
-        pooled = x.max(dim=2, keepdim=True).values.expand(-1, -1, x.shape[2])
-        x = self.second(torch.cat([pooled, x], dim=1))                       # (N, E, K)
-        return x.max(dim=2).values
+        x = self.lift2(torch.relu(self._per_point(self.norm1, self.lift1(neighbourhoods))))   # (N, K, c2)
+        pooled = x.max(dim=1, keepdim=True).values.expand(-1, x.shape[1], -1)
+        x = torch.cat([pooled, x], dim=-1)
+        x = self.lift4(torch.relu(self._per_point(self.norm2, self.lift3(x))))                # (N, K, E)
+        return x.max(dim=1).values
 
 
 class SinusoidalTemporalEncoding(nn.Module):
