@@ -52,3 +52,32 @@ def test_every_frame_becomes_object_points(tmp_path, ros_env):
     assert stamps == source_frames
     # The visible surface's centroid sits about a centimetre towards the camera from the cube's centre.
     assert np.median(errors) < 0.025, np.median(errors)
+
+
+def test_training_set_points_agree_with_the_live_pipeline(tmp_path, ros_env):
+    """groot_bag2dataset and the node graph (rgbd → vos → pointcloud) on the same bag and annotation."""
+    import h5py
+    annotation = tmp_path / "annotation"
+    subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(SAMPLE), "--scribbles-from-sim-masks",
+                    "--names", "cube,robot", "--out", str(annotation), "--width", "224", "--height", "224"],
+                   check=True, capture_output=True, timeout=120, env=ros_env)
+    out = tmp_path / "perception"
+    launch = subprocess.run(
+        [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),
+         "-p", f"player.bag={SAMPLE}", "-p", f"vos_node.annotation={annotation}", "-p",
+         "pointcloud_node.object_ids=[1]", "-p", f"recorder.output_dir={out}"], capture_output=True, text=True,
+        timeout=300, env=ros_env)
+    assert launch.returncode == 0, launch.stdout[-3000:]
+    bag = next(p for p in out.iterdir() if (p / "metadata.yaml").is_file())
+    live = {header_stamp_ns(raw): cloud_to_object_points(deserialize(raw, t))[0].mean(0)
+            for _, t, _, raw in iter_messages(bag, [topics.OBJECT_POINTS.name])}
+    dataset = tmp_path / "lift.hdf5"
+    subprocess.run([resolve_executable("groot_policy", "groot_bag2dataset"), str(SAMPLE), "--annotation",
+                    str(annotation), "--out", str(dataset), "--width", "224", "--height", "224"], check=True,
+                   capture_output=True, timeout=300, env=ros_env)
+    with h5py.File(dataset) as f:
+        stamps = f["data/demo_0/stamps_ns"][:]
+        stored = f["data/demo_0/obs/object_points"][:, 0].mean(axis=1)
+    distances = [np.linalg.norm(stored[i] - live[int(s)]) for i, s in enumerate(stamps)]
+    assert len(distances) >= len(live) - 2
+    assert np.median(distances) < 0.003 and np.percentile(distances, 90) < 0.01, np.percentile(distances, [50, 90])

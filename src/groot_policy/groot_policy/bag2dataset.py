@@ -89,6 +89,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--group-size", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-bad", action="store_true", help="skip unreadable or unusable bags and report them")
+    parser.add_argument("--width", type=int, default=0, help="model resolution: crop and resize frames as rgbd_node "
+                        "does (default: as recorded; the annotation must be at this size)")
+    parser.add_argument("--height", type=int, default=0)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     try:
@@ -102,7 +105,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     for bag in tqdm(args.bags, desc="bags -> demos", unit="bag"):
         try:
             demos.append(demo_from_bag(bag, annotation, object_ids=ids, workspace=workspace, backend=args.vos,
-                                       num_groups=args.num_groups, group_size=args.group_size, seed=args.seed))
+                                       num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
+                                       size=(args.width, args.height) if args.width else None))
         except (BagError, ValueError) as error:
             if not args.skip_bad:
                 sys.exit(f"groot_bag2dataset: {error} (use --skip-bad to leave it out)")

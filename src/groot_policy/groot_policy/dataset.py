@@ -24,6 +24,7 @@ from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metre
                                        transform_to_matrix)
 from groot_perception.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, twist_to_action
 from groot_perception.pointcloud import ObjectCloudState, Workspace, group_points, object_points
+from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
 from groot_perception.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import TabletopVos
@@ -111,9 +112,24 @@ def read_episode(bag: Path):
     return frames, actions, extrinsics
 
 
+def prepare_frames(frames: Dict[int, Dict], width: int, height: int) -> None:
+    """Crop and resize every frame to the model resolution exactly as rgbd_node does (in place)."""
+    for entry in frames.values():
+        if not all(k in entry for k in ("rgb", "depth", "intrinsics")):
+            continue
+        prepared = prepare_frame(RgbdFrame(entry["rgb"], entry["depth"], entry["intrinsics"]), width, height)
+        entry["rgb"], entry["depth"], entry["intrinsics"] = prepared.color, prepared.depth, prepared.intrinsics
+        if "sim_masks" in entry:
+            entry["sim_masks"] = crop_resize(entry["sim_masks"], width, height, nearest=True)
+
+
 def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], workspace: Workspace,
-                  backend: str = "tabletop", num_groups: int = 10, group_size: int = 64, seed: int = 0) -> Demo:
+                  backend: str = "tabletop", num_groups: int = 10, group_size: int = 64, seed: int = 0,
+                  size: Optional[tuple] = None) -> Demo:
+    """One demo; ``size`` = (width, height) of the model resolution (default: as recorded)."""
     frames, actions, T = read_episode(bag)
+    if size is not None:
+        prepare_frames(frames, *size)
     required = ("rgb", "depth", "intrinsics", "joints", "ee")
     stamps = [s for s in sorted(frames) if all(k in frames[s] for k in required) and s in actions]
     if not stamps:
