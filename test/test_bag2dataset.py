@@ -14,18 +14,14 @@ from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
 from groot_perception.osc import twist_to_action
 from groot_perception.runtime import resolve_executable
 
-REPO = Path(__file__).resolve().parents[1]
-BAGS = [REPO / "bags" / "sample" / "lift-canonical-seed7", REPO / "bags" / "sample" / "lift-canonical-seed8"]
+from annotate import SAMPLE_BAGS as BAGS, annotate_sample
+
 
 
 @pytest.fixture(scope="module")
 def converted(tmp_path_factory):
     work = tmp_path_factory.mktemp("dataset")
-    annotation = work / "annotation"
-    tool = resolve_executable("groot_perception", "groot_annotate")
-    made = subprocess.run([tool, str(BAGS[0]), "--scribbles-from-sim-masks", "--names", "cube,robot", "--out",
-                           str(annotation)], capture_output=True, text=True, timeout=120)
-    assert made.returncode == 0, made.stderr
+    annotation = annotate_sample(work / "annotation")
     convert = resolve_executable("groot_policy", "groot_bag2dataset")
     out = {}
     for backend in ("tabletop", "oracle"):

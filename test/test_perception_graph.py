@@ -12,17 +12,15 @@ from groot_perception.messages import cloud_to_object_points, image_to_array, po
 from groot_perception.rgbd import crop_resize
 from groot_perception.runtime import resolve_executable
 
+from annotate import annotate_sample
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "bags" / "sample" / "lift-canonical-seed7"
 
 
 def test_every_frame_becomes_object_points(tmp_path, ros_env):
-    annotation = tmp_path / "annotation"
-    made = subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(SAMPLE),
-                           "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation), "--width", "224",
-                           "--height", "224"],  # the model resolution rgbd_node outputs by default
-                          capture_output=True, text=True, timeout=120, env=ros_env)
-    assert made.returncode == 0, made.stderr
+    # at the model resolution rgbd_node outputs by default
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
     out = tmp_path / "perception"
     launch = subprocess.run(
         [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),
@@ -57,10 +55,7 @@ def test_every_frame_becomes_object_points(tmp_path, ros_env):
 def test_training_set_points_agree_with_the_live_pipeline(tmp_path, ros_env):
     """groot_bag2dataset and the node graph (rgbd → vos → pointcloud) on the same bag and annotation."""
     import h5py
-    annotation = tmp_path / "annotation"
-    subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(SAMPLE), "--scribbles-from-sim-masks",
-                    "--names", "cube,robot", "--out", str(annotation), "--width", "224", "--height", "224"],
-                   check=True, capture_output=True, timeout=120, env=ros_env)
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
     out = tmp_path / "perception"
     launch = subprocess.run(
         [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),

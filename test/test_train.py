@@ -11,17 +11,15 @@ from groot_policy.model import config_named
 from groot_policy.train import load_train_config
 from groot_perception.runtime import resolve_executable
 
+from annotate import SAMPLE_BAGS as BAGS, annotate_sample
+
 REPO = Path(__file__).resolve().parents[1]
-BAGS = [REPO / "bags" / "sample" / "lift-canonical-seed7", REPO / "bags" / "sample" / "lift-canonical-seed8"]
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     work = tmp_path_factory.mktemp("train")
-    annotation = work / "annotation"
-    subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(BAGS[0]),
-                    "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation)], check=True,
-                   capture_output=True, timeout=120)
+    annotation = annotate_sample(work / "annotation")
     path = work / "lift.hdf5"
     subprocess.run([resolve_executable("groot_policy", "groot_bag2dataset"), *map(str, BAGS), "--annotation",
                     str(annotation), "--out", str(path), "--vos", "oracle"], check=True, capture_output=True,

@@ -23,7 +23,6 @@ from groot_perception.messages import (array_to_image, camera_info_to_intrinsics
                                        stamp_to_ns)
 from groot_perception.runtime import describe, node_main
 from groot_perception.sync import StampSynchronizer
-from groot_perception.topics import TopicSpec
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import TabletopVos
 
