@@ -28,6 +28,7 @@ from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
 from groot_perception.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import TabletopVos
+from groot_policy.policy import gripper_opening
 
 ARM_JOINTS, FINGER_JOINTS = ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 IDLE_THRESHOLD = 1e-3   # |action[:6]| below this before the first motion: idle (the authors' rule)
@@ -172,7 +173,7 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
     return Demo(bag=Path(bag), stamps=np.asarray(stamps, np.int64), object_points=points, centres=centres,
                 neighbourhoods=neighbourhoods,
                 joint_states=np.stack([frames[s]["joints"] for s in stamps]).astype(np.float32),
-                gripper_states=np.stack([[frames[s]["fingers"].sum()] for s in stamps]).astype(np.float32),
+                gripper_states=np.stack([gripper_opening(frames[s]["fingers"]) for s in stamps]),
                 ee_pos=ee[:, :3, 3].astype(np.float32),
                 ee_quat=np.stack([matrix_to_quaternion(m[:3, :3]) for m in ee]).astype(np.float32),
                 actions=np.stack([actions[s] for s in stamps]).astype(np.float32), intrinsics=first["intrinsics"],

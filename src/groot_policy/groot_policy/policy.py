@@ -27,6 +27,24 @@ def normalize_groups(centres: np.ndarray, neighbourhoods: np.ndarray, workspace:
     return workspace.normalize(centres), (np.asarray(neighbourhoods, np.float32) / scale).astype(np.float32)
 
 
+def gripper_opening(finger_positions) -> np.ndarray:
+    """The gripper observation: the sum of the two finger joint positions, (1,) metres."""
+    return np.asarray([float(np.sum(finger_positions))], np.float32)
+
+
+def points_by_object(xyz: np.ndarray, ids: np.ndarray, num_objects: int, *, source: str = "object points"
+                     ) -> np.ndarray:
+    """A ``/groot/object_points`` cloud (xyz + object id per point) → (O, N, 3), objects in ascending id order
+    (the annotation's order), each with the same number of points."""
+    present = np.unique(ids)
+    if present.size != num_objects:
+        raise ValueError(f"{source}: objects {present.tolist()}, expected {num_objects} for this policy")
+    per_object = [xyz[ids == i] for i in present]
+    if len({len(p) for p in per_object}) != 1:
+        raise ValueError(f"{source}: {[len(p) for p in per_object]} points per object, expected equal counts")
+    return np.stack(per_object).astype(np.float32, copy=False)
+
+
 @dataclass
 class Observation:
     object_points: np.ndarray   # (O, N, 3) base frame, metres (the /groot/object_points layout)

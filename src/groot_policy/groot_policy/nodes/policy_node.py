@@ -1,0 +1,233 @@
+"""``policy_node``: ``/groot/object_points`` + ``/joint_states`` → ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
+
+A thin adapter around :class:`groot_policy.control.ControlLoop`. ``clock_mode: realtime`` runs a ``rate_hz``
+timer that acts on the newest observation (zero twist when it is stale or missing); ``lockstep`` acts once per
+observation as it arrives and stamps the twist with it, which is what the simulated stand-in steps on. The
+twist carries the stamp of the camera frame it answers in both modes. ``~/enable`` (std_srvs/SetBool) gates
+the output (off by default: outside simulation a person turns the policy on); ``~/reset`` and every
+``/groot/episode`` start clear the history. Per-tick timing and command counts go out on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from typing import Optional, Tuple
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import Float32, String
+from std_srvs.srv import SetBool, Trigger
+
+from groot_perception import topics
+from groot_perception.messages import cloud_to_object_points, joint_positions, stamp_to_ns
+from groot_perception.osc import ARM_JOINT_NAMES, CONTROL_HZ, FINGER_JOINT_NAMES
+from groot_perception.runtime import describe, node_main
+from groot_policy.checkpoint import load_checkpoint
+from groot_policy.control import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, MISSING, POLICY, STALE, ControlLoop, SpeedLimits
+from groot_policy.policy import Observation, Policy, gripper_opening, points_by_object
+
+THROTTLE_S = 2.0
+JOINT_BUFFER = 64   # joint states kept to match a frame's stamp (the arm publishes faster than the camera)
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+
+class PolicyNode(Node):
+    def __init__(self) -> None:
+        super().__init__("policy_node")
+        p = self.declare_parameter
+        checkpoint = p("checkpoint", "", describe("policy checkpoint (.pt from groot_train)", read_only=True)).value
+        self.clock_mode = p("clock_mode", "realtime", describe(
+            "realtime: act at rate_hz on the newest observation; lockstep: act once per observation",
+            read_only=True)).value
+        rate_hz = p("rate_hz", CONTROL_HZ, describe("control rate in realtime mode", min=1.0, max=100.0,
+                                                   read_only=True)).value
+        enabled = p("enabled", False, describe(
+            "publish commands from the start (simulation); otherwise call ~/enable", read_only=True)).value
+        warmup = p("warmup_observations", 0, describe(
+            "observations that only fill the history (zero twist) before the first command", min=0, max=100,
+            integer=True)).value
+        stale_after = p("stale_after", 0.15, describe(
+            "an observation older than this (s) is stale: zero twist until fresh input arrives", min=0.01,
+            max=5.0)).value
+        sampling = p("sampling", "mode", describe(
+            "mode: the GMM's most likely mean; sample: draw from the mixture", read_only=True)).value
+        max_linear = p("max_linear_speed", MAX_LINEAR_SPEED, describe(
+            "per-axis twist limit, m/s", min=0.001, max=MAX_LINEAR_SPEED)).value
+        max_angular = p("max_angular_speed", MAX_ANGULAR_SPEED, describe(
+            "per-axis angular limit, rad/s", min=0.001, max=MAX_ANGULAR_SPEED)).value
+        seed = p("seed", 0, describe("seed of sampling and of group masking", min=0, max=2**31 - 1,
+                                     integer=True, read_only=True)).value
+        self.base_frame = p("base_frame", "panda_link0", describe("frame of the commanded twist",
+                                                                  read_only=True)).value
+        if self.clock_mode not in ("realtime", "lockstep"):
+            raise ValueError(f"parameter clock_mode {self.clock_mode!r}: expected 'realtime' or 'lockstep'")
+        if sampling not in ("mode", "sample"):
+            raise ValueError(f"parameter sampling {sampling!r}: expected 'mode' or 'sample'")
+        if not checkpoint:
+            raise ValueError("parameter checkpoint: expected the path of a groot_train checkpoint (.pt)")
+        net, workspace, metadata = load_checkpoint(checkpoint)
+        self.num_objects = net.config.num_objects
+        self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed),
+                                warmup_observations=warmup, stale_after_s=stale_after,
+                                limits=SpeedLimits(max_linear, max_angular), enabled=enabled,
+                                mode=sampling == "mode")
+        self.checkpoint = checkpoint
+        self.warm_up_network(workspace)
+        self.joints: "OrderedDict[int, Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
+        self.latest: Optional[Tuple[int, Observation]] = None
+        self.last_command = None
+        self.episode_id = None
+
+        self.twist_pub = self.create_publisher(TwistStamped, topics.CMD_TWIST.name, topics.CMD_TWIST.qos)
+        self.gripper_pub = self.create_publisher(Float32, topics.CMD_GRIPPER.name, topics.CMD_GRIPPER.qos)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QoSProfile(depth=10))
+        self.create_subscription(JointState, topics.JOINT_STATES_TOPIC.name, self.on_joints,
+                                 topics.JOINT_STATES_TOPIC.qos)
+        self.create_subscription(PointCloud2, topics.OBJECT_POINTS.name, self.on_points, topics.OBJECT_POINTS.qos)
+        self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
+        self.create_service(Trigger, "~/reset", self.on_reset)
+        self.create_service(SetBool, "~/enable", self.on_enable)
+        if self.clock_mode == "realtime":
+            self.create_timer(1.0 / rate_hz, self.on_timer)
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.get_logger().info(f"policy from {checkpoint} ({net.config.name}, {self.num_objects} objects, "
+                               f"{metadata.get('epoch', '?')} epochs), {self.clock_mode}, {sampling}, "
+                               f"{'enabled' if enabled else 'disabled: call ~/enable'}")
+
+    def warm_up_network(self, workspace) -> None:
+        """One forward pass on a synthetic observation, so the first real tick does not pay torch's lazy
+        initialization (hundreds of ms, which would make the next observation stale)."""
+        c = self.loop.policy.net.config
+        centre = (np.asarray(workspace.minimum) + np.asarray(workspace.maximum)) / 2
+        points = np.random.default_rng(0).normal(centre, 0.01, (c.num_objects, 2 * c.group_size, 3))
+        self.loop.policy.act(Observation(points.astype(np.float32), np.zeros(c.joint_dim), np.zeros(c.gripper_dim)))
+        self.loop.reset()
+
+    # --- inputs -------------------------------------------------------------------------------------------
+    def on_joints(self, msg: JointState) -> None:
+        try:
+            arm = joint_positions(msg, ARM_JOINT_NAMES, source=topics.JOINT_STATES_TOPIC.name)
+            fingers = joint_positions(msg, FINGER_JOINT_NAMES, source=topics.JOINT_STATES_TOPIC.name)
+        except ValueError as error:
+            self.get_logger().error(f"{error}; ignored", throttle_duration_sec=THROTTLE_S)
+            return
+        self.joints[stamp_to_ns(msg.header.stamp)] = (arm, fingers)
+        while len(self.joints) > JOINT_BUFFER:
+            self.joints.popitem(last=False)
+
+    def joints_for(self, stamp_ns: int):
+        """The joint state with the frame's stamp, else the newest one not after it (else the newest)."""
+        if stamp_ns in self.joints:
+            return self.joints[stamp_ns]
+        earlier = [s for s in self.joints if s <= stamp_ns]
+        return self.joints[max(earlier)] if earlier else next(reversed(self.joints.values()))
+
+    def on_points(self, msg: PointCloud2) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if not self.joints:
+            self.get_logger().warning(f"no {topics.JOINT_STATES_TOPIC.name} yet; observation dropped",
+                                      throttle_duration_sec=THROTTLE_S)
+            return
+        try:
+            xyz, ids = cloud_to_object_points(msg, source=topics.OBJECT_POINTS.name)
+            points = points_by_object(xyz, ids, self.num_objects, source=topics.OBJECT_POINTS.name)
+        except ValueError as error:
+            self.get_logger().error(f"{error}; observation dropped", throttle_duration_sec=THROTTLE_S)
+            return
+        arm, fingers = self.joints_for(stamp_ns)
+        self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers)))
+        if self.clock_mode == "lockstep":
+            if self.last_command is not None and self.last_command.stamp_ns == stamp_ns:
+                self.publish(self.last_command)   # the stand-in re-sent a frame whose command it missed
+                return
+            self.run_tick(age_s=0.0)   # simulated time stands still between steps: nothing goes stale
+
+    def on_episode(self, msg: String) -> None:
+        try:
+            info = json.loads(msg.data)
+        except ValueError:
+            return
+        if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
+            self.episode_id = info.get("episode_id")
+            self.reset_history()
+            self.get_logger().info(f"episode {self.episode_id}: history cleared")
+
+    def reset_history(self) -> None:
+        self.loop.reset()
+        self.latest, self.last_command = None, None
+
+    def on_reset(self, request, response):
+        self.reset_history()
+        response.success, response.message = True, "history cleared"
+        return response
+
+    def on_enable(self, request, response):
+        self.loop.set_enabled(request.data)
+        self.latest, self.last_command = None, None
+        response.success = True
+        response.message = "enabled" if request.data else "disabled"
+        self.get_logger().info(f"policy {response.message}")
+        return response
+
+    # --- control ------------------------------------------------------------------------------------------
+    def on_timer(self) -> None:
+        age = (self.get_clock().now().nanoseconds - self.latest[0]) * 1e-9 if self.latest else float("inf")
+        self.run_tick(age_s=age)
+
+    def run_tick(self, age_s: float) -> None:
+        stamp_ns, observation = self.latest if self.latest else (0, None)
+        was_stalled = self.loop.stalled
+        try:
+            command = self.loop.tick(observation, stamp_ns, age_s)
+        except ValueError as error:
+            self.get_logger().error(f"policy: {error}; observation dropped", throttle_duration_sec=THROTTLE_S)
+            self.latest = None
+            return
+        if command is None:
+            return
+        if command.kind in (STALE, MISSING) and not was_stalled:
+            what = "no observation yet" if command.kind == MISSING else f"observation {age_s * 1e3:.0f} ms old"
+            self.get_logger().warning(f"{what} (limit {self.loop.stale_after_s * 1e3:.0f} ms): zero twist")
+        elif command.kind == POLICY and was_stalled:
+            self.get_logger().info("fresh observations again: policy resumed")
+        self.publish(command)
+
+    def publish(self, command) -> None:
+        self.last_command = command
+        self.gripper_pub.publish(Float32(data=float(command.gripper)))
+        twist = TwistStamped()
+        if command.stamp_ns:
+            twist.header.stamp.sec, twist.header.stamp.nanosec = divmod(int(command.stamp_ns), 10**9)
+        else:
+            twist.header.stamp = self.get_clock().now().to_msg()
+        twist.header.frame_id = self.base_frame
+        twist.twist.linear.x, twist.twist.linear.y, twist.twist.linear.z = (float(v) for v in command.linear)
+        twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = (float(v) for v in command.angular)
+        self.twist_pub.publish(twist)
+
+    def publish_diagnostics(self) -> None:
+        stats = self.loop.statistics()
+        status = DiagnosticStatus(name=f"{self.get_name()}: control loop", hardware_id=self.checkpoint)
+        if not self.loop.enabled:
+            status.level, status.message = DiagnosticStatus.OK, "disabled"
+        elif self.loop.stalled:
+            status.level, status.message = DiagnosticStatus.WARN, "stale or missing observations: zero twist"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "running"
+        status.values = [KeyValue(key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
+                         for k, v in stats.items()]
+        status.values.append(KeyValue(key="clock_mode", value=self.clock_mode))
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)
+
+
+main = node_main(PolicyNode)
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,164 @@
+"""policy_node as a real process: enable gate, stale-input watchdog (zero within one period, then resume),
+reset clearing the history, diagnostics, lockstep stamping, and a missing checkpoint refused by name."""
+
+import time
+
+import numpy as np
+import pytest
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import Float32
+from std_srvs.srv import SetBool, Trigger
+
+from groot_perception import topics
+from groot_perception.messages import make_joint_state, object_points_to_cloud, stamp_to_ns
+from groot_perception.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
+from groot_perception.pointcloud import load_workspace
+from groot_perception.testing import spin_until
+from groot_policy.checkpoint import save_checkpoint
+from groot_policy.model import GrootPolicyNet, config_named
+
+CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
+PERIOD = 0.05
+STALE_AFTER = 0.4   # generous, so a scheduling hiccup of the loaded test machine is not mistaken for a stall
+SLACK = 0.1         # ... and the same allowance for the zero twist to arrive
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    torch.manual_seed(0)
+    path = tmp_path / "tiny.pt"
+    save_checkpoint(path, GrootPolicyNet(CONFIG), load_workspace(), {"epoch": 0})
+    return path
+
+
+class Probe:
+    """Publishes observations stamped with the current time; records commands with their arrival time."""
+
+    def __init__(self, context):
+        self.node = Node("probe", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.points_pub = self.node.create_publisher(PointCloud2, topics.OBJECT_POINTS.name, topics.OBJECT_POINTS.qos)
+        self.joints_pub = self.node.create_publisher(JointState, topics.JOINT_STATES_TOPIC.name,
+                                                     topics.JOINT_STATES_TOPIC.qos)
+        self.twists, self.grippers, self.diagnostics = [], [], []
+        self.node.create_subscription(topics.CMD_TWIST.msg_type, topics.CMD_TWIST.name,
+                                      lambda m: self.twists.append((time.monotonic(), m)), topics.CMD_TWIST.qos)
+        self.node.create_subscription(Float32, topics.CMD_GRIPPER.name, self.grippers.append, topics.CMD_GRIPPER.qos)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
+        self.rng = np.random.default_rng(0)
+        self.stamps = []
+
+    def publish(self, stamp_ns=None):
+        stamp_ns = stamp_ns or self.node.get_clock().now().nanoseconds
+        xyz = self.rng.normal([0.55, 0.0, 0.84], 0.02, (128, 3)).astype(np.float32)
+        ids = np.repeat(np.array([1, 2], np.uint8), 64)
+        self.joints_pub.publish(make_joint_state(ARM_JOINT_NAMES + FINGER_JOINT_NAMES,
+                                                 [0.0] * 7 + [0.02, -0.02], stamp_ns=stamp_ns))
+        self.points_pub.publish(object_points_to_cloud(xyz, ids, stamp_ns=stamp_ns, frame_id="panda_link0"))
+        self.stamps.append(stamp_ns)
+
+    def stream(self, seconds):
+        """Observations at 20 Hz for ``seconds`` while spinning."""
+        end = time.monotonic() + seconds
+        next_at = time.monotonic()
+        while time.monotonic() < end:
+            if time.monotonic() >= next_at:
+                self.publish()
+                next_at += PERIOD
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def spin(self, seconds):
+        spin_until(self.executor, lambda: False, timeout=seconds, step=0.005)
+
+    def call(self, srv_type, name, request):
+        client = self.node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=20), f"{name} not offered"
+        future = client.call_async(request)
+        assert spin_until(self.executor, future.done, timeout=20)
+        return future.result()
+
+    def matched(self):
+        return self.points_pub.get_subscription_count() and self.joints_pub.get_subscription_count()
+
+
+def is_zero(twist):
+    t = twist.twist
+    return not any((t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z))
+
+
+def diagnostic_value(array, key):
+    return {kv.key: kv.value for kv in array.status[0].values}[key]
+
+
+def test_enable_gate_watchdog_resume_and_reset(ros_context, spawn_node, checkpoint):
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "stale_after": STALE_AFTER})
+    probe = Probe(ros_context)
+    assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
+    # Disabled by default: observations flow, no command goes out.
+    probe.stream(0.6)
+    assert not probe.twists, "a disabled policy published commands"
+    assert probe.call(SetBool, "/policy_node/enable", SetBool.Request(data=True)).success
+    probe.stream(1.0)
+    assert probe.twists and sum(not is_zero(m) for _, m in probe.twists) >= len(probe.twists) // 2, node.output()
+    answered = {stamp_to_ns(m.header.stamp) for _, m in probe.twists}
+    assert answered <= set(probe.stamps)   # each command carries the stamp of the frame it answers
+    # Input stops: within one period of the newest observation going stale the twist is zero.
+    last_stamp_s = probe.stamps[-1] * 1e-9
+    stopped = time.monotonic()
+    clock_offset = probe.node.get_clock().now().nanoseconds * 1e-9 - stopped
+    probe.spin(STALE_AFTER + 0.4)
+    stale_at = last_stamp_s + STALE_AFTER - clock_offset          # monotonic time the observation became stale
+    later = [(t, m) for t, m in probe.twists if t > stopped]
+    zeros = [t for t, m in later if is_zero(m)]
+    assert zeros, f"no zero twist after the input stopped\n{node.output()}"
+    assert -0.02 <= zeros[0] - stale_at <= PERIOD + SLACK, f"zero twist {1e3 * (zeros[0] - stale_at):.0f} ms after stale"
+    assert all(is_zero(m) for t, m in later if t >= zeros[0])
+    assert node.wait_for_output("zero twist", timeout=5)
+    # Fresh input again: the policy resumes by itself.
+    count = len(probe.twists)
+    probe.stream(0.6)
+    assert any(not is_zero(m) for _, m in probe.twists[count:]), node.output()
+    assert node.wait_for_output("policy resumed", timeout=5), node.output()
+    # Diagnostics report counts and tick times; ~/reset clears the history.
+    assert spin_until(probe.executor, lambda: probe.diagnostics and float(
+        diagnostic_value(probe.diagnostics[-1], "stale_commands")) > 0, timeout=5)
+    assert float(diagnostic_value(probe.diagnostics[-1], "tick_ms_p99")) > 0
+    assert probe.call(Trigger, "/policy_node/reset", Trigger.Request()).success
+    probe.diagnostics.clear()
+    assert spin_until(probe.executor, lambda: probe.diagnostics, timeout=5)
+    assert float(diagnostic_value(probe.diagnostics[-1], "observations")) == 0.0
+    # Disabled again: nothing more is published.
+    assert probe.call(SetBool, "/policy_node/enable", SetBool.Request(data=False)).success
+    probe.spin(0.2)
+    count = len(probe.twists)
+    probe.stream(0.5)
+    assert len(probe.twists) == count
+    assert node.process.poll() is None
+
+
+def test_lockstep_answers_each_observation_once_with_its_stamp(ros_context, spawn_node, checkpoint):
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "lockstep", "enabled": True, "warmup_observations": 1})
+    probe = Probe(ros_context)
+    assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
+    for k in range(1, 4):   # simulated time: stamps far in the past never count as stale in lockstep
+        probe.publish(stamp_ns=k * 50_000_000)
+        assert spin_until(probe.executor, lambda: len(probe.twists) >= k, timeout=10), node.output()
+    stamps = [stamp_to_ns(m.header.stamp) for _, m in probe.twists]
+    assert stamps == [50_000_000, 100_000_000, 150_000_000]
+    assert is_zero(probe.twists[0][1]) and not is_zero(probe.twists[2][1])   # warm-up, then the policy
+    probe.publish(stamp_ns=150_000_000)   # a re-sent frame gets the same command again, not a new one
+    assert spin_until(probe.executor, lambda: len(probe.twists) >= 4, timeout=10)
+    assert probe.twists[3][1].twist == probe.twists[2][1].twist
+
+
+def test_missing_checkpoint_is_refused_by_name(spawn_node, tmp_path):
+    node = spawn_node("groot_policy", "policy_node", parameters={"checkpoint": str(tmp_path / "nope.pt")})
+    assert node.process.wait(timeout=30) != 0
+    assert "nope.pt: not found" in node.output()
