@@ -18,5 +18,6 @@ setup(
     tests_require=["pytest"],
     entry_points={"console_scripts": ["groot_bag2dataset = groot_policy.bag2dataset:main",
                                       "groot_train = groot_policy.train:main",
-                                      "policy_node = groot_policy.nodes.policy_node:main"]},
+                                      "policy_node = groot_policy.nodes.policy_node:main",
+                                      "groot_eval = groot_policy.evaluation:main"]},
 )

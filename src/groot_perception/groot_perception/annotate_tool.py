@@ -51,6 +51,15 @@ def frame_depth_and_k(bag: Path, stamp: int) -> Tuple[Optional[np.ndarray], Opti
     return depth, k
 
 
+def bag_extrinsics(bag: Path) -> Optional[np.ndarray]:
+    """The bag's latched ``T_base_camera`` (4x4), when it recorded one."""
+    from groot_perception.messages import transform_to_matrix
+    names = [topics.SOURCE_EXTRINSICS.name, topics.CAMERA_EXTRINSICS.name]
+    for topic, type_name, _, raw in iter_messages(bag, names):
+        return transform_to_matrix(deserialize(raw, type_name), source=f"{bag}:{topic}")[0]
+    return None
+
+
 def first_visible_frame(bag: Path, object_count: Optional[int]) -> Tuple[np.ndarray, int, Optional[np.ndarray]]:
     """(RGB frame, stamp ns, sim masks or None) of the first frame where all ``object_count`` objects show;
     with ``object_count`` None, the bag's first color frame. Colors and masks are paired by header stamp."""
@@ -120,6 +129,9 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             scribbles = scribbles_from_masks(sim_masks, names, np.random.default_rng(args.seed))
         labels = masks_from_scribbles(frame, scribbles)
         extra = {"scribbles": "simulated from /sim/masks" if args.scribbles_from_sim_masks else str(args.scribbles)}
+        extrinsics = bag_extrinsics(args.bag)
+        if extrinsics is not None:  # lets a VOS backend carry what it learned to a moved camera
+            extra["T_base_camera"] = np.round(extrinsics, 9).reshape(-1).tolist()
         if sim_masks is not None:
             extra["iou_vs_sim"] = {o.name: round(iou(labels == k, sim_masks == k), 4)
                                    for k, o in enumerate(scribbles, start=1)}

@@ -225,6 +225,12 @@ class Annotation:
         k = self.info.get("camera_k")
         return None if k is None else np.asarray(k, float).reshape(3, 3)
 
+    @property
+    def T_base_camera(self) -> Optional[np.ndarray]:
+        """The camera pose when the annotated frame was taken (recorded by groot_annotate when the bag had it)."""
+        t = self.info.get("T_base_camera")
+        return None if t is None else np.asarray(t, float).reshape(4, 4)
+
 
 def load_annotation(folder: Path) -> Annotation:
     folder = Path(folder)

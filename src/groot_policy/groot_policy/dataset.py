@@ -27,7 +27,7 @@ from groot_perception.pointcloud import ObjectCloudState, Workspace, group_point
 from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
 from groot_perception.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
-from groot_perception.vos.tabletop import TabletopVos
+from groot_perception.vos.tabletop import tabletop_from_annotation
 from groot_policy.policy import gripper_opening
 
 ARM_JOINTS, FINGER_JOINTS = ARM_JOINT_NAMES, FINGER_JOINT_NAMES
@@ -146,16 +146,11 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
         vos = OracleVos()
         vos.reset(first["rgb"], first["depth"], first["sim_masks"])
     elif backend == "tabletop":
-        if annotation.depth_mm is None or annotation.camera_k is None:
-            raise ValueError("annotation: no depth.png / camera_k (re-run groot_annotate)")
         if annotation.frame.shape[:2] != first["rgb"].shape[:2]:
             raise ValueError(f"annotation {annotation.frame.shape[1]}x{annotation.frame.shape[0]} and bag {bag} frames "
                              f"{first['rgb'].shape[1]}x{first['rgb'].shape[0]}: expected the same resolution")
-        vos = TabletopVos()
-        a = annotation
-        vos.reset(a.frame, depth_to_metres(a.depth_mm, "16UC1"), a.labels,
-                  intrinsics=CameraIntrinsics(a.frame.shape[1], a.frame.shape[0], a.camera_k))
-        vos.forget_positions()  # another demo: its objects stand elsewhere; find them by appearance first
+        # another demo: its objects stand elsewhere (found by appearance first), maybe seen from another view
+        vos = tabletop_from_annotation(annotation, T)
     else:
         raise ValueError(f"VOS backend {backend!r}: expected tabletop or oracle")
     state, rng = ObjectCloudState(), np.random.default_rng(seed)

@@ -47,6 +47,8 @@ class TrainConfig:
     grad_clip: float = 100.0
     restart_epochs: int = 25        # cosine warm-restart period (T_0), in epochs
     seed: int = 0
+    save_every: int = 25            # also keep epoch_<n>.pt every this many epochs (0 = never): the ends of
+                                    # cosine cycles, where the learning rate is lowest, are candidates to compare
 
 
 def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainConfig:
@@ -140,6 +142,9 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
             best = epoch_loss
             save_checkpoint(out / "best.pt", net, data.workspace, {"epoch": epoch, "loss": epoch_loss,
                                                                   "dataset": str(dataset_path)})
+        if config.save_every and (epoch + 1) % config.save_every == 0:
+            save_checkpoint(out / f"epoch_{epoch + 1:03d}.pt", net, data.workspace,
+                            {"epoch": epoch, "loss": epoch_loss, "dataset": str(dataset_path)})
         torch.save({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
                     "scheduler": scheduler.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                     "epoch": epoch, "best": best, "log": log}, out / "last.pt")

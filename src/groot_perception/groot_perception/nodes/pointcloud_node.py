@@ -8,6 +8,7 @@ points per object with the color stamp. An object whose mask is empty reuses its
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 
@@ -15,7 +16,7 @@ import numpy as np
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
 
 from groot_perception import topics
 from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array,
@@ -47,9 +48,22 @@ class PointCloudNode(Node):
         self.publisher = self.create_publisher(PointCloud2, topics.OBJECT_POINTS.name, topics.OBJECT_POINTS.qos)
         self.create_subscription(TransformStamped, topics.CAMERA_EXTRINSICS.name, self.on_extrinsics,
                                  topics.CAMERA_EXTRINSICS.qos)
+        self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
+        self.episode_id = None
         self.sync = StampSynchronizer(["depth", "info", "masks"], slop=0.0, queue_size=4, on_match=self.on_frame)
         for stream, spec in (("depth", topics.RGBD_DEPTH), ("info", topics.RGBD_CAMERA_INFO), ("masks", topics.MASKS)):
             self.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)
+
+    def on_episode(self, msg: String) -> None:
+        """A new episode: an object hidden at its start must not borrow the last episode's points."""
+        try:
+            info = json.loads(msg.data)
+        except ValueError:
+            return
+        if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
+            self.episode_id = info.get("episode_id")
+            self.state = ObjectCloudState()
+            self.sync.reset()
 
     def on_extrinsics(self, msg: TransformStamped) -> None:
         try:

@@ -1,6 +1,7 @@
 """``vos_node``: streams ``/groot/masks`` (mono8 ids, the color stamp) from ``/groot/rgbd/*`` (DESIGN §3, §6).
 
-Primed, as the authors do, with the annotation folder's frame, depth and mask at start and on ``~/reset``; then
+Primed, as the authors do, with the annotation folder's frame, depth and mask at start, on ``~/reset`` and on every
+``/groot/episode`` start (carried into the live camera pose from ``/groot/camera_extrinsics``); then
 each synchronized color + depth frame is segmented by the configured backend: ``tabletop`` (weight-free
 default) or ``oracle`` (the simulator's ``/sim/masks``, for ablations and measurement only). The backend in use
 and the per-frame time are logged.
@@ -8,23 +9,26 @@ and the per-frame time are logged.
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 
 import numpy as np
+from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Image
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from groot_perception import topics
 from groot_perception.annotation import load_annotation
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
-                                       stamp_to_ns)
+                                       stamp_to_ns, transform_to_matrix)
 from groot_perception.runtime import describe, node_main
 from groot_perception.sync import StampSynchronizer
 from groot_perception.vos.oracle import OracleVos
-from groot_perception.vos.tabletop import TabletopVos
+from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
 
 SIM_MASKS = topics.SIM_MASKS
 BACKENDS = ("tabletop", "oracle")
@@ -55,16 +59,45 @@ class VosNode(Node):
             self.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)
         if self.backend_name == "oracle":
             self.create_subscription(Image, SIM_MASKS.name, self.on_sim_mask, SIM_MASKS.qos)
+        self.T_base_camera = None
+        self.episode_id = None
+        self.create_subscription(TransformStamped, topics.CAMERA_EXTRINSICS.name, self.on_extrinsics,
+                                 topics.CAMERA_EXTRINSICS.qos)
+        self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.get_logger().info(f"VOS backend '{self.backend_name}', annotation {folder} "
                                f"({', '.join(self.annotation.names)})")
 
     def prime(self) -> None:
+        """Prime on the annotation; the tabletop tracker is carried into the live camera's view (from the latched
+        extrinsics) and searches for the objects by appearance, since they stand elsewhere in a new episode."""
         a = self.annotation
-        k = a.camera_k
-        intrinsics = CameraIntrinsics(a.frame.shape[1], a.frame.shape[0], k)
-        self.backend.reset(a.frame, depth_to_metres(a.depth_mm, "16UC1"), a.labels, intrinsics=intrinsics)
+        if self.backend_name == "tabletop":
+            self.backend = tabletop_from_annotation(a, self.T_base_camera)
+        else:
+            intrinsics = CameraIntrinsics(a.frame.shape[1], a.frame.shape[0], a.camera_k)
+            self.backend.reset(a.frame, depth_to_metres(a.depth_mm, "16UC1"), a.labels, intrinsics=intrinsics)
         self.primed = True
+
+    def on_extrinsics(self, msg: TransformStamped) -> None:
+        try:
+            T, _, _ = transform_to_matrix(msg, source=topics.CAMERA_EXTRINSICS.name)
+        except ValueError as error:
+            self.get_logger().error(str(error), throttle_duration_sec=THROTTLE_S)
+            return
+        if self.T_base_camera is None or not np.allclose(T, self.T_base_camera):
+            self.T_base_camera = T
+            self.primed = False   # re-prime in the new view on the next frame
+
+    def on_episode(self, msg: String) -> None:
+        try:
+            info = json.loads(msg.data)
+        except ValueError:
+            return
+        if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
+            self.episode_id = info.get("episode_id")
+            self.primed = False
+            self.sync.reset()
 
     def on_reset(self, request, response):
         self.primed = False

@@ -237,6 +237,27 @@ class TabletopVos:
             self._update(obj, region, points, valid)
         return out
 
+    def move_camera(self, T_old_new: np.ndarray) -> None:
+        """The camera moved by ``T_old_new`` (a point in the new camera frame → the old one): carry the table
+        plane, its extent and the objects' positions into the new camera frame; the appearance is unchanged.
+        Call after ``reset`` when the annotation was taken from another viewpoint (base-frame extrinsics of
+        both views give ``T_old_new = inv(T_base_old) @ T_base_new``)."""
+        if not self.primed:
+            raise VosNotPrimedError("tabletop VOS: reset() before move_camera()")
+        T = np.asarray(T_old_new, np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"tabletop VOS: camera motion {T.shape}: expected a finite 4x4 transform")
+        R, t = T[:3, :3], T[:3, 3]
+        # n·p_old + d = (Rᵀn)·p_new + (n·t + d); plane coordinates shift by t projected on the old axes.
+        self.offset = float(self.offset + self.normal @ t)
+        self._grid_origin = (self._grid_origin - np.array([t @ self._e1, t @ self._e2])).astype(self._grid_origin.dtype)
+        self.normal = (R.T @ self.normal).astype(np.float32)
+        self._e1 = (R.T @ self._e1).astype(np.float32)
+        self._e2 = (R.T @ self._e2).astype(np.float32)
+        for obj in self.objects:
+            obj.position = (R.T @ (obj.position - t)).astype(np.float32)
+            obj.velocity = (R.T @ obj.velocity).astype(np.float32)
+
     def forget_positions(self) -> None:
         """Keep the appearance and the table learned at reset but not where the objects were: the next frame is
         another scene of the same setup (a new demo), so each object is searched for by colour over the table."""
@@ -283,3 +304,25 @@ class TabletopVos:
             np.zeros(3, np.float32)
         obj.position = centroid.astype(np.float32)
         obj.hidden_frames = 0
+
+
+def tabletop_from_annotation(annotation, T_base_camera: Optional[np.ndarray] = None,
+                             new_scene: bool = True) -> TabletopVos:
+    """A tabletop tracker primed with the annotation (frame, depth, mask, camera matrix). ``T_base_camera``: the
+    live camera's pose; when the annotation recorded its own and they differ, the table and the objects are
+    carried into the live view. ``new_scene``: the objects stand elsewhere now (another demo or episode), so they
+    are first searched for by colour over the whole table."""
+    from groot_perception.messages import depth_to_metres
+    if annotation.depth_mm is None or annotation.camera_k is None:
+        raise ValueError("annotation: no depth.png / camera_k (re-run groot_annotate on the bag)")
+    frame = annotation.frame
+    vos = TabletopVos()
+    vos.reset(frame, depth_to_metres(annotation.depth_mm, "16UC1"), annotation.labels,
+              intrinsics=CameraIntrinsics(frame.shape[1], frame.shape[0], annotation.camera_k))
+    if T_base_camera is not None and annotation.T_base_camera is not None:
+        motion = np.linalg.inv(annotation.T_base_camera) @ np.asarray(T_base_camera, np.float64)
+        if not np.allclose(motion, np.eye(4), atol=1e-6):
+            vos.move_camera(motion)
+    if new_scene:
+        vos.forget_positions()
+    return vos

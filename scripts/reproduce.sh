@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# make reproduce: the shipped demo checkpoint from nothing, by the project's own pipeline:
+#   collect (scripted expert through the graph) -> annotate (first frame, simulator masks as scribbles)
+#   -> bag2dataset (tabletop VOS) -> train (cpu configuration) -> checkpoints/<task>/ + provenance.json
+# TASK, N, SEED, EPOCHS and WORK override the defaults; stages whose output exists are skipped (resumable).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+TASK=${TASK:-stack}
+N=${N:-50}
+SEED=${SEED:-0}
+EPOCHS=${EPOCHS:-100}
+WORK=${WORK:-work/reproduce/$TASK}
+OUT=${OUT:-checkpoints/$TASK}
+BIN=.venv/bin
+case "$TASK" in
+  lift) NAMES="cube,robot" ;;
+  stack) NAMES="red cube,green cube,robot" ;;
+  pick_place_can) NAMES="can,robot" ;;
+  *) echo "reproduce: TASK=$TASK: expected lift, stack or pick_place_can" >&2; exit 2 ;;
+esac
+mkdir -p "$WORK" "$OUT"
+started=$(date +%s)
+stage() { echo; echo "=== reproduce [$TASK]: $* ($(( $(date +%s) - started )) s)"; }
+
+if [ ! -f "$WORK/bags/.complete" ]; then
+  stage "collect $N demonstrations (seed $SEED)"
+  rm -rf "$WORK/bags"
+  $BIN/groot_launch config/graphs/collect.yaml -p sim_bridge.task="$TASK" -p expert_teleop.task="$TASK" \
+    -p sim_bridge.episodes="$N" -p sim_bridge.seed="$SEED" -p recorder.output_dir="$WORK/bags"
+  touch "$WORK/bags/.complete"
+fi
+FIRST_BAG=$(ls -d "$WORK"/bags/*/ | head -1)
+if [ ! -f "$WORK/annotation/annotation.yaml" ]; then
+  stage "annotate the first frame of ${FIRST_BAG}"
+  $BIN/groot_annotate "$FIRST_BAG" --scribbles-from-sim-masks --names "$NAMES" --out "$WORK/annotation"
+fi
+if [ ! -f "$WORK/dataset.hdf5" ]; then
+  stage "bags -> training set"
+  $BIN/groot_bag2dataset "$WORK"/bags/*/ --annotation "$WORK/annotation" --out "$WORK/dataset.hdf5"
+fi
+stage "train ($EPOCHS epochs, cpu configuration; resumes from $WORK/run/last.pt)"
+RESUME=""; [ -f "$WORK/run/last.pt" ] && RESUME="--resume"
+$BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" --out "$WORK/run" \
+  --set epochs="$EPOCHS" --set seed="$SEED" $RESUME
+stage "ship $OUT"
+$BIN/python -m groot_policy.provenance --run "$WORK/run" --dataset "$WORK/dataset.hdf5" \
+  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS" \
+  --seconds "$(( $(date +%s) - started ))"
+stage "done"

@@ -1,0 +1,311 @@
+"""``groot_eval``: closed-loop success of a policy through the whole graph, per setting and seed (no rclpy here).
+
+    groot_eval --task stack --checkpoint checkpoints/stack/policy.pt --annotation checkpoints/stack/annotation \\
+        --settings canonical background-hard camera-hard new-object --seeds 0 1 2 --episodes 20 --out results/eval/stack
+    groot_eval ... --vos oracle                                   # the perception upper bound
+    groot_eval ... --setting-param camera-hard:camera_yaw_deg=30  # a magnitude of one setting
+    groot_eval ... --sim horizon=200                              # any sim_bridge parameter, every setting
+
+Each (setting, seed) cell runs ``config/graphs/closed_loop.yaml`` (sim bridge → rgbd → vos → pointcloud → policy,
+lockstep) as real processes for ``--episodes`` episodes, and is saved as ``cells/<setting>/seed<k>.json`` with the
+episodes, the wall and CPU seconds it took and everything that defines it. A cell already saved with the same
+definition is skipped, so an interrupted or partial protocol resumes and the table can be built in parts.
+``episodes.csv``, ``summary.json``, ``table.md`` (success mean ± std over seeds, the paper's Table 1 layout) and
+``success.png`` are rewritten from every saved cell after each one.
+
+Seed ``k`` runs episodes with simulator seeds ``EVAL_SEED_BASE + 1000 k + i`` (the demonstrations use 0..N-1)
+and the policy with seed ``k``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import logging
+import os
+import re
+import resource
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+LOG = logging.getLogger("groot.eval")
+
+SETTINGS = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard", "new-object")
+TASK_OBJECT_IDS = {"lift": [1], "stack": [1, 2], "pick_place_can": [1]}
+EVAL_SEED_BASE = 100_000
+ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
+STARTED = re.compile(r"episode (\d+) started: (\S+)")
+
+
+def repository_root() -> Path:
+    """The checkout holding ``config/graphs`` (the working directory, else above this installed module)."""
+    for candidate in (Path.cwd(), *Path(__file__).resolve().parents):
+        if (candidate / "config/graphs/closed_loop.yaml").is_file():
+            return candidate
+    raise ValueError("config/graphs/closed_loop.yaml not found: run groot_eval from the groot-ros checkout")
+
+
+def file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for chunk in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()[:16]
+
+
+@dataclass
+class CellSpec:
+    """Everything that defines one (setting, seed) cell; a saved cell is reused only when this is unchanged."""
+    method: str
+    task: str
+    setting: str
+    seed: int
+    episodes: int
+    checkpoint: str
+    checkpoint_sha256: str
+    annotation: str
+    vos: str
+    sim_parameters: Dict[str, str] = field(default_factory=dict)
+    policy_parameters: Dict[str, str] = field(default_factory=dict)
+    graph: str = "config/graphs/closed_loop.yaml"
+
+    def launch_command(self, launcher: str, root: Path) -> List[str]:
+        params = {"sim_bridge.task": self.task, "sim_bridge.setting": self.setting,
+                  "sim_bridge.episodes": str(self.episodes),
+                  "sim_bridge.seed": str(EVAL_SEED_BASE + 1000 * self.seed),
+                  "vos_node.backend": self.vos, "vos_node.annotation": self.annotation,
+                  "pointcloud_node.object_ids": json.dumps(TASK_OBJECT_IDS[self.task]),
+                  "policy_node.checkpoint": self.checkpoint, "policy_node.seed": str(self.seed)}
+        params.update({f"sim_bridge.{k}": v for k, v in self.sim_parameters.items()})
+        params.update({f"policy_node.{k}": v for k, v in self.policy_parameters.items()})
+        command = [launcher, str(root / self.graph)]
+        for key, value in params.items():
+            command += ["-p", f"{key}={value}"]
+        return command
+
+
+def cell_path(out: Path, setting: str, seed: int) -> Path:
+    return out / "cells" / setting / f"seed{seed}.json"
+
+
+def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root: Path,
+             timeout_s: float) -> Dict:
+    """Run one cell's graph (or return the saved one with the same definition)."""
+    path = cell_path(out, spec.setting, spec.seed)
+    if path.is_file():
+        saved = json.loads(path.read_text())
+        if saved.get("spec") == asdict(spec) and len(saved.get("episodes", [])) == spec.episodes:
+            return saved
+        LOG.info("%s: saved with another definition; running again", path)
+    command = spec.launch_command(launcher, root)
+    log_path = out / "logs" / spec.setting / f"seed{spec.seed}.log"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.monotonic()
+    with open(log_path, "w") as log:
+        try:
+            result = subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s)
+            returncode = result.returncode
+        except subprocess.TimeoutExpired:
+            returncode = None
+    wall = time.monotonic() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    output = log_path.read_text(errors="replace")
+    names = dict(STARTED.findall(output))
+    episodes = [{"episode": int(i), "episode_id": names.get(i, ""), "success": s == "True", "steps": int(n)}
+                for i, s, n in ENDED.findall(output)]
+    if returncode != 0 or len(episodes) != spec.episodes:
+        raise RuntimeError(f"{spec.setting} seed {spec.seed}: the graph "
+                           f"{'timed out' if returncode is None else f'exited {returncode}'} after "
+                           f"{len(episodes)}/{spec.episodes} episodes; see {log_path}")
+    cell = {"spec": asdict(spec), "episodes": episodes, "successes": sum(e["success"] for e in episodes),
+            "wall_s": round(wall, 1), "cpu_s": round((after.ru_utime - before.ru_utime) +
+                                                    (after.ru_stime - before.ru_stime), 1),
+            "cpus": os.cpu_count(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_suffix(".tmp")
+    temporary.write_text(json.dumps(cell, indent=2))
+    os.replace(temporary, path)
+    return cell
+
+
+# --- aggregation ---------------------------------------------------------------------------------------------
+
+def load_cells(out: Path) -> List[Dict]:
+    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*/seed*.json"))]
+
+
+def summarize(cells: Sequence[Dict]) -> List[Dict]:
+    """One row per (method, setting): success rate per seed, mean ± std over seeds (population std)."""
+    groups: Dict[tuple, List[Dict]] = {}
+    for cell in cells:
+        spec = cell["spec"]
+        groups.setdefault((spec["method"], spec["setting"]), []).append(cell)
+    rows = []
+    order = {s: i for i, s in enumerate(SETTINGS)}
+    for (method, setting), group in sorted(groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99))):
+        rates = [c["successes"] / len(c["episodes"]) for c in sorted(group, key=lambda c: c["spec"]["seed"])]
+        rows.append({"method": method, "setting": setting, "seeds": [c["spec"]["seed"] for c in group],
+                     "episodes_per_seed": [len(c["episodes"]) for c in group], "rates": rates,
+                     "mean": float(np.mean(rates)), "std": float(np.std(rates)),
+                     "wall_s": float(sum(c["wall_s"] for c in group)), "cpu_s": float(sum(c["cpu_s"] for c in group)),
+                     "vos": group[0]["spec"]["vos"], "checkpoint": group[0]["spec"]["checkpoint"]})
+    return rows
+
+
+def markdown_table(rows: Sequence[Dict]) -> str:
+    settings = [s for s in SETTINGS if any(r["setting"] == s for r in rows)]
+    settings += sorted({r["setting"] for r in rows} - set(settings))
+    methods = sorted({r["method"] for r in rows})
+    lookup = {(r["method"], r["setting"]): r for r in rows}
+    lines = ["| method | " + " | ".join(settings) + " |", "|---|" + "---|" * len(settings)]
+    for method in methods:
+        cells = []
+        for s in settings:
+            r = lookup.get((method, s))
+            cells.append("—" if r is None else
+                         f"{100 * r['mean']:.1f} ± {100 * r['std']:.1f} ({len(r['rates'])} seed"
+                         f"{'s' if len(r['rates']) > 1 else ''} × {r['episodes_per_seed'][0]})")
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    compute = sum(r["wall_s"] for r in rows)
+    lines.append("")
+    lines.append(f"Success rate in % (mean ± std over seeds; seeds × episodes per seed). Compute: "
+                 f"{compute / 60:.1f} min wall, {sum(r['cpu_s'] for r in rows) / 60:.1f} min CPU, "
+                 f"{os.cpu_count()} CPUs.")
+    return "\n".join(lines)
+
+
+def plot(rows: Sequence[Dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    settings = [s for s in SETTINGS if any(r["setting"] == s for r in rows)]
+    methods = sorted({r["method"] for r in rows})
+    lookup = {(r["method"], r["setting"]): r for r in rows}
+    figure, axis = plt.subplots(figsize=(1.6 + 1.4 * len(settings), 3.6))
+    width = 0.8 / max(len(methods), 1)
+    for m, method in enumerate(methods):
+        x = np.arange(len(settings)) + (m - (len(methods) - 1) / 2) * width
+        means = [100 * lookup[(method, s)]["mean"] if (method, s) in lookup else 0 for s in settings]
+        stds = [100 * lookup[(method, s)]["std"] if (method, s) in lookup else 0 for s in settings]
+        axis.bar(x, means, width, yerr=stds, capsize=3, label=method)
+    axis.set_xticks(np.arange(len(settings)), settings, rotation=20)
+    axis.set_ylabel("success %")
+    axis.set_ylim(0, 100)
+    axis.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
+def write_reports(out: Path) -> List[Dict]:
+    cells = load_cells(out)
+    rows = summarize(cells)
+    with open(out / "episodes.csv", "w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(["method", "task", "setting", "seed", "episode", "episode_id", "success", "steps", "vos",
+                         "checkpoint"])
+        for cell in cells:
+            s = cell["spec"]
+            for e in cell["episodes"]:
+                writer.writerow([s["method"], s["task"], s["setting"], s["seed"], e["episode"], e["episode_id"],
+                                 int(e["success"]), e["steps"], s["vos"], s["checkpoint"]])
+    (out / "summary.json").write_text(json.dumps({"rows": rows, "cells": len(cells)}, indent=2))
+    (out / "table.md").write_text(markdown_table(rows) + "\n")
+    plot(rows, out / "success.png")
+    return rows
+
+
+# --- command line --------------------------------------------------------------------------------------------
+
+def parse_assignments(values: Sequence[str], what: str) -> Dict[str, str]:
+    parsed = {}
+    for value in values:
+        key, sep, assigned = value.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{what} {value!r}: expected KEY=VALUE")
+        parsed[key] = assigned
+    return parsed
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog="groot_eval", description=__doc__.split("\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    parser.add_argument("--task", default="stack", choices=sorted(TASK_OBJECT_IDS))
+    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--annotation", type=Path, required=True, help="groot_annotate folder the VOS primes on")
+    parser.add_argument("--method", default="groot", help="name of the method in the tables")
+    parser.add_argument("--settings", nargs="+", default=["canonical"], choices=SETTINGS)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--vos", default="tabletop", choices=["tabletop", "oracle"])
+    parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
+                        help="a sim_bridge parameter for every setting (e.g. horizon=200)")
+    parser.add_argument("--setting-param", action="append", default=[], metavar="SETTING:KEY=VALUE",
+                        help="a magnitude of one setting, e.g. camera-hard:camera_yaw_deg=30 or "
+                             "new-object:object_scale=1.2 or background-hard:distractors=3")
+    parser.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE",
+                        help="a policy_node parameter (e.g. sampling=sample)")
+    parser.add_argument("--out", type=Path, required=True, help="results folder (resumable)")
+    parser.add_argument("--domain-id", type=int, default=150, help="ROS domain of the evaluation graphs")
+    parser.add_argument("--cell-timeout", type=float, default=3600.0, help="seconds one cell may take")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+    from groot_perception.runtime import resolve_executable, ros_child_environment
+    try:
+        root = repository_root()
+        if args.episodes < 1:
+            raise ValueError(f"--episodes {args.episodes}: expected ≥ 1")
+        for path, what in ((args.checkpoint, "checkpoint"), (args.annotation / "annotation.yaml", "annotation")):
+            if not path.is_file():
+                raise ValueError(f"{what} {path}: not found")
+        sim = parse_assignments(args.sim, "--sim")
+        per_setting: Dict[str, Dict[str, str]] = {}
+        for item in args.setting_param:
+            setting, sep, assignment = item.partition(":")
+            if not sep or setting not in SETTINGS:
+                raise ValueError(f"--setting-param {item!r}: expected SETTING:KEY=VALUE with SETTING one of "
+                                 f"{', '.join(SETTINGS)}")
+            per_setting.setdefault(setting, {}).update(parse_assignments([assignment], "--setting-param"))
+        policy = parse_assignments(args.policy, "--policy")
+        checkpoint_sha = file_digest(args.checkpoint)
+    except ValueError as error:
+        print(f"groot_eval: {error}", file=sys.stderr)
+        return 2
+    launcher = resolve_executable("groot_bridge", "groot_launch")
+    args.out.mkdir(parents=True, exist_ok=True)
+    cells = [(setting, seed) for setting in args.settings for seed in args.seeds]
+    failures = 0
+    progress = tqdm(cells, desc="cells", unit="cell")
+    for setting, seed in progress:
+        spec = CellSpec(args.method, args.task, setting, seed, args.episodes, str(args.checkpoint.resolve()),
+                        checkpoint_sha, str(args.annotation.resolve()), args.vos,
+                        {**sim, **per_setting.get(setting, {})}, policy)
+        progress.set_postfix_str(f"{setting} seed {seed}")
+        try:
+            cell = run_cell(spec, args.out, ros_child_environment(domain_id=args.domain_id), launcher, root,
+                            args.cell_timeout)
+        except RuntimeError as error:
+            LOG.error("%s", error)
+            failures += 1
+            continue
+        tqdm.write(f"{setting} seed {seed}: {cell['successes']}/{len(cell['episodes'])} "
+                   f"({cell['wall_s']:.0f} s)")
+        write_reports(args.out)
+    rows = write_reports(args.out) if load_cells(args.out) else []
+    print(markdown_table(rows))
+    print(f"results: {args.out}/table.md, summary.json, episodes.csv, success.png")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
