@@ -109,3 +109,32 @@ def test_oracle_returns_the_fed_mask_for_its_stamp():
     assert np.array_equal(vos.step(rgb, depth, stamp_ns=42), truth)
     with pytest.raises(LookupError, match="no simulator mask for stamp 43"):
         vos.step(rgb, depth, stamp_ns=43)
+
+
+def test_a_moved_camera_keeps_the_table_and_the_objects():
+    """Annotated from 1 m; the camera then comes 10 cm closer (and is rotated, for the plane algebra)."""
+    from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
+    rgb, depth, truth = scene((20, 50))
+    moved, unmoved = TabletopVos(), TabletopVos()
+    for vos in (moved, unmoved):
+        vos.reset(rgb, depth, truth, intrinsics=K)
+    moved.move_camera(make_transform([0.0, 0.0, 0.1], [0, 0, 0, 1]))   # new-frame point + (0, 0, 0.1) = old
+    rgb, depth, truth = scene((30, 45))
+    closer = depth - 0.1
+    out_moved, out_unmoved = moved.step(rgb, closer), unmoved.step(rgb, closer)
+    table = truth == 0
+    assert iou(out_moved == 1, truth == 1) > 0.9 and np.mean(out_moved[table] != 0) < 0.05
+    assert np.mean(out_unmoved[table] != 0) > 0.5   # not carried: the whole table stands above the old plane
+    # A rotation too: table points expressed in the new frame lie on the carried plane.
+    rotated = TabletopVos()
+    rotated.reset(*scene((20, 50)), intrinsics=K)
+    R = rotation_about_axis([1, 0, 0], np.deg2rad(20))
+    T = make_transform([0.05, -0.02, 0.1], matrix_to_quaternion(R))
+    old_points = np.array([[x, y, 1.0] for x in (-0.2, 0.0, 0.3) for y in (-0.1, 0.2)])
+    normal_before, offset_before = rotated.normal.copy(), rotated.offset
+    rotated.move_camera(T)
+    new_points = (old_points - T[:3, 3]) @ T[:3, :3]      # Rᵀ (p_old − t), row-wise
+    assert np.allclose(old_points @ normal_before + offset_before, 0, atol=2e-3)
+    assert np.allclose(new_points @ rotated.normal + rotated.offset, 0, atol=2e-3)
+    with pytest.raises(ValueError, match="4x4"):
+        rotated.move_camera(np.eye(3))

@@ -1,0 +1,78 @@
+"""The closed loop through real processes (sim bridge → rgbd → vos → pointcloud → policy_node) via groot_eval:
+a CI-sized run (one short lift episode, a tiny untrained checkpoint), resuming, and the report tables."""
+
+import json
+
+import pytest
+import torch
+
+from groot_perception.pointcloud import load_workspace
+from groot_policy.checkpoint import save_checkpoint
+from groot_policy.evaluation import main as groot_eval, markdown_table, summarize
+from groot_policy.model import GrootPolicyNet, config_named
+
+from annotate import annotate_sample
+
+HORIZON = 6
+
+
+@pytest.fixture
+def tiny_lift_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    path = tmp_path / "tiny.pt"
+    save_checkpoint(path, GrootPolicyNet(config_named("cpu", num_objects=1, gmm_hidden=(64, 64))), load_workspace(),
+                    {"epoch": 0})
+    return path
+
+
+def test_one_short_episode_runs_end_to_end_and_resumes(tmp_path, tiny_lift_checkpoint, ros_env, monkeypatch,
+                                                       domain_id):
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
+    out = tmp_path / "eval"
+    argv = ["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+            "--episodes", "1", "--settings", "camera-hard", "--sim", f"horizon={HORIZON}", "--out", str(out),
+            "--domain-id", str(domain_id), "--cell-timeout", "240"]
+    assert groot_eval(argv) == 0
+    cell_file = out / "cells" / "camera-hard" / "seed0.json"
+    cell = json.loads(cell_file.read_text())
+    # The bridge steps in lockstep only on a twist stamped with its observation: HORIZON steps = HORIZON answers.
+    assert cell["episodes"] == [{"episode": 0, "episode_id": "lift-camera-hard-seed100000", "success": False,
+                                 "steps": HORIZON}]
+    log = (out / "logs" / "camera-hard" / "seed0.log").read_text()
+    assert "rejected" not in log and "no mask for this frame" not in log and "dropped" not in log, log[-3000:]
+    assert cell["wall_s"] > 0 and cell["spec"]["vos"] == "tabletop"
+    for name in ("table.md", "summary.json", "episodes.csv", "success.png"):
+        assert (out / name).is_file(), name
+    assert "camera-hard" in (out / "table.md").read_text()
+    # A second run finds the cell saved with the same definition and does not run the graph again.
+    before = cell_file.stat().st_mtime_ns
+    assert groot_eval(argv) == 0
+    assert cell_file.stat().st_mtime_ns == before
+
+
+def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsys):
+    assert groot_eval(["--checkpoint", str(tmp_path / "missing.pt"), "--annotation", str(tmp_path),
+                       "--out", str(tmp_path / "o")]) == 2
+    assert "missing.pt: not found" in capsys.readouterr().err
+    assert groot_eval(["--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(tmp_path), "--out",
+                       str(tmp_path / "o")]) == 2
+    assert "annotation.yaml: not found" in capsys.readouterr().err
+
+
+def cell(method, setting, seed, successes, episodes=20):
+    return {"spec": {"method": method, "setting": setting, "seed": seed, "vos": "tabletop", "checkpoint": "c"},
+            "episodes": [{"success": i < successes} for i in range(episodes)], "successes": successes,
+            "wall_s": 60.0, "cpu_s": 90.0}
+
+
+def test_summary_is_mean_and_std_over_seeds_in_the_paper_layout():
+    cells = [cell("groot", "canonical", 0, 18), cell("groot", "canonical", 1, 16), cell("groot", "camera-hard", 0, 12),
+             cell("baseline", "canonical", 0, 10)]
+    rows = {(r["method"], r["setting"]): r for r in summarize(cells)}
+    assert rows[("groot", "canonical")]["rates"] == [0.9, 0.8]
+    assert rows[("groot", "canonical")]["mean"] == pytest.approx(0.85)
+    assert rows[("groot", "canonical")]["std"] == pytest.approx(0.05)
+    table = markdown_table(list(rows.values()))
+    assert table.splitlines()[0] == "| method | canonical | camera-hard |"
+    assert "| groot | 85.0 ± 5.0 (2 seeds × 20) | 60.0 ± 0.0 (1 seed × 20) |" in table
+    assert "| baseline | 50.0 ± 0.0 (1 seed × 20) | — |" in table
