@@ -6,7 +6,7 @@ export ROS_LOG_DIR ?= $(CURDIR)/log/ros
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE = 1
 
-.PHONY: setup test build collect sample-bags bench-transport bench-expert bench-recorder demo clean
+.PHONY: setup test build collect sample-bags bench-transport bench-expert bench-recorder bench-latency demo reproduce eval clean
 
 TASK ?= stack
 N ?= 50
@@ -42,10 +42,28 @@ bench-recorder: setup
 bench-transport: setup
 	$(PY) bench/transport_bench.py
 
+# The closed-loop demo: the shipped stack checkpoint through the whole graph (bridge -> rgbd -> vos ->
+# pointcloud -> policy), DEMO_EPISODES episodes, with a video and an overlay strip per episode.
+DEMO_EPISODES ?= 3
+DEMO_OUT ?= results/demo
 demo: setup
-	@echo "make demo: the closed-loop GROOT demo is not implemented yet (issue 6: policy node, closed loop)." >&2
-	@echo "What runs today: make test, make build, make bench-transport, groot_launch config/graphs/talker_listener.yaml" >&2
-	@exit 2
+	$(VENV)/bin/groot_eval --task stack --checkpoint checkpoints/stack/policy.pt \
+	  --annotation checkpoints/stack/annotation --settings canonical --seeds 0 --episodes $(DEMO_EPISODES) \
+	  --media --out $(DEMO_OUT)/run-$$(date +%Y%m%d-%H%M%S)
+
+# The shipped checkpoint from nothing: collect -> annotate -> bag2dataset -> train -> checkpoints/$(TASK)/.
+reproduce: setup
+	TASK=$(TASK) N=$(N) SEED=$(SEED) bash scripts/reproduce.sh
+
+# The generalization table (resumable): EVAL_ARGS adds e.g. "--seeds 0 1 2 --vos oracle".
+EVAL_SETTINGS ?= canonical background-hard camera-hard new-object
+eval: setup
+	$(VENV)/bin/groot_eval --task $(TASK) --checkpoint checkpoints/$(TASK)/policy.pt \
+	  --annotation checkpoints/$(TASK)/annotation --settings $(EVAL_SETTINGS) --episodes 20 \
+	  --out results/eval/$(TASK) $(EVAL_ARGS)
+
+bench-latency: setup
+	cd bench && ../$(PY) latency_bench.py
 
 clean:
 	rm -rf build install log .pytest_cache

@@ -77,6 +77,7 @@ class CellSpec:
     sim_parameters: Dict[str, str] = field(default_factory=dict)
     policy_parameters: Dict[str, str] = field(default_factory=dict)
     graph: str = "config/graphs/closed_loop.yaml"
+    media_dir: str = ""     # with the recorded graph: where the episode bags go
 
     def launch_command(self, launcher: str, root: Path) -> List[str]:
         params = {"sim_bridge.task": self.task, "sim_bridge.setting": self.setting,
@@ -87,6 +88,8 @@ class CellSpec:
                   "policy_node.checkpoint": self.checkpoint, "policy_node.seed": str(self.seed)}
         params.update({f"sim_bridge.{k}": v for k, v in self.sim_parameters.items()})
         params.update({f"policy_node.{k}": v for k, v in self.policy_parameters.items()})
+        if self.media_dir:
+            params["recorder.output_dir"] = self.media_dir
         command = [launcher, str(root / self.graph)]
         for key, value in params.items():
             command += ["-p", f"{key}={value}"]
@@ -127,6 +130,8 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
         raise RuntimeError(f"{spec.setting} seed {spec.seed}: the graph "
                            f"{'timed out' if returncode is None else f'exited {returncode}'} after "
                            f"{len(episodes)}/{spec.episodes} episodes; see {log_path}")
+    if spec.media_dir:
+        episodes = attach_media(Path(spec.media_dir), episodes)
     cell = {"spec": asdict(spec), "episodes": episodes, "successes": sum(e["success"] for e in episodes),
             "wall_s": round(wall, 1), "cpu_s": round((after.ru_utime - before.ru_utime) +
                                                     (after.ru_stime - before.ru_stime), 1),
@@ -136,6 +141,23 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
     temporary.write_text(json.dumps(cell, indent=2))
     os.replace(temporary, path)
     return cell
+
+
+def attach_media(bag_dir: Path, episodes: List[Dict]) -> List[Dict]:
+    """Render each recorded episode bag to an MP4 + PNG strip beside it; the paths go into the episode rows."""
+    from groot_policy.media import episode_media
+    bags = {p.name: p for p in bag_dir.iterdir() if (p / "metadata.yaml").is_file()} if bag_dir.is_dir() else {}
+    for episode in episodes:
+        bag = bags.get(episode["episode_id"])
+        if bag is None:
+            continue
+        try:
+            video, strip, _ = episode_media(bag, bag_dir.parent / "media" / episode["episode_id"])
+        except ValueError as error:
+            LOG.warning("%s", error)
+            continue
+        episode.update(video=str(video), overlay=str(strip))
+    return episodes
 
 
 # --- aggregation ---------------------------------------------------------------------------------------------
@@ -256,6 +278,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE",
                         help="a policy_node parameter (e.g. sampling=sample)")
     parser.add_argument("--out", type=Path, required=True, help="results folder (resumable)")
+    parser.add_argument("--media", action="store_true",
+                        help="record what the policy saw and write an MP4 + overlay PNG per episode")
     parser.add_argument("--domain-id", type=int, default=150, help="ROS domain of the evaluation graphs")
     parser.add_argument("--cell-timeout", type=float, default=3600.0, help="seconds one cell may take")
     args = parser.parse_args(argv)
@@ -290,6 +314,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         spec = CellSpec(args.method, args.task, setting, seed, args.episodes, str(args.checkpoint.resolve()),
                         checkpoint_sha, str(args.annotation.resolve()), args.vos,
                         {**sim, **per_setting.get(setting, {})}, policy)
+        if args.media:
+            spec.graph = "config/graphs/closed_loop_recorded.yaml"
+            spec.media_dir = str((args.out / "recorded" / setting / f"seed{seed}" / "bags").resolve())
         progress.set_postfix_str(f"{setting} seed {seed}")
         try:
             cell = run_cell(spec, args.out, ros_child_environment(domain_id=args.domain_id), launcher, root,
@@ -300,6 +327,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             continue
         tqdm.write(f"{setting} seed {seed}: {cell['successes']}/{len(cell['episodes'])} "
                    f"({cell['wall_s']:.0f} s)")
+        for e in cell["episodes"]:
+            if "video" in e:
+                tqdm.write(f"  {e['episode_id']}: {'success' if e['success'] else 'failure'} after {e['steps']} "
+                           f"steps; video {e['video']}, overlay {e['overlay']}")
         write_reports(args.out)
     rows = write_reports(args.out) if load_cells(args.out) else []
     print(markdown_table(rows))

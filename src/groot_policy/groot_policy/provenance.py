@@ -1,4 +1,5 @@
-"""Ship a trained run as a small, documented checkpoint: ``checkpoints/<task>/policy.pt`` + ``provenance.json``.
+"""Ship a trained run as a small, documented checkpoint: ``checkpoints/<task>/policy.pt``, the annotation
+the VOS primes on (``annotation/``) and ``provenance.json``.
 
     python -m groot_policy.provenance --run work/reproduce/stack/run --dataset .../dataset.hdf5 \\
         --annotation .../annotation --out checkpoints/stack --command "make reproduce TASK=stack"
@@ -41,6 +42,9 @@ def ship(run: Path, dataset: Path, annotation: Path, out: Path, command: str, se
     epochs = log["epochs"]
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(source, out / "policy.pt")
+    if (out / "annotation").exists():
+        shutil.rmtree(out / "annotation")
+    shutil.copytree(annotation, out / "annotation")     # the VOS primes on it in the closed loop
     if (run / "loss.png").is_file():
         shutil.copyfile(run / "loss.png", out / "loss.png")
     info = read_yaml(annotation / "annotation.yaml", "annotation")
@@ -51,7 +55,8 @@ def ship(run: Path, dataset: Path, annotation: Path, out: Path, command: str, se
                        "epoch": metadata.get("epoch"), "loss": metadata.get("loss"),
                        "model": net.config.name, "parameters": sum(p.numel() for p in net.parameters())},
         "dataset": {"file": str(dataset), "sha256": sha256(dataset)},
-        "annotation": {"names": info.get("names"), "source_bag": info.get("source_bag")},
+        "annotation": {"folder": "annotation", "objects": info.get("objects"), "source_bag": info.get("source_bag"),
+                       "mask_sha256": info.get("mask_sha256")},
         "training": {"config": log["config"], "epochs": len(epochs), "first_loss": epochs[0]["loss"],
                      "last_loss": epochs[-1]["loss"], "best_loss": min(e["loss"] for e in epochs),
                      "train_wall_s": sum(e["wall_s"] for e in epochs), "device": log.get("device")},

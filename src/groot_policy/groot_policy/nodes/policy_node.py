@@ -62,6 +62,9 @@ class PolicyNode(Node):
             "per-axis angular limit, rad/s", min=0.001, max=MAX_ANGULAR_SPEED)).value
         seed = p("seed", 0, describe("seed of sampling and of group masking", min=0, max=2**31 - 1,
                                      integer=True, read_only=True)).value
+        threads = p("torch_threads", 1, describe(
+            "CPU threads for inference (one is fastest for this small network beside the rest of the graph)",
+            min=1, max=64, integer=True, read_only=True)).value
         self.base_frame = p("base_frame", "panda_link0", describe("frame of the commanded twist",
                                                                   read_only=True)).value
         if self.clock_mode not in ("realtime", "lockstep"):
@@ -70,6 +73,8 @@ class PolicyNode(Node):
             raise ValueError(f"parameter sampling {sampling!r}: expected 'mode' or 'sample'")
         if not checkpoint:
             raise ValueError("parameter checkpoint: expected the path of a groot_train checkpoint (.pt)")
+        import torch
+        torch.set_num_threads(threads)
         net, workspace, metadata = load_checkpoint(checkpoint)
         self.num_objects = net.config.num_objects
         self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed),
@@ -189,6 +194,8 @@ class PolicyNode(Node):
             self.latest = None
             return
         if command is None:
+            if self.clock_mode == "realtime" and self.loop.enabled and self.last_command is not None:
+                self.publish(self.last_command)   # a steady 20 Hz stream: hold the newest frame's command
             return
         if command.kind in (STALE, MISSING) and not was_stalled:
             what = "no observation yet" if command.kind == MISSING else f"observation {age_s * 1e3:.0f} ms old"
