@@ -1,8 +1,9 @@
-# groot_train defaults for this 2-core CPU: the `cpu` model (narrower PointNet), otherwise the authors' recipe.
+# groot_train defaults for this 2-core CPU: the `cpu` model (narrower PointNet) and lr 3e-4 (the authors use 1e-4;
+# 3e-4 converged within the CPU budget in the feasibility runs), otherwise the authors' recipe.
 model: cpu
 epochs: 100
 batch_size: 16
-lr: 0.0001
+lr: 0.0003
 weight_decay: 0.0001
 grad_clip: 100.0
 restart_epochs: 25

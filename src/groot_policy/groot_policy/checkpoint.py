@@ -18,7 +18,7 @@ import torch
 from groot_perception.pointcloud import Workspace
 from groot_policy.model import GrootPolicyNet, PolicyConfig
 
-FORMAT = 1
+FORMAT = 2   # 2: point units of policy.normalize_groups v2 and proprioception statistics in the weights
 
 
 def save_checkpoint(path: Path, net: GrootPolicyNet, workspace: Workspace, metadata: Optional[Dict] = None) -> None:
@@ -61,7 +61,9 @@ def load_checkpoint(path: Path, expected: Optional[PolicyConfig] = None, map_loc
     except Exception as error:
         raise ValueError(f"checkpoint {path}: unreadable ({type(error).__name__}: {error})") from None
     if not isinstance(document, dict) or document.get("format") != FORMAT:
-        raise ValueError(f"checkpoint {path}: not a groot_policy checkpoint of format {FORMAT}")
+        found = document.get("format") if isinstance(document, dict) else None
+        raise ValueError(f"checkpoint {path}: not a groot_policy checkpoint of format {FORMAT} (found format "
+                         f"{found}; retrain with this version)")
     config = _config_from(document, path)
     if expected is not None and expected != config:
         differing = {k: (getattr(config, k), getattr(expected, k)) for k in PolicyConfig.__dataclass_fields__

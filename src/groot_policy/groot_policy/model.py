@@ -202,6 +202,18 @@ class GrootPolicyNet(nn.Module):
                                                      config.dropout) for _ in range(config.layers))
         self.norm = nn.LayerNorm(e)
         self.head = GMMHead(e, config)
+        # Proprioception is z-scored with the training set's statistics (set_proprio_statistics), kept as buffers
+        # so a checkpoint carries them: joint angles vary by tenths of a radian around the home pose.
+        self.register_buffer("proprio_mean", torch.zeros(config.joint_dim + config.gripper_dim))
+        self.register_buffer("proprio_std", torch.ones(config.joint_dim + config.gripper_dim))
+
+    def set_proprio_statistics(self, joints: torch.Tensor, gripper: torch.Tensor) -> None:
+        """From (N, joint_dim) and (N, gripper_dim) training samples; a near-constant input keeps unit scale."""
+        values = torch.cat([torch.as_tensor(joints, dtype=torch.float32).reshape(-1, self.config.joint_dim),
+                            torch.as_tensor(gripper, dtype=torch.float32).reshape(-1, self.config.gripper_dim)], 1)
+        std = values.std(0)
+        self.proprio_mean.copy_(values.mean(0))
+        self.proprio_std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 
     @property
     def tokens_per_step(self) -> int:
@@ -229,6 +241,9 @@ class GrootPolicyNet(nn.Module):
         groups = self.group_encoder(neighbourhoods.reshape(-1, k, 3)).view(b, t, o, kept, -1)
         groups = groups + self.centre_embedding(centres)
         action = self.action_token.expand(b, t, 1, -1)
+        j = self.config.joint_dim
+        joints = (joints - self.proprio_mean[:j]) / self.proprio_std[:j]
+        gripper = (gripper - self.proprio_mean[j:]) / self.proprio_std[j:]
         step = torch.cat([action, self.joint_token(joints)[:, :, None], self.gripper_token(gripper)[:, :, None],
                           groups.reshape(b, t, o * kept, -1)], dim=2)
         return step

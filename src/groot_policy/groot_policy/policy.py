@@ -20,16 +20,27 @@ from groot_perception.pointcloud import Workspace, group_points
 from groot_policy.model import GrootPolicyNet, gmm_sample
 
 
+#: Point units of the network's inputs. Group centres are taken relative to the workspace centre in 10 cm units and
+#: neighbourhood offsets in 2 cm units, so both are of order one. (Scaling both by the workspace size, as an
+#: earlier version did, left the offsets at ~0.03 and the trained network ignored its observations.)
+CENTRE_UNIT_M = 0.1
+NEIGHBOURHOOD_UNIT_M = 0.02
+
+
 def normalize_groups(centres: np.ndarray, neighbourhoods: np.ndarray, workspace: Workspace
                      ) -> Tuple[np.ndarray, np.ndarray]:
-    """Centres → [0, 1] inside the workspace; neighbourhood offsets → the same per-axis scale (no shift)."""
-    scale = np.asarray(workspace.maximum, np.float32) - np.asarray(workspace.minimum, np.float32)
-    return workspace.normalize(centres), (np.asarray(neighbourhoods, np.float32) / scale).astype(np.float32)
+    """Centres → (c − workspace centre) / 10 cm; neighbourhood offsets → / 2 cm (the same for every axis, so
+    the geometry keeps its shape)."""
+    middle = (np.asarray(workspace.minimum, np.float32) + np.asarray(workspace.maximum, np.float32)) / 2
+    return (((np.asarray(centres, np.float32) - middle) / CENTRE_UNIT_M).astype(np.float32),
+            (np.asarray(neighbourhoods, np.float32) / NEIGHBOURHOOD_UNIT_M).astype(np.float32))
 
 
 def gripper_opening(finger_positions) -> np.ndarray:
-    """The gripper observation: the sum of the two finger joint positions, (1,) metres."""
-    return np.asarray([float(np.sum(finger_positions))], np.float32)
+    """The gripper observation: the opening between the fingers, (1,) metres. The Panda's two finger joints move
+    in opposite directions (joint1 ∈ [0, 0.04], joint2 ∈ [−0.04, 0]), so it is joint1 − joint2 (their sum is ~0)."""
+    first, second = np.asarray(finger_positions, np.float64).reshape(2)
+    return np.asarray([first - second], np.float32)
 
 
 def points_by_object(xyz: np.ndarray, ids: np.ndarray, num_objects: int, *, source: str = "object points"
@@ -49,7 +60,7 @@ def points_by_object(xyz: np.ndarray, ids: np.ndarray, num_objects: int, *, sour
 class Observation:
     object_points: np.ndarray   # (O, N, 3) base frame, metres (the /groot/object_points layout)
     joints: np.ndarray          # (7,) arm joint positions, rad
-    gripper: np.ndarray         # (1,) gripper opening (sum of the two finger positions), m
+    gripper: np.ndarray         # (1,) gripper opening (gripper_opening of the two finger positions), m
 
 
 class Policy:

@@ -101,7 +101,10 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
     device = "cuda" if torch.cuda.is_available() else "cpu"
     data = DemoSet(dataset_path)
     model_config = config_named(config.model, num_objects=data.num_objects, group_size=data.group_size)
-    net = GrootPolicyNet(model_config).to(device)
+    net = GrootPolicyNet(model_config)
+    net.set_proprio_statistics(np.concatenate([d["joints"] for d in data.demos]),
+                               np.concatenate([d["gripper"] for d in data.demos]))
+    net = net.to(device)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     batches_per_epoch = max(1, int(np.ceil(sum(int(np.ceil((n + model_config.history - 1) / model_config.history))
                                                for n in data.lengths) / config.batch_size)))

@@ -70,3 +70,32 @@ def test_bad_observations_are_refused():
     with pytest.raises(ValueError, match="non-finite"):
         policy.act(Observation(bad, good.joints, good.gripper))
     assert len(policy.history) == 0  # nothing appended for refused input
+
+
+def test_gripper_opening_is_the_distance_between_the_fingers():
+    from groot_policy.policy import gripper_opening
+    assert gripper_opening([0.04, -0.04])[0] == pytest.approx(0.08)     # open (the sum would be 0)
+    assert gripper_opening([0.0, 0.0])[0] == pytest.approx(0.0)         # closed
+
+
+def test_point_inputs_are_of_order_one():
+    """Centres in 10 cm units about the workspace centre, offsets in 2 cm units: a cube's groups span ~±1."""
+    rng = np.random.default_rng(0)
+    middle = (np.asarray(WORKSPACE.minimum) + np.asarray(WORKSPACE.maximum)) / 2
+    cube = (middle + [0.05, -0.03, 0.0] + rng.uniform(-0.025, 0.025, (1, 512, 3))).astype(np.float32)
+    centres, neighbourhoods = normalize_groups(*group_points(cube, 10, 64), WORKSPACE)
+    assert np.allclose(centres.mean((0, 1)), [0.5, -0.3, 0.0], atol=0.1)
+    assert 0.3 < np.abs(neighbourhoods).max() < 3.0
+
+
+def test_proprioception_statistics_travel_in_the_checkpoint(tmp_path):
+    from groot_policy.checkpoint import load_checkpoint, save_checkpoint
+    net = GrootPolicyNet(CONFIG)
+    joints = np.random.default_rng(0).normal(0.3, 0.2, (100, 7))
+    gripper = np.full((100, 1), 0.08)                                    # constant: keeps unit scale
+    net.set_proprio_statistics(joints, gripper)
+    save_checkpoint(tmp_path / "p.pt", net, WORKSPACE)
+    loaded, _, _ = load_checkpoint(tmp_path / "p.pt")
+    assert np.allclose(loaded.proprio_mean[:7].numpy(), joints.mean(0), atol=1e-5)
+    assert np.allclose(loaded.proprio_std[:7].numpy(), joints.std(0, ddof=1), atol=1e-4)
+    assert loaded.proprio_std[7] == 1.0 and loaded.proprio_mean[7] == pytest.approx(0.08)
