@@ -50,6 +50,9 @@ def write_dataset(path: Path, demos: List[Demo], annotation, object_ids, backend
                 for name in ("object_points", "centres", "neighbourhoods", "joint_states", "gripper_states", "ee_pos",
                              "ee_quat"):
                     obs.create_dataset(name, data=getattr(demo, name).astype(np.float32), compression="lzf")
+                if demo.rgb is not None:
+                    obs.create_dataset("rgb", data=demo.rgb, compression="lzf")
+                    obs.create_dataset("depth", data=demo.depth, compression="lzf")
                 group.create_dataset("actions", data=demo.actions)
                 group.create_dataset("stamps_ns", data=demo.stamps)
                 group.attrs.update({"num_samples": len(demo.actions), "source_bag": str(demo.bag),
@@ -92,6 +95,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--width", type=int, default=0, help="model resolution: crop and resize frames as rgbd_node "
                         "does (default: as recorded; the annotation must be at this size)")
     parser.add_argument("--height", type=int, default=0)
+    parser.add_argument("--images", type=int, default=0, metavar="SIZE",
+                        help="also store each frame as SIZE x SIZE RGB + depth (for the RGB-D baseline, e.g. 84)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     try:
@@ -106,7 +111,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         try:
             demos.append(demo_from_bag(bag, annotation, object_ids=ids, workspace=workspace, backend=args.vos,
                                        num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
-                                       size=(args.width, args.height) if args.width else None))
+                                       size=(args.width, args.height) if args.width else None,
+                                       image_size=args.images))
         except (BagError, ValueError) as error:
             if not args.skip_bad:
                 sys.exit(f"groot_bag2dataset: {error} (use --skip-bad to leave it out)")

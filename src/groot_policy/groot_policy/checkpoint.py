@@ -16,7 +16,7 @@ from typing import Dict, Optional, Tuple
 import torch
 
 from groot_perception.pointcloud import Workspace
-from groot_policy.model import GrootPolicyNet, PolicyConfig
+from groot_policy.model import GrootPolicyNet, PolicyConfig, build_network
 
 FORMAT = 2   # 2: point units of policy.normalize_groups v2 and proprioception statistics in the weights
 
@@ -70,7 +70,7 @@ def load_checkpoint(path: Path, expected: Optional[PolicyConfig] = None, map_loc
                      if getattr(config, k) != getattr(expected, k)}
         raise ValueError(f"checkpoint {path}: configuration differs from the expected one: " + ", ".join(
             f"{k} is {have!r}, expected {want!r}" for k, (have, want) in differing.items()))
-    net = GrootPolicyNet(config)
+    net = build_network(config)
     net.load_state_dict(document["state_dict"])
     bounds = document["workspace"]
     return net.eval(), Workspace(tuple(bounds["min"]), tuple(bounds["max"])), document.get("metadata", {})

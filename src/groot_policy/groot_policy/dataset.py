@@ -44,7 +44,7 @@ class Demo:
     centres: np.ndarray           # (T, O, G, 3)
     neighbourhoods: np.ndarray    # (T, O, G, K, 3), centred
     joint_states: np.ndarray      # (T, 7)
-    gripper_states: np.ndarray    # (T, 1): finger opening (sum of the two finger joints), m
+    gripper_states: np.ndarray    # (T, 1): finger opening (policy.gripper_opening), m
     ee_pos: np.ndarray            # (T, 3)
     ee_quat: np.ndarray           # (T, 4) x, y, z, w
     actions: np.ndarray           # (T, 7) normalized OSC
@@ -53,6 +53,8 @@ class Demo:
     skipped_idle: int = 0
     reused_points: Dict[int, int] = field(default_factory=dict)
     bag_sha256: str = ""
+    rgb: Optional[np.ndarray] = None        # (T, S, S, 3) uint8, for the image baseline (image_size > 0)
+    depth: Optional[np.ndarray] = None      # (T, S, S) float16 metres, likewise
 
 
 def bag_digest(bag: Path) -> str:
@@ -126,8 +128,9 @@ def prepare_frames(frames: Dict[int, Dict], width: int, height: int) -> None:
 
 def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], workspace: Workspace,
                   backend: str = "tabletop", num_groups: int = 10, group_size: int = 64, seed: int = 0,
-                  size: Optional[tuple] = None) -> Demo:
-    """One demo; ``size`` = (width, height) of the model resolution (default: as recorded)."""
+                  size: Optional[tuple] = None, image_size: int = 0) -> Demo:
+    """One demo; ``size`` = (width, height) of the model resolution (default: as recorded); ``image_size`` > 0
+    also keeps each model-resolution frame resized to that square (the RGB-D baseline's input)."""
     frames, actions, T = read_episode(bag)
     if size is not None:
         prepare_frames(frames, *size)
@@ -173,4 +176,22 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
                 ee_quat=np.stack([matrix_to_quaternion(m[:3, :3]) for m in ee]).astype(np.float32),
                 actions=np.stack([actions[s] for s in stamps]).astype(np.float32), intrinsics=first["intrinsics"],
                 T_base_camera=T, skipped_idle=first_motion, reused_points=dict(state.reused),
-                bag_sha256=bag_digest(bag))
+                bag_sha256=bag_digest(bag), **(baseline_images([frames[s] for s in stamps], image_size)
+                                               if image_size else {}))
+
+
+def baseline_image(rgb: np.ndarray, depth_m: np.ndarray, image_size: int):
+    """One model-resolution frame → the RGB-D baseline's input: (S, S, 3) uint8 (area) and (S, S) float16 m
+    (nearest, so no depth is invented at edges). policy_node makes its input with this same function."""
+    import cv2
+    square = min(rgb.shape[:2])
+    if rgb.shape[0] != rgb.shape[1]:
+        rgb, depth_m = crop_resize(rgb, square, square), crop_resize(depth_m, square, square, nearest=True)
+    return (cv2.resize(rgb, (image_size, image_size), interpolation=cv2.INTER_AREA),
+            cv2.resize(np.nan_to_num(depth_m.astype(np.float32)), (image_size, image_size),
+                       interpolation=cv2.INTER_NEAREST).astype(np.float16))
+
+
+def baseline_images(frames: List[Dict], image_size: int) -> Dict[str, np.ndarray]:
+    pairs = [baseline_image(f["rgb"], f["depth"], image_size) for f in frames]
+    return {"rgb": np.stack([p[0] for p in pairs]), "depth": np.stack([p[1] for p in pairs])}

@@ -83,9 +83,10 @@ class CellSpec:
         params = {"sim_bridge.task": self.task, "sim_bridge.setting": self.setting,
                   "sim_bridge.episodes": str(self.episodes),
                   "sim_bridge.seed": str(EVAL_SEED_BASE + 1000 * self.seed),
-                  "vos_node.backend": self.vos, "vos_node.annotation": self.annotation,
-                  "pointcloud_node.object_ids": json.dumps(TASK_OBJECT_IDS[self.task]),
                   "policy_node.checkpoint": self.checkpoint, "policy_node.seed": str(self.seed)}
+        if self.vos:   # the point-cloud graph (the RGB-D baseline's graph has no VOS)
+            params.update({"vos_node.backend": self.vos, "vos_node.annotation": self.annotation,
+                           "pointcloud_node.object_ids": json.dumps(TASK_OBJECT_IDS[self.task])})
         params.update({f"sim_bridge.{k}": v for k, v in self.sim_parameters.items()})
         params.update({f"policy_node.{k}": v for k, v in self.policy_parameters.items()})
         if self.media_dir:
@@ -94,6 +95,16 @@ class CellSpec:
         for key, value in params.items():
             command += ["-p", f"{key}={value}"]
         return command
+
+
+def checkpoint_observation(path: Path) -> str:
+    """What a checkpoint's network observes ('points' or 'rgbd'), from its stored configuration."""
+    import torch
+    try:
+        document = torch.load(path, map_location="cpu", weights_only=True)
+        return str(document["config"].get("observation", "points"))
+    except Exception as error:
+        raise ValueError(f"checkpoint {path}: unreadable ({type(error).__name__}: {error})") from None
 
 
 def cell_path(out: Path, setting: str, seed: int) -> Path:
@@ -264,7 +275,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     parser.add_argument("--task", default="stack", choices=sorted(TASK_OBJECT_IDS))
     parser.add_argument("--checkpoint", type=Path, required=True)
-    parser.add_argument("--annotation", type=Path, required=True, help="groot_annotate folder the VOS primes on")
+    parser.add_argument("--annotation", type=Path, help="groot_annotate folder the VOS primes on (not needed for "
+                        "an RGB-D baseline checkpoint)")
     parser.add_argument("--method", default="groot", help="name of the method in the tables")
     parser.add_argument("--settings", nargs="+", default=["canonical"], choices=SETTINGS)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
@@ -289,9 +301,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         root = repository_root()
         if args.episodes < 1:
             raise ValueError(f"--episodes {args.episodes}: expected ≥ 1")
-        for path, what in ((args.checkpoint, "checkpoint"), (args.annotation / "annotation.yaml", "annotation")):
-            if not path.is_file():
-                raise ValueError(f"{what} {path}: not found")
+        if not args.checkpoint.is_file():
+            raise ValueError(f"checkpoint {args.checkpoint}: not found")
+        images = checkpoint_observation(args.checkpoint) == "rgbd"
+        if not images and (args.annotation is None or not (args.annotation / "annotation.yaml").is_file()):
+            raise ValueError(f"annotation {args.annotation}/annotation.yaml: not found (--annotation is needed for "
+                             f"a point-cloud policy)")
         sim = parse_assignments(args.sim, "--sim")
         per_setting: Dict[str, Dict[str, str]] = {}
         for item in args.setting_param:
@@ -312,9 +327,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     progress = tqdm(cells, desc="cells", unit="cell")
     for setting, seed in progress:
         spec = CellSpec(args.method, args.task, setting, seed, args.episodes, str(args.checkpoint.resolve()),
-                        checkpoint_sha, str(args.annotation.resolve()), args.vos,
+                        checkpoint_sha, "" if images else str(args.annotation.resolve()), "" if images else args.vos,
                         {**sim, **per_setting.get(setting, {})}, policy)
-        if args.media:
+        if images:
+            spec.graph = "config/graphs/closed_loop_rgbd.yaml"
+        elif args.media:
             spec.graph = "config/graphs/closed_loop_recorded.yaml"
             spec.media_dir = str((args.out / "recorded" / setting / f"seed{seed}" / "bags").resolve())
         progress.set_postfix_str(f"{setting} seed {seed}")

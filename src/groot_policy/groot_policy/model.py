@@ -46,6 +46,11 @@ class PolicyConfig:
     action_dim: int = 7
     joint_dim: int = 7
     gripper_dim: int = 1
+    observation: str = "points"          # "points": GROOT; "rgbd": the end-to-end image baseline (baseline.py)
+    image_size: int = 84                 # rgbd: square input resolution
+    image_channels: Tuple[int, ...] = (32, 64, 64, 128)   # rgbd: conv trunk widths
+    image_keypoints: int = 32            # rgbd: spatial-softmax keypoints
+    image_tokens: int = 4                # rgbd: tokens per step the keypoints are projected to
 
     @property
     def visible_groups(self) -> int:
@@ -61,7 +66,20 @@ class PolicyConfig:
 CONFIGS = {
     "paper": PolicyConfig(),
     "cpu": PolicyConfig(name="cpu", encoder_widths=(32, 64, 128)),
+    # The end-to-end baseline a user would otherwise pick: RGB-D images through a conv trunk with spatial
+    # softmax (robomimic's visual encoder, from scratch), the same tokens, temporal transformer and GMM head.
+    "rgbd-cpu": PolicyConfig(name="rgbd-cpu", observation="rgbd", num_objects=0),
 }
+
+
+def build_network(config: PolicyConfig) -> "GrootPolicyNet":
+    """The network class a configuration names (GROOT on point groups, or the RGB-D baseline)."""
+    if config.observation == "rgbd":
+        from groot_policy.baseline import RgbdPolicyNet
+        return RgbdPolicyNet(config)
+    if config.observation != "points":
+        raise ValueError(f"policy observation {config.observation!r}: expected 'points' or 'rgbd'")
+    return GrootPolicyNet(config)
 
 
 def config_named(name: str, **overrides) -> PolicyConfig:
@@ -241,9 +259,7 @@ class GrootPolicyNet(nn.Module):
         groups = self.group_encoder(neighbourhoods.reshape(-1, k, 3)).view(b, t, o, kept, -1)
         groups = groups + self.centre_embedding(centres)
         action = self.action_token.expand(b, t, 1, -1)
-        j = self.config.joint_dim
-        joints = (joints - self.proprio_mean[:j]) / self.proprio_std[:j]
-        gripper = (gripper - self.proprio_mean[j:]) / self.proprio_std[j:]
+        joints, gripper = self.normalized_proprio(joints, gripper)
         step = torch.cat([action, self.joint_token(joints)[:, :, None], self.gripper_token(gripper)[:, :, None],
                           groups.reshape(b, t, o * kept, -1)], dim=2)
         return step
@@ -257,10 +273,16 @@ class GrootPolicyNet(nn.Module):
             x = block(x, allowed)
         return self.norm(x).view(b, t, n, e)[:, :, 0]
 
+    #: the batch keys a step's observation is made of, in encode_step_tokens' argument order
+    observation_keys = ("neighbourhoods", "centres", "joints", "gripper")
+
+    def normalized_proprio(self, joints: torch.Tensor, gripper: torch.Tensor):
+        j = self.config.joint_dim
+        return (joints - self.proprio_mean[:j]) / self.proprio_std[:j], (gripper - self.proprio_mean[j:]) / self.proprio_std[j:]
+
     def forward(self, batch: Dict[str, torch.Tensor], generator: Optional[torch.Generator] = None
                 ) -> Dict[str, torch.Tensor]:
-        tokens = self.encode_step_tokens(batch["neighbourhoods"], batch["centres"], batch["joints"], batch["gripper"],
-                                         generator)
+        tokens = self.encode_step_tokens(*(batch[k] for k in self.observation_keys), generator=generator)
         return self.head(self.temporal_forward(tokens))
 
     def loss(self, batch: Dict[str, torch.Tensor], generator: Optional[torch.Generator] = None) -> torch.Tensor:

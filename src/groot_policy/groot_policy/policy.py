@@ -58,9 +58,11 @@ def points_by_object(xyz: np.ndarray, ids: np.ndarray, num_objects: int, *, sour
 
 @dataclass
 class Observation:
-    object_points: np.ndarray   # (O, N, 3) base frame, metres (the /groot/object_points layout)
+    object_points: Optional[np.ndarray]   # (O, N, 3) base frame, metres (the /groot/object_points layout)
     joints: np.ndarray          # (7,) arm joint positions, rad
     gripper: np.ndarray         # (1,) gripper opening (gripper_opening of the two finger positions), m
+    rgb: Optional[np.ndarray] = None      # RGB-D baseline only: (S, S, 3) uint8 (dataset.baseline_image)
+    depth: Optional[np.ndarray] = None    # ... and (S, S) metres
 
 
 class Policy:
@@ -78,6 +80,14 @@ class Policy:
 
     def observation_tensors(self, observation: Observation):
         c = self.net.config
+        as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a))[None, None].to(self.device)
+        if c.observation == "rgbd":
+            if observation.rgb is None or observation.depth is None:
+                raise ValueError("observation: the RGB-D baseline needs rgb and depth")
+            joints = np.asarray(observation.joints, np.float32).reshape(-1)
+            gripper = np.asarray(observation.gripper, np.float32).reshape(-1)
+            return (as_tensor(np.asarray(observation.rgb, np.uint8)), as_tensor(np.asarray(observation.depth, np.float32)),
+                    as_tensor(joints), as_tensor(gripper))
         points = np.asarray(observation.object_points, np.float32)
         if points.ndim != 3 or points.shape[0] != c.num_objects or points.shape[2] != 3:
             raise ValueError(f"object points {points.shape}: expected ({c.num_objects}, N, 3) for the policy's "
@@ -91,7 +101,6 @@ class Policy:
             raise ValueError("observation: non-finite values")
         centres, neighbourhoods = group_points(points, c.num_groups, c.group_size)
         centres, neighbourhoods = normalize_groups(centres, neighbourhoods, self.workspace)
-        as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a))[None, None].to(self.device)
         return as_tensor(neighbourhoods), as_tensor(centres), as_tensor(joints), as_tensor(gripper)
 
     @torch.no_grad()

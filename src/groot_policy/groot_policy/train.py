@@ -30,7 +30,7 @@ from tqdm import tqdm
 from groot_perception.config_files import read_yaml
 from groot_perception.pointcloud import Workspace
 from groot_policy.checkpoint import save_checkpoint
-from groot_policy.model import GrootPolicyNet, config_named
+from groot_policy.model import build_network, config_named
 from groot_policy.policy import normalize_groups
 from groot_policy.windows import Window, epoch_windows, gather, valid_mask
 
@@ -70,7 +70,8 @@ def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainCo
 class DemoSet:
     """A dataset file in memory, normalized once with its workspace (the same normalization as the Policy)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, images: bool = False) -> None:
+        """``images``: also load the RGB-D frames (the baseline's input; groot_bag2dataset --images)."""
         with h5py.File(path, "r") as f:
             data = f["data"]
             self.workspace = Workspace(tuple(float(v) for v in data.attrs["workspace_min"]),
@@ -80,15 +81,22 @@ class DemoSet:
                 d = data[f"demo_{i}"]
                 centres, neighbourhoods = normalize_groups(d["obs/centres"][:], d["obs/neighbourhoods"][:],
                                                            self.workspace)
-                self.demos.append({"centres": centres, "neighbourhoods": neighbourhoods,
-                                   "joints": d["obs/joint_states"][:], "gripper": d["obs/gripper_states"][:],
-                                   "actions": d["actions"][:]})
+                demo = {"centres": centres, "neighbourhoods": neighbourhoods,
+                        "joints": d["obs/joint_states"][:], "gripper": d["obs/gripper_states"][:],
+                        "actions": d["actions"][:]}
+                if images:
+                    if "rgb" not in d["obs"]:
+                        raise ValueError(f"dataset {path}: no obs/rgb in demo_{i}; the RGB-D baseline needs a set "
+                                         f"made with groot_bag2dataset --images SIZE")
+                    demo["rgb"], demo["depth"] = d["obs/rgb"][:], d["obs/depth"][:].astype(np.float32)
+                self.demos.append(demo)
         self.lengths = [len(d["actions"]) for d in self.demos]
         self.num_objects = self.demos[0]["centres"].shape[1]
         self.group_size = self.demos[0]["neighbourhoods"].shape[3]
 
-    def batch(self, windows: List[Window], device) -> Dict[str, torch.Tensor]:
-        keys = ("centres", "neighbourhoods", "joints", "gripper", "actions")
+    def batch(self, windows: List[Window], device, keys=("centres", "neighbourhoods", "joints", "gripper")
+              ) -> Dict[str, torch.Tensor]:
+        keys = (*keys, "actions")
         out = {k: torch.from_numpy(np.stack([gather(self.demos[w.demo][k], w) for w in windows])).to(device)
                for k in keys}
         out["valid"] = torch.from_numpy(np.stack([valid_mask(w, self.lengths[w.demo]) for w in windows])).to(device)
@@ -99,9 +107,13 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    data = DemoSet(dataset_path)
-    model_config = config_named(config.model, num_objects=data.num_objects, group_size=data.group_size)
-    net = GrootPolicyNet(model_config)
+    images = config_named(config.model).observation == "rgbd"
+    data = DemoSet(dataset_path, images=images)
+    model_config = config_named(config.model, num_objects=0 if images else data.num_objects,
+                                group_size=data.group_size)
+    if images and data.demos[0]["rgb"].shape[1] != model_config.image_size:
+        model_config = replace(model_config, image_size=int(data.demos[0]["rgb"].shape[1]))
+    net = build_network(model_config)
     net.set_proprio_statistics(np.concatenate([d["joints"] for d in data.demos]),
                                np.concatenate([d["gripper"] for d in data.demos]))
     net = net.to(device)
@@ -128,7 +140,7 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         windows = epoch_windows(data.lengths, model_config.history, rng)
         started, losses, targets = time.monotonic(), [], 0
         for i in range(0, len(windows), config.batch_size):
-            batch = data.batch(windows[i:i + config.batch_size], device)
+            batch = data.batch(windows[i:i + config.batch_size], device, net.observation_keys)
             loss = net.loss(batch)
             optimizer.zero_grad()
             loss.backward()

@@ -1,5 +1,7 @@
 """``policy_node``: ``/groot/object_points`` + ``/joint_states`` → ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
 
+(A checkpoint of the RGB-D baseline takes ``/groot/rgbd/color`` + ``/groot/rgbd/depth`` instead of the points.)
+
 A thin adapter around :class:`groot_policy.control.ControlLoop`. ``clock_mode: realtime`` runs a ``rate_hz``
 timer that acts on the newest observation (zero twist when it is stale or missing); ``lockstep`` acts once per
 observation as it arrives and stamps the twist with it, which is what the simulated stand-in steps on. The
@@ -19,16 +21,19 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from sensor_msgs.msg import JointState, PointCloud2
+from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import Float32, String
 from std_srvs.srv import SetBool, Trigger
 
 from groot_perception import topics
-from groot_perception.messages import cloud_to_object_points, joint_positions, stamp_to_ns
+from groot_perception.messages import (cloud_to_object_points, depth_to_metres, image_to_array, joint_positions,
+                                       stamp_to_ns)
+from groot_perception.sync import StampSynchronizer
 from groot_perception.osc import ARM_JOINT_NAMES, CONTROL_HZ, FINGER_JOINT_NAMES
 from groot_perception.runtime import describe, node_main
 from groot_policy.checkpoint import load_checkpoint
 from groot_policy.control import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, MISSING, POLICY, STALE, ControlLoop, SpeedLimits
+from groot_policy.dataset import baseline_image
 from groot_policy.policy import Observation, Policy, gripper_opening, points_by_object
 
 THROTTLE_S = 2.0
@@ -93,7 +98,13 @@ class PolicyNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QoSProfile(depth=10))
         self.create_subscription(JointState, topics.JOINT_STATES_TOPIC.name, self.on_joints,
                                  topics.JOINT_STATES_TOPIC.qos)
-        self.create_subscription(PointCloud2, topics.OBJECT_POINTS.name, self.on_points, topics.OBJECT_POINTS.qos)
+        self.image_input = net.config.observation == "rgbd"
+        if self.image_input:   # the end-to-end baseline: model-resolution color + depth instead of object points
+            self.image_sync = StampSynchronizer(["color", "depth"], slop=0.0, queue_size=4, on_match=self.on_images)
+            for stream, spec in (("color", topics.RGBD_COLOR), ("depth", topics.RGBD_DEPTH)):
+                self.create_subscription(spec.msg_type, spec.name, self.image_sync.header_callback(stream), spec.qos)
+        else:
+            self.create_subscription(PointCloud2, topics.OBJECT_POINTS.name, self.on_points, topics.OBJECT_POINTS.qos)
         self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(SetBool, "~/enable", self.on_enable)
@@ -110,7 +121,9 @@ class PolicyNode(Node):
         c = self.loop.policy.net.config
         centre = (np.asarray(workspace.minimum) + np.asarray(workspace.maximum)) / 2
         points = np.random.default_rng(0).normal(centre, 0.01, (c.num_objects, 2 * c.group_size, 3))
-        self.loop.policy.act(Observation(points.astype(np.float32), np.zeros(c.joint_dim), np.zeros(c.gripper_dim)))
+        size = c.image_size
+        self.loop.policy.act(Observation(points.astype(np.float32), np.zeros(c.joint_dim), np.zeros(c.gripper_dim),
+                                         rgb=np.zeros((size, size, 3), np.uint8), depth=np.ones((size, size))))
         self.loop.reset()
 
     # --- inputs -------------------------------------------------------------------------------------------
@@ -133,19 +146,32 @@ class PolicyNode(Node):
         return self.joints[max(earlier)] if earlier else next(reversed(self.joints.values()))
 
     def on_points(self, msg: PointCloud2) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        if not self.joints:
-            self.get_logger().warning(f"no {topics.JOINT_STATES_TOPIC.name} yet; observation dropped",
-                                      throttle_duration_sec=THROTTLE_S)
-            return
         try:
             xyz, ids = cloud_to_object_points(msg, source=topics.OBJECT_POINTS.name)
             points = points_by_object(xyz, ids, self.num_objects, source=topics.OBJECT_POINTS.name)
         except ValueError as error:
             self.get_logger().error(f"{error}; observation dropped", throttle_duration_sec=THROTTLE_S)
             return
+        self.observe(stamp_to_ns(msg.header.stamp), points=points)
+
+    def on_images(self, color_msg: Image, depth_msg: Image) -> None:
+        try:
+            rgb = image_to_array(color_msg, source=topics.RGBD_COLOR.name, expected_encodings=("rgb8",))
+            depth = depth_to_metres(image_to_array(depth_msg, source=topics.RGBD_DEPTH.name,
+                                                   expected_encodings=("16UC1", "32FC1")), depth_msg.encoding)
+        except ValueError as error:
+            self.get_logger().error(f"{error}; observation dropped", throttle_duration_sec=THROTTLE_S)
+            return
+        rgb, depth = baseline_image(rgb, depth, self.loop.policy.net.config.image_size)
+        self.observe(stamp_to_ns(color_msg.header.stamp), rgb=rgb, depth=depth)
+
+    def observe(self, stamp_ns: int, points=None, rgb=None, depth=None) -> None:
+        if not self.joints:
+            self.get_logger().warning(f"no {topics.JOINT_STATES_TOPIC.name} yet; observation dropped",
+                                      throttle_duration_sec=THROTTLE_S)
+            return
         arm, fingers = self.joints_for(stamp_ns)
-        self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers)))
+        self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers), rgb=rgb, depth=depth))
         if self.clock_mode == "lockstep":
             if self.last_command is not None and self.last_command.stamp_ns == stamp_ns:
                 self.publish(self.last_command)   # the stand-in re-sent a frame whose command it missed
