@@ -9,6 +9,7 @@ TASK=${TASK:-stack}
 N=${N:-50}
 SEED=${SEED:-0}
 EPOCHS=${EPOCHS:-100}
+IMAGES=${IMAGES:-84}   # also keep 84x84 RGB-D frames in the training set, for the end-to-end baseline
 WORK=${WORK:-work/reproduce/$TASK}
 OUT=${OUT:-checkpoints/$TASK}
 BIN=.venv/bin
@@ -36,7 +37,7 @@ if [ ! -f "$WORK/annotation/annotation.yaml" ]; then
 fi
 if [ ! -f "$WORK/dataset.hdf5" ]; then
   stage "bags -> training set"
-  $BIN/groot_bag2dataset "$WORK"/bags/*/ --annotation "$WORK/annotation" --out "$WORK/dataset.hdf5"
+  $BIN/groot_bag2dataset "$WORK"/bags/*/ --annotation "$WORK/annotation" --out "$WORK/dataset.hdf5" --images "$IMAGES"
 fi
 stage "train ($EPOCHS epochs, cpu configuration; resumes from $WORK/run/last.pt)"
 RESUME=""; [ -f "$WORK/run/last.pt" ] && RESUME="--resume"

@@ -46,6 +46,7 @@ class PolicyConfig:
     action_dim: int = 7
     joint_dim: int = 7
     gripper_dim: int = 1
+    ee_dim: int = 0                      # end-effector position (/robot/ee_pose) joined to the joint token's input
     observation: str = "points"          # "points": GROOT; "rgbd": the end-to-end image baseline (baseline.py)
     image_size: int = 84                 # rgbd: square input resolution
     image_channels: Tuple[int, ...] = (32, 64, 64, 128)   # rgbd: conv trunk widths
@@ -65,10 +66,12 @@ class PolicyConfig:
 #: every interface, token count and the temporal model of ``paper``.
 CONFIGS = {
     "paper": PolicyConfig(),
-    "cpu": PolicyConfig(name="cpu", encoder_widths=(32, 64, 128)),
+    # The CPU configuration also gives the joint token the end-effector position: with the paper's joints-only
+    # proprioception a 100-epoch CPU run had to learn forward kinematics and ignored the object tokens (README).
+    "cpu": PolicyConfig(name="cpu", encoder_widths=(32, 64, 128), ee_dim=3),
     # The end-to-end baseline a user would otherwise pick: RGB-D images through a conv trunk with spatial
     # softmax (robomimic's visual encoder, from scratch), the same tokens, temporal transformer and GMM head.
-    "rgbd-cpu": PolicyConfig(name="rgbd-cpu", observation="rgbd", num_objects=0),
+    "rgbd-cpu": PolicyConfig(name="rgbd-cpu", observation="rgbd", num_objects=0, ee_dim=3),
 }
 
 
@@ -213,7 +216,7 @@ class GrootPolicyNet(nn.Module):
                                               nn.Linear(config.centre_hidden, e))
         self.action_token = nn.Parameter(torch.zeros(e))
         nn.init.normal_(self.action_token, std=0.02)
-        self.joint_token = nn.Linear(config.joint_dim, e)
+        self.joint_token = nn.Linear(config.joint_dim + config.ee_dim, e)
         self.gripper_token = nn.Linear(config.gripper_dim, e)
         self.temporal = SinusoidalTemporalEncoding(e, config.temporal_frequency_factor)
         self.blocks = nn.ModuleList(TransformerBlock(e, config.heads, config.head_dim, config.mlp_dim,
@@ -222,12 +225,17 @@ class GrootPolicyNet(nn.Module):
         self.head = GMMHead(e, config)
         # Proprioception is z-scored with the training set's statistics (set_proprio_statistics), kept as buffers
         # so a checkpoint carries them: joint angles vary by tenths of a radian around the home pose.
-        self.register_buffer("proprio_mean", torch.zeros(config.joint_dim + config.gripper_dim))
-        self.register_buffer("proprio_std", torch.ones(config.joint_dim + config.gripper_dim))
+        self.register_buffer("proprio_mean", torch.zeros(self.arm_dim + config.gripper_dim))
+        self.register_buffer("proprio_std", torch.ones(self.arm_dim + config.gripper_dim))
+
+    @property
+    def arm_dim(self) -> int:
+        """Width of the 'joints' input: the joint angles, then the end-effector position when ee_dim > 0."""
+        return self.config.joint_dim + self.config.ee_dim
 
     def set_proprio_statistics(self, joints: torch.Tensor, gripper: torch.Tensor) -> None:
-        """From (N, joint_dim) and (N, gripper_dim) training samples; a near-constant input keeps unit scale."""
-        values = torch.cat([torch.as_tensor(joints, dtype=torch.float32).reshape(-1, self.config.joint_dim),
+        """From (N, arm_dim) and (N, gripper_dim) training samples; a near-constant input keeps unit scale."""
+        values = torch.cat([torch.as_tensor(joints, dtype=torch.float32).reshape(-1, self.arm_dim),
                             torch.as_tensor(gripper, dtype=torch.float32).reshape(-1, self.config.gripper_dim)], 1)
         std = values.std(0)
         self.proprio_mean.copy_(values.mean(0))
@@ -277,7 +285,7 @@ class GrootPolicyNet(nn.Module):
     observation_keys = ("neighbourhoods", "centres", "joints", "gripper")
 
     def normalized_proprio(self, joints: torch.Tensor, gripper: torch.Tensor):
-        j = self.config.joint_dim
+        j = self.arm_dim
         return (joints - self.proprio_mean[:j]) / self.proprio_std[:j], (gripper - self.proprio_mean[j:]) / self.proprio_std[j:]
 
     def forward(self, batch: Dict[str, torch.Tensor], generator: Optional[torch.Generator] = None

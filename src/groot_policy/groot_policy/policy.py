@@ -61,6 +61,7 @@ class Observation:
     object_points: Optional[np.ndarray]   # (O, N, 3) base frame, metres (the /groot/object_points layout)
     joints: np.ndarray          # (7,) arm joint positions, rad
     gripper: np.ndarray         # (1,) gripper opening (gripper_opening of the two finger positions), m
+    ee_position: Optional[np.ndarray] = None   # (3,) base frame, m (configurations with ee_dim = 3)
     rgb: Optional[np.ndarray] = None      # RGB-D baseline only: (S, S, 3) uint8 (dataset.baseline_image)
     depth: Optional[np.ndarray] = None    # ... and (S, S) metres
 
@@ -78,13 +79,25 @@ class Policy:
     def reset(self) -> None:
         self.history.clear()
 
+    def arm_state(self, observation: Observation) -> np.ndarray:
+        """The 'joints' input: joint angles, then the end-effector position when the configuration uses it."""
+        c = self.net.config
+        joints = np.asarray(observation.joints, np.float32).reshape(-1)
+        if joints.shape != (c.joint_dim,):
+            raise ValueError(f"proprioception: expected {c.joint_dim} joints, got {joints.shape}")
+        if not c.ee_dim:
+            return joints
+        if observation.ee_position is None or np.asarray(observation.ee_position).size != c.ee_dim:
+            raise ValueError(f"proprioception: this policy needs the end-effector position ({c.ee_dim} values)")
+        return np.concatenate([joints, np.asarray(observation.ee_position, np.float32).reshape(-1)])
+
     def observation_tensors(self, observation: Observation):
         c = self.net.config
         as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a))[None, None].to(self.device)
         if c.observation == "rgbd":
             if observation.rgb is None or observation.depth is None:
                 raise ValueError("observation: the RGB-D baseline needs rgb and depth")
-            joints = np.asarray(observation.joints, np.float32).reshape(-1)
+            joints = self.arm_state(observation)
             gripper = np.asarray(observation.gripper, np.float32).reshape(-1)
             return (as_tensor(np.asarray(observation.rgb, np.uint8)), as_tensor(np.asarray(observation.depth, np.float32)),
                     as_tensor(joints), as_tensor(gripper))
@@ -92,9 +105,9 @@ class Policy:
         if points.ndim != 3 or points.shape[0] != c.num_objects or points.shape[2] != 3:
             raise ValueError(f"object points {points.shape}: expected ({c.num_objects}, N, 3) for the policy's "
                              f"{c.num_objects} objects")
-        joints = np.asarray(observation.joints, np.float32).reshape(-1)
+        joints = self.arm_state(observation)
         gripper = np.asarray(observation.gripper, np.float32).reshape(-1)
-        if joints.shape != (c.joint_dim,) or gripper.shape != (c.gripper_dim,):
+        if gripper.shape != (c.gripper_dim,):
             raise ValueError(f"proprioception: expected {c.joint_dim} joints and {c.gripper_dim} gripper values, "
                              f"got {joints.shape} and {gripper.shape}")
         if not (np.all(np.isfinite(points)) and np.all(np.isfinite(joints)) and np.all(np.isfinite(gripper))):

@@ -70,7 +70,7 @@ def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainCo
 class DemoSet:
     """A dataset file in memory, normalized once with its workspace (the same normalization as the Policy)."""
 
-    def __init__(self, path: Path, images: bool = False) -> None:
+    def __init__(self, path: Path, images: bool = False, ee_position: bool = False) -> None:
         """``images``: also load the RGB-D frames (the baseline's input; groot_bag2dataset --images)."""
         with h5py.File(path, "r") as f:
             data = f["data"]
@@ -84,6 +84,8 @@ class DemoSet:
                 demo = {"centres": centres, "neighbourhoods": neighbourhoods,
                         "joints": d["obs/joint_states"][:], "gripper": d["obs/gripper_states"][:],
                         "actions": d["actions"][:]}
+                if ee_position:   # the arm input is [joints, end-effector position] (PolicyConfig.ee_dim)
+                    demo["joints"] = np.concatenate([demo["joints"], d["obs/ee_pos"][:]], axis=1).astype(np.float32)
                 if images:
                     if "rgb" not in d["obs"]:
                         raise ValueError(f"dataset {path}: no obs/rgb in demo_{i}; the RGB-D baseline needs a set "
@@ -107,8 +109,9 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    images = config_named(config.model).observation == "rgbd"
-    data = DemoSet(dataset_path, images=images)
+    named = config_named(config.model)
+    images = named.observation == "rgbd"
+    data = DemoSet(dataset_path, images=images, ee_position=named.ee_dim > 0)
     model_config = config_named(config.model, num_objects=0 if images else data.num_objects,
                                 group_size=data.group_size)
     if images and data.demos[0]["rgb"].shape[1] != model_config.image_size:

@@ -20,7 +20,7 @@ def make_loop(**kwargs):
 def observation(seed=0):
     rng = np.random.default_rng(seed)
     return Observation(rng.normal([0.5, 0.0, 0.85], 0.02, (2, 64, 3)).astype(np.float32),
-                       rng.normal(0, 0.5, 7), np.array([0.04]))
+                       rng.normal(0, 0.5, 7), np.array([0.04]), ee_position=rng.normal([0.5, 0, 1.0], 0.05))
 
 
 def test_disabled_loop_publishes_nothing_and_enabling_starts_fresh():

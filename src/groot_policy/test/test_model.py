@@ -14,12 +14,12 @@ def batch(config, b=2, t=4, seed=0):
     return {"neighbourhoods": torch.randn(b, t, config.num_objects, config.num_groups, config.group_size, 3,
                                           generator=g) * 0.01,
             "centres": torch.rand(b, t, config.num_objects, config.num_groups, 3, generator=g),
-            "joints": torch.randn(b, t, config.joint_dim, generator=g),
+            "joints": torch.randn(b, t, config.joint_dim + config.ee_dim, generator=g),
             "gripper": torch.randn(b, t, config.gripper_dim, generator=g),
             "actions": torch.rand(b, t, config.action_dim, generator=g) * 2 - 1}
 
 
-@pytest.mark.parametrize("name", sorted(CONFIGS))
+@pytest.mark.parametrize("name", sorted(n for n, c in CONFIGS.items() if c.observation == "points"))
 def test_shapes_through_the_whole_model(name):
     config = config_named(name, group_size=16)  # fewer neighbours keep the test fast; widths are the config's
     net = GrootPolicyNet(config).eval()
@@ -121,3 +121,21 @@ def test_checkpoint_round_trip_and_refusal(tmp_path):
     with pytest.raises(ValueError, match="unreadable"):
         load_checkpoint(path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.pt"]  # no temporary left behind
+
+
+def test_rgbd_baseline_shapes_and_refused_sizes():
+    from groot_policy.model import build_network
+    config = config_named("rgbd-cpu", gmm_hidden=(64, 64))
+    net = build_network(config)
+    b, t, s = 2, 3, config.image_size
+    g = torch.Generator().manual_seed(0)
+    batch = {"rgb": torch.randint(0, 255, (b, t, s, s, 3), dtype=torch.uint8, generator=g),
+             "depth": torch.rand(b, t, s, s, generator=g) + 0.5,
+             "joints": torch.randn(b, t, config.joint_dim + config.ee_dim, generator=g),
+             "gripper": torch.randn(b, t, 1, generator=g), "actions": torch.rand(b, t, 7, generator=g) * 2 - 1}
+    out = net(batch)
+    assert out["means"].shape == (b, t, config.gmm_modes, 7)
+    net.loss(batch).backward()
+    assert net.image_encoder.trunk[0].weight.grad.abs().sum() > 0      # the images reach the loss
+    with pytest.raises(ValueError, match=r"expected \(84, 84, 3\)"):
+        net({**batch, "rgb": batch["rgb"][:, :, :64, :64]})

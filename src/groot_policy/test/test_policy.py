@@ -15,7 +15,8 @@ WORKSPACE = load_workspace()
 def observations(count, seed=0):
     rng = np.random.default_rng(seed)
     return [Observation(object_points=(rng.normal([0.5, 0.0, -0.08], 0.02, (2, 128, 3))).astype(np.float32),
-                        joints=rng.normal(0, 0.5, 7), gripper=np.array([0.04])) for _ in range(count)]
+                        joints=rng.normal(0, 0.5, 7), gripper=np.array([0.04]),
+                        ee_position=rng.normal([0.5, 0.0, 1.0], 0.05)) for _ in range(count)]
 
 
 def full_forward_mode(net, history):
@@ -24,7 +25,8 @@ def full_forward_mode(net, history):
     for obs in history:
         centres, neighbourhoods = group_points(obs.object_points, CONFIG.num_groups, CONFIG.group_size)
         centres, neighbourhoods = normalize_groups(centres, neighbourhoods, WORKSPACE)
-        batches.append((neighbourhoods, centres, obs.joints.astype(np.float32), obs.gripper.astype(np.float32)))
+        arm = np.concatenate([obs.joints, obs.ee_position]).astype(np.float32)
+        batches.append((neighbourhoods, centres, arm, obs.gripper.astype(np.float32)))
     stack = lambda i: torch.from_numpy(np.stack([b[i] for b in batches]))[None]
     with torch.no_grad():
         out = net({"neighbourhoods": stack(0), "centres": stack(1), "joints": stack(2), "gripper": stack(3)})
@@ -68,7 +70,9 @@ def test_bad_observations_are_refused():
     bad = good.object_points.copy()
     bad[0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
-        policy.act(Observation(bad, good.joints, good.gripper))
+        policy.act(Observation(bad, good.joints, good.gripper, ee_position=good.ee_position))
+    with pytest.raises(ValueError, match="needs the end-effector position"):
+        policy.act(Observation(good.object_points, good.joints, good.gripper))
     assert len(policy.history) == 0  # nothing appended for refused input
 
 
@@ -91,11 +95,11 @@ def test_point_inputs_are_of_order_one():
 def test_proprioception_statistics_travel_in_the_checkpoint(tmp_path):
     from groot_policy.checkpoint import load_checkpoint, save_checkpoint
     net = GrootPolicyNet(CONFIG)
-    joints = np.random.default_rng(0).normal(0.3, 0.2, (100, 7))
+    joints = np.random.default_rng(0).normal(0.3, 0.2, (100, 10))   # 7 joints + the end-effector position
     gripper = np.full((100, 1), 0.08)                                    # constant: keeps unit scale
     net.set_proprio_statistics(joints, gripper)
     save_checkpoint(tmp_path / "p.pt", net, WORKSPACE)
     loaded, _, _ = load_checkpoint(tmp_path / "p.pt")
-    assert np.allclose(loaded.proprio_mean[:7].numpy(), joints.mean(0), atol=1e-5)
-    assert np.allclose(loaded.proprio_std[:7].numpy(), joints.std(0, ddof=1), atol=1e-4)
-    assert loaded.proprio_std[7] == 1.0 and loaded.proprio_mean[7] == pytest.approx(0.08)
+    assert np.allclose(loaded.proprio_mean[:10].numpy(), joints.mean(0), atol=1e-5)
+    assert np.allclose(loaded.proprio_std[:10].numpy(), joints.std(0, ddof=1), atol=1e-4)
+    assert loaded.proprio_std[10] == 1.0 and loaded.proprio_mean[10] == pytest.approx(0.08)

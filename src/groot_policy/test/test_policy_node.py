@@ -14,7 +14,9 @@ from std_msgs.msg import Float32
 from std_srvs.srv import SetBool, Trigger
 
 from groot_perception import topics
-from groot_perception.messages import make_joint_state, object_points_to_cloud, stamp_to_ns
+from geometry_msgs.msg import PoseStamped
+
+from groot_perception.messages import make_header, make_joint_state, object_points_to_cloud, stamp_to_ns
 from groot_perception.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from groot_perception.pointcloud import load_workspace
 from groot_perception.testing import spin_until
@@ -45,6 +47,7 @@ class Probe:
         self.points_pub = self.node.create_publisher(PointCloud2, topics.OBJECT_POINTS.name, topics.OBJECT_POINTS.qos)
         self.joints_pub = self.node.create_publisher(JointState, topics.JOINT_STATES_TOPIC.name,
                                                      topics.JOINT_STATES_TOPIC.qos)
+        self.ee_pub = self.node.create_publisher(PoseStamped, topics.EE_POSE.name, topics.EE_POSE.qos)
         self.twists, self.grippers, self.diagnostics = [], [], []
         self.node.create_subscription(topics.CMD_TWIST.msg_type, topics.CMD_TWIST.name,
                                       lambda m: self.twists.append((time.monotonic(), m)), topics.CMD_TWIST.qos)
@@ -59,6 +62,9 @@ class Probe:
         ids = np.repeat(np.array([1, 2], np.uint8), 64)
         self.joints_pub.publish(make_joint_state(ARM_JOINT_NAMES + FINGER_JOINT_NAMES,
                                                  [0.0] * 7 + [0.02, -0.02], stamp_ns=stamp_ns))
+        ee = PoseStamped(header=make_header(stamp_ns, "panda_link0"))
+        ee.pose.position.x, ee.pose.position.z, ee.pose.orientation.w = 0.5, 1.0, 1.0
+        self.ee_pub.publish(ee)
         self.points_pub.publish(object_points_to_cloud(xyz, ids, stamp_ns=stamp_ns, frame_id="panda_link0"))
         self.stamps.append(stamp_ns)
 
@@ -83,7 +89,8 @@ class Probe:
         return future.result()
 
     def matched(self):
-        return self.points_pub.get_subscription_count() and self.joints_pub.get_subscription_count()
+        return (self.points_pub.get_subscription_count() and self.joints_pub.get_subscription_count()
+                and self.ee_pub.get_subscription_count())
 
 
 def is_zero(twist):

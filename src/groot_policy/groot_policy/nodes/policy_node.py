@@ -1,4 +1,5 @@
-"""``policy_node``: ``/groot/object_points`` + ``/joint_states`` → ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
+"""``policy_node``: ``/groot/object_points`` + ``/joint_states`` (+ ``/robot/ee_pose`` for configurations that use
+the end-effector position) → ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
 
 (A checkpoint of the RGB-D baseline takes ``/groot/rgbd/color`` + ``/groot/rgbd/depth`` instead of the points.)
 
@@ -18,7 +19,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image, JointState, PointCloud2
@@ -98,6 +99,10 @@ class PolicyNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QoSProfile(depth=10))
         self.create_subscription(JointState, topics.JOINT_STATES_TOPIC.name, self.on_joints,
                                  topics.JOINT_STATES_TOPIC.qos)
+        self.needs_ee = net.config.ee_dim > 0
+        self.ee_positions: "OrderedDict[int, np.ndarray]" = OrderedDict()
+        if self.needs_ee:
+            self.create_subscription(PoseStamped, topics.EE_POSE.name, self.on_ee_pose, topics.EE_POSE.qos)
         self.image_input = net.config.observation == "rgbd"
         if self.image_input:   # the end-to-end baseline: model-resolution color + depth instead of object points
             self.image_sync = StampSynchronizer(["color", "depth"], slop=0.0, queue_size=4, on_match=self.on_images)
@@ -123,7 +128,7 @@ class PolicyNode(Node):
         points = np.random.default_rng(0).normal(centre, 0.01, (c.num_objects, 2 * c.group_size, 3))
         size = c.image_size
         self.loop.policy.act(Observation(points.astype(np.float32), np.zeros(c.joint_dim), np.zeros(c.gripper_dim),
-                                         rgb=np.zeros((size, size, 3), np.uint8), depth=np.ones((size, size))))
+                                         ee_position=np.zeros(3), rgb=np.zeros((size, size, 3), np.uint8), depth=np.ones((size, size))))
         self.loop.reset()
 
     # --- inputs -------------------------------------------------------------------------------------------
@@ -138,12 +143,23 @@ class PolicyNode(Node):
         while len(self.joints) > JOINT_BUFFER:
             self.joints.popitem(last=False)
 
-    def joints_for(self, stamp_ns: int):
-        """The joint state with the frame's stamp, else the newest one not after it (else the newest)."""
-        if stamp_ns in self.joints:
-            return self.joints[stamp_ns]
-        earlier = [s for s in self.joints if s <= stamp_ns]
-        return self.joints[max(earlier)] if earlier else next(reversed(self.joints.values()))
+    def on_ee_pose(self, msg: PoseStamped) -> None:
+        p = msg.pose.position
+        position = np.array([p.x, p.y, p.z])
+        if not np.all(np.isfinite(position)):
+            self.get_logger().error(f"{topics.EE_POSE.name}: non-finite position; ignored", throttle_duration_sec=THROTTLE_S)
+            return
+        self.ee_positions[stamp_to_ns(msg.header.stamp)] = position
+        while len(self.ee_positions) > JOINT_BUFFER:
+            self.ee_positions.popitem(last=False)
+
+    @staticmethod
+    def state_at(buffer: "OrderedDict", stamp_ns: int):
+        """The state with the frame's stamp, else the newest one not after it (else the newest)."""
+        if stamp_ns in buffer:
+            return buffer[stamp_ns]
+        earlier = [s for s in buffer if s <= stamp_ns]
+        return buffer[max(earlier)] if earlier else next(reversed(buffer.values()))
 
     def on_points(self, msg: PointCloud2) -> None:
         try:
@@ -166,12 +182,16 @@ class PolicyNode(Node):
         self.observe(stamp_to_ns(color_msg.header.stamp), rgb=rgb, depth=depth)
 
     def observe(self, stamp_ns: int, points=None, rgb=None, depth=None) -> None:
-        if not self.joints:
-            self.get_logger().warning(f"no {topics.JOINT_STATES_TOPIC.name} yet; observation dropped",
+        missing = [t.name for t, b in ((topics.JOINT_STATES_TOPIC, self.joints), (topics.EE_POSE, self.ee_positions))
+                   if not b and (t is topics.JOINT_STATES_TOPIC or self.needs_ee)]
+        if missing:
+            self.get_logger().warning(f"no {' or '.join(missing)} yet; observation dropped",
                                       throttle_duration_sec=THROTTLE_S)
             return
-        arm, fingers = self.joints_for(stamp_ns)
-        self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers), rgb=rgb, depth=depth))
+        arm, fingers = self.state_at(self.joints, stamp_ns)
+        ee = self.state_at(self.ee_positions, stamp_ns) if self.needs_ee else None
+        self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers), ee_position=ee, rgb=rgb,
+                                             depth=depth))
         if self.clock_mode == "lockstep":
             if self.last_command is not None and self.last_command.stamp_ns == stamp_ns:
                 self.publish(self.last_command)   # the stand-in re-sent a frame whose command it missed
