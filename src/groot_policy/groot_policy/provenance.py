@@ -41,7 +41,13 @@ def ship(run: Path, dataset: Path, annotation: Path, out: Path, command: str, se
     log = json.loads((run / "log.json").read_text())
     epochs = log["epochs"]
     out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(source, out / "policy.pt")
+    # Weights stored as float16 (half the size in the repository); loading casts them back to float32, and the
+    # closed-loop numbers are measured with this file.
+    document = torch.load(source, map_location="cpu", weights_only=True)
+    document["state_dict"] = {k: v.half() if v.is_floating_point() else v for k, v in document["state_dict"].items()}
+    document["metadata"] = {**document.get("metadata", {}), "stored_as": "float16"}
+    torch.save(document, out / "policy.pt")
+    load_checkpoint(out / "policy.pt")
     if (out / "annotation").exists():
         shutil.rmtree(out / "annotation")
     shutil.copytree(annotation, out / "annotation")     # the VOS primes on it in the closed loop

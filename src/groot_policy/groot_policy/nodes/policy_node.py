@@ -14,7 +14,8 @@ the output (off by default: outside simulation a person turns the policy on); ``
 from __future__ import annotations
 
 import json
-from collections import OrderedDict
+import time
+from collections import OrderedDict, deque
 from typing import Optional, Tuple
 
 import numpy as np
@@ -60,6 +61,9 @@ class PolicyNode(Node):
         stale_after = p("stale_after", 0.15, describe(
             "an observation older than this (s) is stale: zero twist until fresh input arrives", min=0.01,
             max=5.0)).value
+        self.phase_margin = p("phase_margin", 0.008, describe(
+            "realtime: the control tick is kept this long (s) after observations arrive, so a frame waits for the "
+            "tick at most about this long; 0 = never re-phase the timer", min=0.0, max=0.05)).value
         sampling = p("sampling", "mode", describe(
             "mode: the GMM's most likely mean; sample: draw from the mixture", read_only=True)).value
         max_linear = p("max_linear_speed", MAX_LINEAR_SPEED, describe(
@@ -93,6 +97,8 @@ class PolicyNode(Node):
         self.latest: Optional[Tuple[int, Observation]] = None
         self.last_command = None
         self.episode_id = None
+        self.arrived_at, self.phase_pending, self.last_rephase, self.rephases = 0.0, False, 0.0, 0
+        self.waits: "deque[float]" = deque(maxlen=20)
 
         self.twist_pub = self.create_publisher(TwistStamped, topics.CMD_TWIST.name, topics.CMD_TWIST.qos)
         self.gripper_pub = self.create_publisher(Float32, topics.CMD_GRIPPER.name, topics.CMD_GRIPPER.qos)
@@ -114,7 +120,7 @@ class PolicyNode(Node):
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(SetBool, "~/enable", self.on_enable)
         if self.clock_mode == "realtime":
-            self.create_timer(1.0 / rate_hz, self.on_timer)
+            self.control_timer = self.create_timer(1.0 / rate_hz, self.on_timer)
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(f"policy from {checkpoint} ({net.config.name}, {self.num_objects} objects, "
                                f"{metadata.get('epoch', '?')} epochs), {self.clock_mode}, {sampling}, "
@@ -192,6 +198,9 @@ class PolicyNode(Node):
         ee = self.state_at(self.ee_positions, stamp_ns) if self.needs_ee else None
         self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers), ee_position=ee, rgb=rgb,
                                              depth=depth))
+        self.arrived_at = time.monotonic()
+        if self.clock_mode == "realtime" and self.phase_pending:
+            self.rephase()
         if self.clock_mode == "lockstep":
             if self.last_command is not None and self.last_command.stamp_ns == stamp_ns:
                 self.publish(self.last_command)   # the stand-in re-sent a frame whose command it missed
@@ -228,7 +237,34 @@ class PolicyNode(Node):
     # --- control ------------------------------------------------------------------------------------------
     def on_timer(self) -> None:
         age = (self.get_clock().now().nanoseconds - self.latest[0]) * 1e-9 if self.latest else float("inf")
+        fresh = self.latest is not None and self.latest[0] != self.loop.last_stamp_ns
         self.run_tick(age_s=age)
+        if fresh and self.phase_margin > 0:
+            self.note_wait(time.monotonic() - self.arrived_at)
+
+    # --- phase: a frame should not wait most of a period for the tick ------------------------------------
+    def note_wait(self, wait_s: float) -> None:
+        """Frames arriving at a steady phase just after a tick wait almost a period each (latency). When the
+        median wait of recent frames is well above ``phase_margin``, the timer is shifted once to tick
+        ``phase_margin`` after the next arrival; the period stays fixed in between (jitter)."""
+        self.waits.append(wait_s)
+        if (len(self.waits) == self.waits.maxlen and np.median(self.waits) > 2 * self.phase_margin
+                and time.monotonic() - self.last_rephase > 3.0):
+            self.phase_pending = True
+
+    def rephase(self) -> None:
+        self.phase_pending = False
+        self.control_timer.cancel()
+
+        def fire() -> None:
+            self.destroy_timer(self.rephase_timer)
+            self.control_timer.reset()          # the period counts from here on
+            self.on_timer()
+
+        self.rephase_timer = self.create_timer(self.phase_margin, fire)
+        self.last_rephase = time.monotonic()
+        self.waits.clear()
+        self.rephases += 1
 
     def run_tick(self, age_s: float) -> None:
         stamp_ns, observation = self.latest if self.latest else (0, None)
@@ -275,6 +311,7 @@ class PolicyNode(Node):
         status.values = [KeyValue(key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
                          for k, v in stats.items()]
         status.values.append(KeyValue(key="clock_mode", value=self.clock_mode))
+        status.values.append(KeyValue(key="timer_rephases", value=str(self.rephases)))
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self.diagnostics_pub.publish(array)
