@@ -25,7 +25,7 @@ from groot_policy.policy import Observation, Policy, normalize_groups
 def stream(count):
     rng = np.random.default_rng(0)
     return [Observation(rng.normal([0.5, 0.0, -0.08], 0.03, (2, 512, 3)).astype(np.float32), rng.normal(0, 0.5, 7),
-                        np.array([0.04])) for _ in range(count)]
+                        np.array([0.04]), ee_position=rng.normal([0.5, 0.0, 1.0], 0.05)) for _ in range(count)]
 
 
 def window_tick(net, workspace, window):
@@ -33,7 +33,8 @@ def window_tick(net, workspace, window):
     parts = []
     for obs in window:
         centres, neighbourhoods = group_points(obs.object_points)
-        parts.append(normalize_groups(centres, neighbourhoods, workspace) + (obs.joints.astype(np.float32),
+        arm = obs.joints if not net.config.ee_dim else np.concatenate([obs.joints, obs.ee_position])
+        parts.append(normalize_groups(centres, neighbourhoods, workspace) + (arm.astype(np.float32),
                                                                             obs.gripper.astype(np.float32)))
     stack = lambda i: torch.from_numpy(np.stack([p[i] for p in parts]))[None]
     with torch.no_grad():
@@ -44,13 +45,15 @@ def window_tick(net, workspace, window):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--ticks", type=int, default=300)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (policy_node's default is 1)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     workspace = load_workspace()
     observations = stream(args.ticks + 10)
     rows = []
-    for name in ("cpu", "paper"):
+    for name, masked in (("cpu", False), ("cpu", True), ("paper", False)):
         torch.manual_seed(0)
-        net = GrootPolicyNet(config_named(name)).eval()
+        net = GrootPolicyNet(config_named(name, mask_at_inference=masked)).eval()
         policy = Policy(net, workspace)
         for obs in observations[:10]:
             policy.act(obs)  # fill the history (and warm up)
@@ -62,7 +65,7 @@ def main() -> None:
             start = time.perf_counter()
             window_tick(net, workspace, observations[t - 9: t + 1])
             baseline.append(time.perf_counter() - start)
-        rows.append({"config": name, "cached_median_ms": float(np.median(cached) * 1e3),
+        rows.append({"config": name + (", masked at inference" if masked else ""), "cached_median_ms": float(np.median(cached) * 1e3),
                      "cached_p99_ms": float(np.percentile(cached, 99) * 1e3),
                      "window_median_ms": float(np.median(baseline) * 1e3),
                      "window_p99_ms": float(np.percentile(baseline, 99) * 1e3)})
