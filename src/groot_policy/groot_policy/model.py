@@ -68,10 +68,13 @@ CONFIGS = {
     "paper": PolicyConfig(),
     # The CPU configuration also gives the joint token the end-effector position: with the paper's joints-only
     # proprioception a 100-epoch CPU run had to learn forward kinematics and ignored the object tokens (README).
-    "cpu": PolicyConfig(name="cpu", encoder_widths=(32, 64, 128), ee_dim=3),
+    # and its GMM components keep a standard deviation of at least 0.05: the demonstrated gripper (exactly ±1)
+    # and rotation (≈ 0) let a 1e-4 floor sharpen without bound, which dominated the NLL; overfitting 16 lift
+    # windows for 150 steps reached a mode MSE of 0.055 with the 0.05 floor against 0.08–0.27 with 1e-4.
+    "cpu": PolicyConfig(name="cpu", encoder_widths=(32, 64, 128), ee_dim=3, gmm_min_std=0.05),
     # The end-to-end baseline a user would otherwise pick: RGB-D images through a conv trunk with spatial
     # softmax (robomimic's visual encoder, from scratch), the same tokens, temporal transformer and GMM head.
-    "rgbd-cpu": PolicyConfig(name="rgbd-cpu", observation="rgbd", num_objects=0, ee_dim=3),
+    "rgbd-cpu": PolicyConfig(name="rgbd-cpu", observation="rgbd", num_objects=0, ee_dim=3, gmm_min_std=0.05),
 }
 
 
