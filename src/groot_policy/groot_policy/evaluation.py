@@ -42,6 +42,7 @@ LOG = logging.getLogger("groot.eval")
 SETTINGS = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard", "new-object")
 TASK_OBJECT_IDS = {"lift": [1], "stack": [1, 2], "pick_place_can": [1]}
 EVAL_SEED_BASE = 100_000
+STALL_S = 120.0   # a cell whose graph prints nothing for this long is stopped and reported
 ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
 STARTED = re.compile(r"episode (\d+) started: (\S+)")
 
@@ -125,12 +126,30 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
     log_path.parent.mkdir(parents=True, exist_ok=True)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.monotonic()
+    returncode, why = None, "timed out"
     with open(log_path, "w") as log:
-        try:
-            result = subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s)
-            returncode = result.returncode
-        except subprocess.TimeoutExpired:
-            returncode = None
+        process = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)
+        last_size, last_growth = 0, time.monotonic()
+        while True:
+            try:
+                returncode = process.wait(timeout=1.0)
+                break
+            except subprocess.TimeoutExpired:
+                pass
+            size = log_path.stat().st_size
+            if size != last_size:
+                last_size, last_growth = size, time.monotonic()
+            # A lockstep graph that logs nothing for this long has stalled (every episode logs its end).
+            if time.monotonic() - last_growth > STALL_S or time.monotonic() - start > timeout_s:
+                why = "stalled (no output for %.0f s)" % STALL_S if time.monotonic() - last_growth > STALL_S else why
+                process.send_signal(2)
+                try:
+                    process.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+                returncode = None
+                break
     wall = time.monotonic() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     output = log_path.read_text(errors="replace")
@@ -139,7 +158,7 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
                 for i, s, n in ENDED.findall(output)]
     if returncode != 0 or len(episodes) != spec.episodes:
         raise RuntimeError(f"{spec.setting} seed {spec.seed}: the graph "
-                           f"{'timed out' if returncode is None else f'exited {returncode}'} after "
+                           f"{why if returncode is None else f'exited {returncode}'} after "
                            f"{len(episodes)}/{spec.episodes} episodes; see {log_path}")
     if spec.media_dir:
         episodes = attach_media(Path(spec.media_dir), episodes)

@@ -62,8 +62,7 @@ class PointCloudNode(Node):
             return
         if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
             self.episode_id = info.get("episode_id")
-            self.state = ObjectCloudState()
-            self.sync.reset()
+            self.state = ObjectCloudState()   # (the synchronizer keeps the new episode's first frame)
 
     def on_extrinsics(self, msg: TransformStamped) -> None:
         try:

@@ -96,8 +96,9 @@ class VosNode(Node):
             return
         if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
             self.episode_id = info.get("episode_id")
+            # Not sync.reset(): the episode's first frame may already be half-matched, and dropping it would stall
+            # a lockstep source (its re-sends carry a stamp rgbd_node has already passed on).
             self.primed = False
-            self.sync.reset()
 
     def on_reset(self, request, response):
         self.primed = False
