@@ -42,13 +42,15 @@ bench-recorder: setup
 bench-transport: setup
 	$(PY) bench/transport_bench.py
 
-# The closed-loop demo: the shipped stack checkpoint through the whole graph (bridge -> rgbd -> vos ->
-# pointcloud -> policy), DEMO_EPISODES episodes, with a video and an overlay strip per episode.
+# The closed-loop demo: a shipped checkpoint through the whole graph (bridge -> rgbd -> vos -> pointcloud ->
+# policy), DEMO_EPISODES episodes, with a video and an overlay strip per episode. DEMO_TASK is lift until a
+# stack checkpoint of the current recipe is shipped (README).
+DEMO_TASK ?= lift
 DEMO_EPISODES ?= 3
 DEMO_OUT ?= results/demo
 demo: setup
-	$(VENV)/bin/groot_eval --task stack --checkpoint checkpoints/stack/policy.pt \
-	  --annotation checkpoints/stack/annotation --settings canonical --seeds 0 --episodes $(DEMO_EPISODES) \
+	$(VENV)/bin/groot_eval --task $(DEMO_TASK) --checkpoint checkpoints/$(DEMO_TASK)/policy.pt \
+	  --annotation checkpoints/$(DEMO_TASK)/annotation --settings canonical --seeds 0 --episodes $(DEMO_EPISODES) \
 	  --media --out $(DEMO_OUT)/run-$$(date +%Y%m%d-%H%M%S)
 
 # The shipped checkpoint from nothing: collect -> annotate -> bag2dataset -> train -> checkpoints/$(TASK)/.
