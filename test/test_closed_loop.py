@@ -33,12 +33,12 @@ def test_one_short_episode_runs_end_to_end_and_resumes(tmp_path, tiny_lift_check
             "--episodes", "1", "--settings", "camera-hard", "--sim", f"horizon={HORIZON}", "--out", str(out),
             "--domain-id", str(domain_id), "--cell-timeout", "240"]
     assert groot_eval(argv) == 0
-    cell_file = out / "cells" / "camera-hard" / "seed0.json"
+    cell_file = out / "cells" / "groot" / "camera-hard" / "seed0.json"
     cell = json.loads(cell_file.read_text())
     # The bridge steps in lockstep only on a twist stamped with its observation: HORIZON steps = HORIZON answers.
     assert cell["episodes"] == [{"episode": 0, "episode_id": "lift-camera-hard-seed100000", "success": False,
                                  "steps": HORIZON}]
-    log = (out / "logs" / "camera-hard" / "seed0.log").read_text()
+    log = (out / "logs" / "groot" / "camera-hard" / "seed0.log").read_text()
     assert "rejected" not in log and "no mask for this frame" not in log and "dropped" not in log, log[-3000:]
     assert cell["wall_s"] > 0 and cell["spec"]["vos"] == "tabletop"
     for name in ("table.md", "summary.json", "episodes.csv", "success.png"):

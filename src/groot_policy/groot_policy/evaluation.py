@@ -7,7 +7,7 @@
     groot_eval ... --sim horizon=200                              # any sim_bridge parameter, every setting
 
 Each (setting, seed) cell runs ``config/graphs/closed_loop.yaml`` (sim bridge → rgbd → vos → pointcloud → policy,
-lockstep) as real processes for ``--episodes`` episodes, and is saved as ``cells/<setting>/seed<k>.json`` with the
+lockstep) as real processes for ``--episodes`` episodes, and is saved as ``cells/<method>/<setting>/seed<k>.json`` with the
 episodes, the wall and CPU seconds it took and everything that defines it. A cell already saved with the same
 definition is skipped, so an interrupted or partial protocol resumes and the table can be built in parts.
 ``episodes.csv``, ``summary.json``, ``table.md`` (success mean ± std over seeds, the paper's Table 1 layout) and
@@ -108,21 +108,21 @@ def checkpoint_observation(path: Path) -> str:
         raise ValueError(f"checkpoint {path}: unreadable ({type(error).__name__}: {error})") from None
 
 
-def cell_path(out: Path, setting: str, seed: int) -> Path:
-    return out / "cells" / setting / f"seed{seed}.json"
+def cell_path(out: Path, method: str, setting: str, seed: int) -> Path:
+    return out / "cells" / method / setting / f"seed{seed}.json"
 
 
 def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root: Path,
              timeout_s: float) -> Dict:
     """Run one cell's graph (or return the saved one with the same definition)."""
-    path = cell_path(out, spec.setting, spec.seed)
+    path = cell_path(out, spec.method, spec.setting, spec.seed)
     if path.is_file():
         saved = json.loads(path.read_text())
         if saved.get("spec") == asdict(spec) and len(saved.get("episodes", [])) == spec.episodes:
             return saved
         LOG.info("%s: saved with another definition; running again", path)
     command = spec.launch_command(launcher, root)
-    log_path = out / "logs" / spec.setting / f"seed{spec.seed}.log"
+    log_path = out / "logs" / spec.method / spec.setting / f"seed{spec.seed}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.monotonic()
@@ -193,7 +193,7 @@ def attach_media(bag_dir: Path, episodes: List[Dict]) -> List[Dict]:
 # --- aggregation ---------------------------------------------------------------------------------------------
 
 def load_cells(out: Path) -> List[Dict]:
-    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*/seed*.json"))]
+    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*/*/seed*.json"))]
 
 
 def summarize(cells: Sequence[Dict]) -> List[Dict]:
@@ -352,7 +352,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             spec.graph = "config/graphs/closed_loop_rgbd.yaml"
         elif args.media:
             spec.graph = "config/graphs/closed_loop_recorded.yaml"
-            spec.media_dir = str((args.out / "recorded" / setting / f"seed{seed}" / "bags").resolve())
+            spec.media_dir = str((args.out / "recorded" / args.method / setting / f"seed{seed}" / "bags").resolve())
         progress.set_postfix_str(f"{setting} seed {seed}")
         try:
             cell = run_cell(spec, args.out, ros_child_environment(domain_id=args.domain_id), launcher, root,
