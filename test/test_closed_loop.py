@@ -76,3 +76,17 @@ def test_summary_is_mean_and_std_over_seeds_in_the_paper_layout():
     assert table.splitlines()[0] == "| method | canonical | camera-hard |"
     assert "| groot | 85.0 ± 5.0 (2 seeds × 20) | 60.0 ± 0.0 (1 seed × 20) |" in table
     assert "| baseline | 50.0 ± 0.0 (1 seed × 20) | — |" in table
+
+
+def test_the_rgbd_baseline_runs_through_its_graph(tmp_path, ros_env, domain_id):
+    """A tiny untrained RGB-D baseline checkpoint: groot_eval picks the rgbd graph (no VOS, no annotation)."""
+    from groot_policy.model import build_network
+    torch.manual_seed(0)
+    checkpoint = tmp_path / "rgbd.pt"
+    save_checkpoint(checkpoint, build_network(config_named("rgbd-cpu", gmm_hidden=(64, 64))), load_workspace())
+    out = tmp_path / "eval"
+    assert groot_eval(["--task", "lift", "--method", "rgbd-baseline", "--checkpoint", str(checkpoint), "--episodes",
+                       "1", "--sim", f"horizon={HORIZON}", "--out", str(out), "--domain-id", str(domain_id),
+                       "--cell-timeout", "240"]) == 0
+    cell = json.loads((out / "cells" / "rgbd-baseline" / "canonical" / "seed0.json").read_text())
+    assert cell["episodes"][0]["steps"] == HORIZON and cell["spec"]["graph"].endswith("closed_loop_rgbd.yaml")

@@ -74,7 +74,9 @@ def prepare_frame(frame: RgbdFrame, target_width: int, target_height: int) -> Rg
 
 
 class StampGuard:
-    """Accepts strictly increasing stamps no older than ``max_age_ns`` (when a clock is given)."""
+    """Accepts non-decreasing stamps no older than ``max_age_ns`` (when a clock is given). The same stamp again
+    is a re-send (a lockstep source repeats a frame nobody answered, e.g. when a downstream subscriber matched
+    late) and passes, so the pipeline can recover; an older stamp is out of order."""
 
     def __init__(self, max_age_ns: Optional[int] = None) -> None:
         self.max_age_ns = max_age_ns
@@ -82,8 +84,8 @@ class StampGuard:
 
     def check(self, stamp_ns: int, now_ns: Optional[int] = None) -> str:
         """'' when accepted, else the reason it was dropped."""
-        if stamp_ns <= self.last_ns:
-            return f"stamp {stamp_ns} is not newer than the previous frame's {self.last_ns} (out of order)"
+        if stamp_ns < self.last_ns:
+            return f"stamp {stamp_ns} is older than the previous frame's {self.last_ns} (out of order)"
         if self.max_age_ns is not None and now_ns is not None and now_ns - stamp_ns > self.max_age_ns:
             return f"frame is {(now_ns - stamp_ns) / 1e6:.0f} ms old, more than {self.max_age_ns / 1e6:.0f} ms (stale)"
         self.last_ns = stamp_ns

@@ -61,7 +61,7 @@ def test_stamp_guard_drops_out_of_order_and_stale_frames():
     guard = StampGuard(max_age_ns=200_000_000)
     assert guard.check(1_000, now_ns=1_000) == ""
     assert "out of order" in guard.check(900, now_ns=2_000)
-    assert "out of order" in guard.check(1_000, now_ns=2_000)
+    assert guard.check(1_000, now_ns=2_000) == ""          # a re-sent frame passes (lockstep recovery)
     assert "stale" in guard.check(2_000, now_ns=500_000_000)
     assert guard.check(400_000_000, now_ns=500_000_000) == ""
 

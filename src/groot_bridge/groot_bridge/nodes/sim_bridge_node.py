@@ -318,7 +318,7 @@ class SimBridgeNode(Node):
         self.publish_observation(observation)
 
     def close(self) -> None:
-        if self.episode_active:
+        if self.episode_active and self.context.ok():   # after SIGINT the context may already be shut down
             self.publish_episode("end", seed=self.seed + self.episode_index, success=bool(self.sim.last.success),
                                  steps=int(self.sim.last.step), interrupted=True)
         self.sim.close()
