@@ -10,17 +10,21 @@ nodes:
   - name: rgbd_node
     package: groot_perception
     executable: rgbd_node
+    required: true
   - name: vos_node
     package: groot_perception
     executable: vos_node
+    required: true
     parameters: {backend: "tabletop"}
   - name: pointcloud_node
     package: groot_perception
     executable: pointcloud_node
+    required: true
     parameters: {object_ids: [1, 2]}
   - name: policy_node
     package: groot_policy
     executable: policy_node
+    required: true
     params_files: [../policy_node.yaml]
     parameters: {clock_mode: "lockstep", enabled: true}
   - name: sim_bridge

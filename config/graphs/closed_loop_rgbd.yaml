@@ -4,9 +4,11 @@ nodes:
   - name: rgbd_node
     package: groot_perception
     executable: rgbd_node
+    required: true
   - name: policy_node
     package: groot_policy
     executable: policy_node
+    required: true
     params_files: [../policy_node.yaml]
     parameters: {clock_mode: "lockstep", enabled: true}
   - name: sim_bridge

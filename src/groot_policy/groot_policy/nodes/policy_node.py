@@ -65,10 +65,10 @@ class PolicyNode(Node):
             "realtime: the control tick is kept this long (s) after observations arrive, so a frame waits for the "
             "tick at most about this long; 0 = never re-phase the timer", min=0.0, max=0.05)).value
         group_masking = p("group_masking", "checkpoint", describe(
-            "random group masking at inference: checkpoint (its mask_at_inference), on or off",
+            "random group masking at inference: checkpoint (its mask_at_inference), masked or unmasked",
             read_only=True)).value
-        if group_masking not in ("checkpoint", "on", "off"):
-            raise ValueError(f"parameter group_masking {group_masking!r}: expected checkpoint, on or off")
+        if group_masking not in ("checkpoint", "masked", "unmasked"):
+            raise ValueError(f"parameter group_masking {group_masking!r}: expected checkpoint, masked or unmasked")
         sampling = p("sampling", "mode", describe(
             "mode: the GMM's most likely mean; sample: draw from the mixture", read_only=True)).value
         max_linear = p("max_linear_speed", MAX_LINEAR_SPEED, describe(
@@ -93,7 +93,7 @@ class PolicyNode(Node):
         net, workspace, metadata = load_checkpoint(checkpoint)
         if group_masking != "checkpoint":   # the authors also mask groups at inference; measured in README
             from dataclasses import replace
-            net.config = replace(net.config, mask_at_inference=group_masking == "on")
+            net.config = replace(net.config, mask_at_inference=group_masking == "masked")
         self.num_objects = net.config.num_objects
         self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed),
                                 warmup_observations=warmup, stale_after_s=stale_after,
