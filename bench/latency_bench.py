@@ -19,6 +19,7 @@ Arrival times are taken by this listener (one more DDS hop, ~0.5 ms). Results: b
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import time
@@ -50,6 +51,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from groot_perception.runtime import configure_ros_environment, resolve_executable, ros_child_environment
+    from groot_policy.evaluation import TASK_OBJECT_IDS
     os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
     configure_ros_environment()
     import rclpy
@@ -67,7 +69,8 @@ def main() -> None:
          "-p", f"sim_bridge.task={args.task}", "-p", "sim_bridge.clock_mode=realtime", "-p", f"sim_bridge.horizon={steps}",
          "-p", "sim_bridge.episodes=0",   # episodes follow one another for the whole measurement
          "-p", "policy_node.clock_mode=realtime", "-p", f"policy_node.checkpoint={args.checkpoint.resolve()}",
-         "-p", f"vos_node.annotation={args.annotation.resolve()}"],
+         "-p", f"vos_node.annotation={args.annotation.resolve()}",
+         "-p", f"pointcloud_node.object_ids={json.dumps(TASK_OBJECT_IDS[args.task])}"],
         env=ros_child_environment(domain_id=DOMAIN_ID), stdout=graph_log, stderr=subprocess.STDOUT)
     rclpy.init()
     node = Node("latency_bench")
@@ -102,7 +105,10 @@ def main() -> None:
     measured_cmd = [(a, s) for a, s in commands if a >= cut]
     measured_pts = [(a, s) for a, s in points if a >= cut]
     first_answer = {}
-    for a, s in measured_cmd:   # a frame's command is re-sent each tick until the next frame: count its first
+    frames = {s for _, s in points}
+    for a, s in measured_cmd:
+        if s not in frames:
+            continue   # a zero command while no observation had arrived carries no camera stamp   # a frame's command is re-sent each tick until the next frame: count its first
         first_answer.setdefault(s, a)
     stamp_to_command = [(a - s) / 1e6 for s, a in first_answer.items()]
     stamp_to_points = [(a - s) / 1e6 for a, s in measured_pts]
