@@ -18,5 +18,5 @@ nodes:
     parameters:
       episodes: 1
       auto_reset: true
-      wait_for_topics: ["/camera/color/image_raw", "/joint_states", "/groot/episode"]
+      wait_for_topics: ["/camera/color/image_raw", "/joint_states", "/robot/ee_pose", "/groot/episode"]
     required: true
