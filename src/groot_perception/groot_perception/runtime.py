@@ -186,11 +186,17 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # After SIGINT rclpy may already have shut the context down: a cleanup step failing then is logged, and
+        # does not turn a clean stop into a failed exit.
         if node is not None:
             close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
+            for step, action in (("close", close), ("destroy", node.destroy_node)):
+                if not callable(action):
+                    continue
+                try:
+                    action()
+                except Exception as error:  # noqa: BLE001 - shutdown must finish
+                    LOG.warning("node %s during shutdown: %s: %s", step, type(error).__name__, error)
         rclpy.try_shutdown()
     return exit_code
 
