@@ -105,6 +105,7 @@ class PolicyNode(Node):
         self.latest: Optional[Tuple[int, Observation]] = None
         self.last_command = None
         self.episode_id = None
+        self.waiting_frame = None
         self.arrived_at, self.phase_pending, self.last_rephase, self.rephases = 0.0, False, 0.0, 0
         self.waits: "deque[float]" = deque(maxlen=20)
 
@@ -156,6 +157,12 @@ class PolicyNode(Node):
         self.joints[stamp_to_ns(msg.header.stamp)] = (arm, fingers)
         while len(self.joints) > JOINT_BUFFER:
             self.joints.popitem(last=False)
+        self.retry_waiting_frame()
+
+    def retry_waiting_frame(self) -> None:
+        if self.waiting_frame is not None and self.joints and (self.ee_positions or not self.needs_ee):
+            stamp_ns, points, rgb, depth = self.waiting_frame
+            self.observe(stamp_ns, points=points, rgb=rgb, depth=depth)
 
     def on_ee_pose(self, msg: PoseStamped) -> None:
         p = msg.pose.position
@@ -166,6 +173,7 @@ class PolicyNode(Node):
         self.ee_positions[stamp_to_ns(msg.header.stamp)] = position
         while len(self.ee_positions) > JOINT_BUFFER:
             self.ee_positions.popitem(last=False)
+        self.retry_waiting_frame()
 
     @staticmethod
     def state_at(buffer: "OrderedDict", stamp_ns: int):
@@ -199,9 +207,13 @@ class PolicyNode(Node):
         missing = [t.name for t, b in ((topics.JOINT_STATES_TOPIC, self.joints), (topics.EE_POSE, self.ee_positions))
                    if not b and (t is topics.JOINT_STATES_TOPIC or self.needs_ee)]
         if missing:
-            self.get_logger().warning(f"no {' or '.join(missing)} yet; observation dropped",
+            # Kept until the state arrives: a lockstep source re-sends its state with the frame's stamp, but the
+            # re-sent frame itself stops at the first synchronizer, so this copy is the one that can be answered.
+            self.waiting_frame = (stamp_ns, points, rgb, depth)
+            self.get_logger().warning(f"no {' or '.join(missing)} yet; observation kept until it arrives",
                                       throttle_duration_sec=THROTTLE_S)
             return
+        self.waiting_frame = None
         arm, fingers = self.state_at(self.joints, stamp_ns)
         ee = self.state_at(self.ee_positions, stamp_ns) if self.needs_ee else None
         self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers), ee_position=ee, rgb=rgb,
