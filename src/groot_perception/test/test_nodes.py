@@ -54,9 +54,13 @@ def test_rgbd_node_publishes_synchronized_model_resolution_frames(ros_context, s
     assert spin_until(executor, lambda: publish_frame() or "no T_base_camera yet" in rgbd.output(), timeout=15)
     assert not got.get("color")
     extrinsics_pub.publish(matrix_to_transform(T_BASE_CAMERA, "panda_link0", "cam", stamp_ns=1))
-    assert spin_until(executor, lambda: publish_frame() or len(got.get("info", [])) >= 2, timeout=15), rgbd.output()
-    by_stamp = [{stamp_to_ns(m.header.stamp): m for m in got[k]} for k in ("color", "depth", "info")]
-    common = set(by_stamp[0]) & set(by_stamp[1]) & set(by_stamp[2])
+    def common_stamps():
+        by_stamp = [{stamp_to_ns(m.header.stamp): m for m in got.get(k, [])} for k in ("color", "depth", "info")]
+        return by_stamp, set(by_stamp[0]) & set(by_stamp[1]) & set(by_stamp[2])
+
+    # Until one frame has arrived on all three topics (they are separate streams, so under load one may lag).
+    assert spin_until(executor, lambda: publish_frame() or common_stamps()[1], timeout=15), rgbd.output()
+    by_stamp, common = common_stamps()
     assert common, "no frame published on all three /groot/rgbd topics with one stamp"
     c, d, i = (stream[max(common)] for stream in by_stamp)
     assert image_to_array(c).shape == (224, 224, 3) and image_to_array(d).dtype == np.uint16
