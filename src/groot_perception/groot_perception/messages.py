@@ -49,6 +49,19 @@ def _where(kind: str, source: Optional[str]) -> str:
 
 # --- time and headers -----------------------------------------------------------------------------------
 
+def new_episode_id(data: str, current: Optional[str]) -> Optional[str]:
+    """The id of a ``/groot/episode`` "start" event (JSON in ``data``) for an episode other than ``current``;
+    None for any other event, the same episode again (a latched re-delivery) or unreadable text."""
+    import json
+    try:
+        info = json.loads(data)
+    except ValueError:
+        return None
+    if not isinstance(info, dict) or info.get("event") != "start" or info.get("episode_id") == current:
+        return None
+    return info.get("episode_id")
+
+
 def stamp_to_ns(stamp) -> int:
     """``builtin_interfaces/Time`` (or anything with ``sec`` and ``nanosec``) → integer nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)

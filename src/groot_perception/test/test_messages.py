@@ -216,3 +216,11 @@ def test_stamp_conversion_round_trip():
         assert stamp_to_ns(ns_to_stamp(ns)) == ns
     with pytest.raises(ValueError):
         ns_to_stamp(-1)
+
+
+def test_new_episode_id_reads_only_start_events_of_another_episode():
+    from groot_perception.messages import new_episode_id
+    assert new_episode_id('{"event": "start", "episode_id": "a"}', None) == "a"
+    assert new_episode_id('{"event": "start", "episode_id": "a"}', "a") is None     # latched re-delivery
+    assert new_episode_id('{"event": "end", "episode_id": "b"}', "a") is None
+    assert new_episode_id("not json", "a") is None and new_episode_id("[1]", None) is None

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import hashlib
 import json
 import logging
 import os
@@ -36,6 +35,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 from tqdm import tqdm
+
+from groot_policy.provenance import sha256
 
 LOG = logging.getLogger("groot.eval")
 
@@ -53,14 +54,6 @@ def repository_root() -> Path:
         if (candidate / "config/graphs/closed_loop.yaml").is_file():
             return candidate
     raise ValueError("config/graphs/closed_loop.yaml not found: run groot_eval from the groot-ros checkout")
-
-
-def file_digest(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as stream:
-        for chunk in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()[:16]
 
 
 @dataclass
@@ -335,7 +328,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                  f"{', '.join(SETTINGS)}")
             per_setting.setdefault(setting, {}).update(parse_assignments([assignment], "--setting-param"))
         policy = parse_assignments(args.policy, "--policy")
-        checkpoint_sha = file_digest(args.checkpoint)
+        checkpoint_sha = sha256(args.checkpoint)[:16]
     except ValueError as error:
         print(f"groot_eval: {error}", file=sys.stderr)
         return 2

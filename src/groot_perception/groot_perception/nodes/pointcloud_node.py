@@ -8,7 +8,6 @@ points per object with the color stamp. An object whose mask is empty reuses its
 
 from __future__ import annotations
 
-import json
 import time
 from collections import deque
 
@@ -19,7 +18,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 
 from groot_perception import topics
-from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array,
+from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, new_episode_id,
                                        object_points_to_cloud, transform_to_matrix)
 from groot_perception.pointcloud import POINTS_PER_OBJECT, ObjectCloudState, load_workspace, object_points
 from groot_perception.runtime import describe, node_main
@@ -56,12 +55,9 @@ class PointCloudNode(Node):
 
     def on_episode(self, msg: String) -> None:
         """A new episode: an object hidden at its start must not borrow the last episode's points."""
-        try:
-            info = json.loads(msg.data)
-        except ValueError:
-            return
-        if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
-            self.episode_id = info.get("episode_id")
+        episode_id = new_episode_id(msg.data, self.episode_id)
+        if episode_id is not None:
+            self.episode_id = episode_id
             self.state = ObjectCloudState()   # (the synchronizer keeps the new episode's first frame)
 
     def on_extrinsics(self, msg: TransformStamped) -> None:

@@ -9,7 +9,6 @@ and the per-frame time are logged.
 
 from __future__ import annotations
 
-import json
 import time
 from collections import deque
 
@@ -24,7 +23,7 @@ from groot_perception import topics
 from groot_perception.annotation import load_annotation
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
-                                       stamp_to_ns, transform_to_matrix)
+                                       new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_perception.runtime import describe, node_main
 from groot_perception.sync import StampSynchronizer
 from groot_perception.vos.oracle import OracleVos
@@ -90,12 +89,9 @@ class VosNode(Node):
             self.primed = False   # re-prime in the new view on the next frame
 
     def on_episode(self, msg: String) -> None:
-        try:
-            info = json.loads(msg.data)
-        except ValueError:
-            return
-        if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
-            self.episode_id = info.get("episode_id")
+        episode_id = new_episode_id(msg.data, self.episode_id)
+        if episode_id is not None:
+            self.episode_id = episode_id
             # Not sync.reset(): the episode's first frame may already be half-matched, and dropping it would stall
             # a lockstep source (its re-sends carry a stamp rgbd_node has already passed on).
             self.primed = False

@@ -13,7 +13,6 @@ the output (off by default: outside simulation a person turns the policy on); ``
 
 from __future__ import annotations
 
-import json
 import time
 from collections import OrderedDict, deque
 from typing import Optional, Tuple
@@ -29,7 +28,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from groot_perception import topics
 from groot_perception.messages import (cloud_to_object_points, depth_to_metres, image_to_array, joint_positions,
-                                       stamp_to_ns)
+                                       new_episode_id, stamp_to_ns)
 from groot_perception.sync import StampSynchronizer
 from groot_perception.osc import ARM_JOINT_NAMES, CONTROL_HZ, FINGER_JOINT_NAMES
 from groot_perception.runtime import describe, node_main
@@ -228,12 +227,9 @@ class PolicyNode(Node):
             self.run_tick(age_s=0.0)   # simulated time stands still between steps: nothing goes stale
 
     def on_episode(self, msg: String) -> None:
-        try:
-            info = json.loads(msg.data)
-        except ValueError:
-            return
-        if info.get("event") == "start" and info.get("episode_id") != self.episode_id:
-            self.episode_id = info.get("episode_id")
+        episode_id = new_episode_id(msg.data, self.episode_id)
+        if episode_id is not None:
+            self.episode_id = episode_id
             self.reset_history()
             self.get_logger().info(f"episode {self.episode_id}: history cleared")
 
