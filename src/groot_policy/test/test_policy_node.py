@@ -113,8 +113,10 @@ def test_enable_gate_watchdog_resume_and_reset(ros_context, spawn_node, checkpoi
     assert probe.call(SetBool, "/policy_node/enable", SetBool.Request(data=True)).success
     probe.stream(1.0)
     assert probe.twists and sum(not is_zero(m) for _, m in probe.twists) >= len(probe.twists) // 2, node.output()
-    answered = {stamp_to_ns(m.header.stamp) for _, m in probe.twists}
-    assert answered <= set(probe.stamps)   # each command carries the stamp of the frame it answers
+    # Each policy command carries the stamp of the frame it answers (a zero "no observation yet" command right
+    # after enabling answers no frame and is stamped with the time it was sent).
+    answered = {stamp_to_ns(m.header.stamp) for _, m in probe.twists if not is_zero(m)}
+    assert answered and answered <= set(probe.stamps)
     # Input stops: within one period of the newest observation going stale the twist is zero.
     last_stamp_s = probe.stamps[-1] * 1e-9
     stopped = time.monotonic()
