@@ -8,6 +8,7 @@ policy_node:
     warmup_observations: 0
     stale_after: 0.15
     sampling: "mode"
+    history: 0                # 0 = the checkpoint's (10); fewer observations of context
     max_linear_speed: 1.0     # m/s per axis: the stand-in's OSC limit (0.05 m per 50 ms step)
     max_angular_speed: 10.0   # rad/s per axis
     seed: 0

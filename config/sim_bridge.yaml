@@ -10,4 +10,5 @@ sim_bridge:
     watchdog_timeout: 0.1
     success_hold_steps: 10
     publish_sim_truth: true
+    action_noise: 0.0         # DART-style actuation noise for demonstration collection (make reproduce sets it)
     setting: "canonical"

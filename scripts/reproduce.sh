@@ -2,7 +2,7 @@
 # make reproduce: the shipped demo checkpoint from nothing, by the project's own pipeline:
 #   collect (scripted expert through the graph) -> annotate (first frame, simulator masks as scribbles)
 #   -> bag2dataset (tabletop VOS) -> train (cpu configuration) -> checkpoints/<task>/ + provenance.json
-# TASK, N, SEED, EPOCHS and WORK override the defaults; stages whose output exists are skipped (resumable).
+# TASK, N, SEED, EPOCHS, ACTION_NOISE, IMAGES and WORK override the defaults; stages whose output exists are skipped (resumable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TASK=${TASK:-stack}
@@ -10,6 +10,9 @@ N=${N:-50}
 SEED=${SEED:-0}
 EPOCHS=${EPOCHS:-100}
 IMAGES=${IMAGES:-84}   # also keep 84x84 RGB-D frames in the training set, for the end-to-end baseline
+# DART-style actuation noise while collecting (sim_bridge action_noise): the expert's recorded commands stay clean
+# while the executed motion is perturbed, so the demonstrations show recoveries (README, "Demonstrations").
+ACTION_NOISE=${ACTION_NOISE:-0.15}
 WORK=${WORK:-work/reproduce/$TASK}
 OUT=${OUT:-checkpoints/$TASK}
 BIN=.venv/bin
@@ -24,10 +27,11 @@ started=$(date +%s)
 stage() { echo; echo "=== reproduce [$TASK]: $* ($(( $(date +%s) - started )) s)"; }
 
 if [ ! -f "$WORK/bags/.complete" ]; then
-  stage "collect $N demonstrations (seed $SEED)"
+  stage "collect $N demonstrations (seed $SEED, action noise $ACTION_NOISE)"
   rm -rf "$WORK/bags"
   $BIN/groot_launch config/graphs/collect.yaml -p sim_bridge.task="$TASK" -p expert_teleop.task="$TASK" \
-    -p sim_bridge.episodes="$N" -p sim_bridge.seed="$SEED" -p recorder.output_dir="$WORK/bags"
+    -p sim_bridge.episodes="$N" -p sim_bridge.seed="$SEED" -p sim_bridge.action_noise="$ACTION_NOISE" \
+    -p recorder.output_dir="$WORK/bags"
   touch "$WORK/bags/.complete"
 fi
 FIRST_BAG=$(ls -d "$WORK"/bags/*/ | head -1)
@@ -45,6 +49,6 @@ $BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" -
   --set epochs="$EPOCHS" --set seed="$SEED" $RESUME
 stage "ship $OUT"
 $BIN/python -m groot_policy.provenance --run "$WORK/run" --dataset "$WORK/dataset.hdf5" \
-  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS" \
+  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS ACTION_NOISE=$ACTION_NOISE" \
   --seconds "$(( $(date +%s) - started ))"
 stage "done"

@@ -94,3 +94,38 @@ def test_a_truncated_bag_is_named_and_can_be_skipped(converted, tmp_path):
     assert skip.returncode == 0 and f"skipped {broken}" in skip.stdout
     with h5py.File(out) as f:
         assert f["data"].attrs["num_demos"] == 1
+
+
+def failed_copy(bag: Path, out: Path) -> Path:
+    """``bag`` rewritten with its /groot/episode end event reporting success=false."""
+    from groot_perception.bags import TYPESTORE, BagWriter, bag_topics
+    writer = BagWriter(out)
+    for topic in bag_topics(bag):
+        writer.add_topic(topic.name, topic.type_name, topic.qos)
+    for topic, type_name, stamp, raw in iter_messages(bag):
+        if topic == topics.EPISODE.name:
+            msg = deserialize(raw, type_name)
+            event = json.loads(msg.data)
+            if event.get("event") == "end":
+                event["success"] = False
+                msg.data = json.dumps(event)
+                raw = TYPESTORE.serialize_cdr(msg, type_name)
+        writer.write(topic, stamp, raw)
+    writer.close()
+    return out
+
+
+def test_a_failed_demonstration_is_left_out_unless_kept(converted, tmp_path):
+    from groot_policy.dataset import episode_outcome
+    _, annotation, _ = converted
+    failed = failed_copy(BAGS[1], tmp_path / "failed")
+    assert episode_outcome(BAGS[1]) is True and episode_outcome(failed) is False
+    convert = resolve_executable("groot_policy", "groot_bag2dataset")
+    for extra, demos in (([], 1), (["--keep-failed"], 2)):
+        out = tmp_path / f"out{len(extra)}.hdf5"
+        run = subprocess.run([convert, str(BAGS[0]), str(failed), "--annotation", str(annotation), "--out", str(out),
+                              *extra], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr + run.stdout
+        assert ("failed demonstration" in run.stdout) == (not extra)
+        with h5py.File(out) as f:
+            assert f["data"].attrs["num_demos"] == demos

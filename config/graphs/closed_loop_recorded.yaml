@@ -5,7 +5,8 @@ nodes:
     package: groot_bridge
     executable: recorder_node
     parameters:
-      topics: ["/groot/episode", "/groot/rgbd/color", "/groot/masks", "/groot/object_points", "/groot/cmd/twist"]
+      topics: ["/groot/episode", "/groot/rgbd/color", "/groot/masks", "/groot/object_points", "/groot/cmd/twist",
+               "/groot/cmd/gripper", "/joint_states", "/robot/ee_pose"]
       output_dir: "bags/closed_loop"
   - name: rgbd_node
     package: groot_perception

@@ -127,7 +127,10 @@ class Observation:
 class SimTask:
     def __init__(self, task: str = "stack", *, camera: str = "agentview", width: int = 224, height: int = 224,
                  seed: int = 0, perturbation: Perturbation = Perturbation(), success_hold_steps: int = 10,
-                 render: bool = True) -> None:
+                 render: bool = True, action_noise: float = 0.0) -> None:
+        """``action_noise``: std of Gaussian noise added to the executed translation (normalized units; 1 = 5 cm per
+        step), drawn reproducibly per episode seed. Demonstrations collected with it show the expert correcting
+        perturbed states while its recorded commands stay clean (DART, Laskey et al. 2017)."""
         if task not in TASKS:
             raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
         if not (16 <= width <= 1280 and 16 <= height <= 1280):
@@ -135,6 +138,10 @@ class SimTask:
         self.task_name, self.spec = task, TASKS[task]
         self.camera, self.width, self.height = camera, int(width), int(height)
         self.render = render
+        if not 0.0 <= float(action_noise) <= 1.0:
+            raise ValueError(f"action noise {action_noise}: expected a standard deviation in [0, 1]")
+        self.action_noise = float(action_noise)
+        self._noise_rng = np.random.default_rng(seed)
         self.success_hold_steps = int(success_hold_steps)
         self.seed = int(seed)
         suite = _robosuite()
@@ -331,6 +338,7 @@ class SimTask:
             self.seed = int(seed)
         # Object placement is drawn from env.rng by the placement samplers, which hold their own reference.
         self.env.rng = np.random.default_rng(self.seed)
+        self._noise_rng = np.random.default_rng([self.seed, 7])
         stack = [getattr(self.env, "placement_initializer", None)]
         while stack:
             sampler = stack.pop()
@@ -349,6 +357,9 @@ class SimTask:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (7,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action: expected 7 finite values, got {action!r}")
+        if self.action_noise > 0:
+            a = a.copy()
+            a[:3] += self._noise_rng.normal(0.0, self.action_noise, 3)
         raw, _, _, _ = self.env.step(np.clip(a, -1.0, 1.0))
         self._step += 1
         self.last = self._observe(raw)

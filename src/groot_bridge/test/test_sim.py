@@ -166,3 +166,31 @@ def test_distractors_stand_on_the_table_clear_of_the_task_objects(stack):
     assert np.abs(shifted.rgb.astype(int) - canonical.rgb.astype(int)).max(-1)[canonical.masks == 0].mean() > 1
     stack.set_perturbation(Perturbation())
     assert stack.sim.data.xpos[bodies[0]][0] > 5.0  # parked again
+
+
+def test_action_noise_moves_the_arm_reproducibly_and_expert_still_succeeds():
+    still = SimTask("lift", render=False)
+    noisy = SimTask("lift", render=False, action_noise=0.2)
+    try:
+        def ee_after_zero_commands(sim, seed):
+            obs = sim.reset(seed=seed)
+            for _ in range(10):
+                obs = sim.step(np.zeros(7))
+            return obs.ee_pose[:3, 3]
+        start = still.reset(seed=5).ee_pose[:3, 3]
+        assert np.linalg.norm(ee_after_zero_commands(still, 5) - start) < 0.003    # holds still without noise
+        moved = ee_after_zero_commands(noisy, 5)
+        assert np.linalg.norm(moved - start) > 0.005                                # the executed motion is perturbed
+        assert np.allclose(moved, ee_after_zero_commands(noisy, 5))                 # the same per episode seed
+        assert not np.allclose(moved, ee_after_zero_commands(noisy, 6))
+        obs, expert = noisy.reset(seed=100), ScriptedExpert("lift")   # the expert corrects the perturbations
+        for _ in range(noisy.spec.horizon):
+            obs = noisy.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
+            if obs.success:
+                break
+        assert obs.success, f"lift under action noise 0.2: failed in phase {expert.phase}"
+    finally:
+        still.close()
+        noisy.close()
+    with pytest.raises(ValueError, match="action noise"):
+        SimTask("lift", render=False, action_noise=1.5)

@@ -111,6 +111,17 @@ def test_oracle_returns_the_fed_mask_for_its_stamp():
         vos.step(rgb, depth, stamp_ns=43)
 
 
+def test_oracle_keeps_a_mask_that_arrived_before_the_episode_reset():
+    """The first frame's mask may arrive before that frame re-primes the VOS for a new episode."""
+    vos = OracleVos()
+    rgb, depth, truth = scene((30, 40))
+    vos.feed(7, truth)
+    assert vos.has_mask(7) and not vos.has_mask(8)
+    vos.reset(rgb, depth, truth)
+    assert np.array_equal(vos.step(rgb, depth, stamp_ns=7), truth)
+    assert not vos.has_mask(7)
+
+
 def test_a_moved_camera_keeps_the_table_and_the_objects():
     """Annotated from 1 m; the camera then comes 10 cm closer (and is rotated, for the plane algebra)."""
     from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis

@@ -8,7 +8,7 @@ ee_pos, ee_quat}``, ``data/demo_i/actions``, ``num_samples`` per demo and ``tota
 with the object names; the camera intrinsics and extrinsics; provenance (source bags with SHA-256, VOS backend,
 parameters, code version). The file is written under a temporary name and renamed: a failed conversion never
 leaves a half file under the final name. A corrupt or truncated bag stops the conversion naming it, or with
-``--skip-bad`` is skipped and reported.
+``--skip-bad`` is skipped and reported. Episodes whose end event reports a failure are left out (``--keep-failed``).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import groot_policy
 from groot_perception.annotation import load_annotation
 from groot_perception.bags import BagError
 from groot_perception.pointcloud import load_workspace
-from groot_policy.dataset import Demo, demo_from_bag
+from groot_policy.dataset import Demo, demo_from_bag, episode_outcome
 
 LOG = logging.getLogger("groot.bag2dataset")
 
@@ -91,6 +91,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--num-groups", type=int, default=10)
     parser.add_argument("--group-size", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--keep-failed", action="store_true", help="also convert episodes whose /groot/episode "
+                        "end event reports success=false (left out by default: behaviour cloning copies them)")
     parser.add_argument("--skip-bad", action="store_true", help="skip unreadable or unusable bags and report them")
     parser.add_argument("--width", type=int, default=0, help="model resolution: crop and resize frames as rgbd_node "
                         "does (default: as recorded; the annotation must be at this size)")
@@ -109,6 +111,10 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     demos, skipped, started = [], [], time.monotonic()
     for bag in tqdm(args.bags, desc="bags -> demos", unit="bag"):
         try:
+            if not args.keep_failed and episode_outcome(bag) is False:
+                skipped.append((bag, "failed demonstration (its episode end reports success=false; --keep-failed "
+                                     "converts it)"))
+                continue
             demos.append(demo_from_bag(bag, annotation, object_ids=ids, workspace=workspace, backend=args.vos,
                                        num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
                                        size=(args.width, args.height) if args.width else None,

@@ -10,6 +10,7 @@ the annotation (memory cleared per demo), then the same back-projection and grou
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional
@@ -65,6 +66,20 @@ def bag_digest(bag: Path) -> str:
                 for block in iter(lambda: handle.read(1 << 20), b""):
                     digest.update(block)
     return digest.hexdigest()
+
+
+def episode_outcome(bag: Path) -> Optional[bool]:
+    """The ``success`` of the bag's ``/groot/episode`` end event; None when the bag records no outcome (a person's
+    teleop without a success check)."""
+    outcome = None
+    for _, type_name, _, raw in iter_messages(bag, [topics.EPISODE.name]):
+        try:
+            event = json.loads(deserialize(raw, type_name).data)
+        except ValueError:
+            continue
+        if isinstance(event, dict) and event.get("event") == "end" and "success" in event:
+            outcome = bool(event["success"])
+    return outcome
 
 
 def read_episode(bag: Path):

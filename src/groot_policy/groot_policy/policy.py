@@ -68,13 +68,17 @@ class Observation:
 
 class Policy:
     def __init__(self, net: GrootPolicyNet, workspace: Workspace, *, sample: bool = True, seed: int = 0,
-                 device: str = "cpu") -> None:
+                 device: str = "cpu", history: Optional[int] = None) -> None:
+        """``history``: steps of context kept (default and maximum: the network's training history)."""
         self.net = net.to(device).eval()
         self.workspace = workspace
         self.sample = sample
         self.device = device
         self.generator = torch.Generator(device=device).manual_seed(seed)
-        self.history: Deque[torch.Tensor] = deque(maxlen=net.config.history)
+        history = net.config.history if history is None else int(history)
+        if not 1 <= history <= net.config.history:
+            raise ValueError(f"policy history {history}: expected 1..{net.config.history} (the training history)")
+        self.history: Deque[torch.Tensor] = deque(maxlen=history)
 
     def reset(self) -> None:
         self.history.clear()

@@ -55,6 +55,20 @@ def test_reset_clears_the_history():
     assert len(policy.history) == 0 and np.allclose(policy.act(stream[0]), first)
 
 
+def test_a_shorter_history_keeps_only_the_newest_steps():
+    torch.manual_seed(0)
+    net = GrootPolicyNet(CONFIG).eval()
+    policy = Policy(net, WORKSPACE, sample=False, history=2)
+    stream = observations(5)
+    for t, obs in enumerate(stream):
+        action = policy.act(obs)
+        assert np.allclose(action, full_forward_mode(net, stream[max(0, t - 1): t + 1]), atol=1e-5), t
+    assert len(policy.history) == 2
+    for bad in (0, CONFIG.history + 1):
+        with pytest.raises(ValueError, match="history"):
+            Policy(net, WORKSPACE, history=bad)
+
+
 def test_sampling_is_seeded_and_bounded():
     a = [Policy(GrootPolicyNet(CONFIG), WORKSPACE, seed=3).act(observations(1)[0]) for _ in range(1)]
     assert a[0].shape == (7,) and np.all(np.isfinite(a[0]))

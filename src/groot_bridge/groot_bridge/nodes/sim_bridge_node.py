@@ -92,6 +92,10 @@ class SimBridgeNode(Node):
         self.resend_period = p("resend_period", 0.5, describe(
             "lockstep: republish the current observation (same stamp) when no command came for this long (s)",
             min=0.05, max=10.0)).value
+        self.action_noise = p("action_noise", 0.0, describe(
+            "std of Gaussian noise added to the executed translation (normalized OSC units, 1 = 5 cm per step); "
+            "the commanded and recorded action is unchanged, so demonstrations collected with it show the expert "
+            "correcting perturbed states (DART, Laskey et al. 2017)", min=0.0, max=1.0, read_only=True)).value
         self.publish_truth = p("publish_sim_truth", True, describe(
             "publish /sim/masks and /sim/object_poses (perception measurement only)")).value
         setting = p("setting", "canonical", describe(f"generalization setting: {', '.join(SETTINGS)}")).value
@@ -102,7 +106,8 @@ class SimBridgeNode(Node):
         self.get_logger().info(f"building {self.task_name} ({camera} {width}x{height}, {self.clock_mode}, "
                                f"setting {setting})")
         self.sim = SimTask(self.task_name, camera=camera, width=width, height=height, seed=self.seed,
-                           perturbation=self.perturbation, success_hold_steps=self.success_hold)
+                           perturbation=self.perturbation, success_hold_steps=self.success_hold,
+                           action_noise=self.action_noise)
         if self.horizon == 0:
             self.horizon = self.sim.spec.horizon
         self.setting = setting

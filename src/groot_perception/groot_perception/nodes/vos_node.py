@@ -24,6 +24,7 @@ from groot_perception.annotation import load_annotation
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
                                        new_episode_id, stamp_to_ns, transform_to_matrix)
+from groot_perception.rgbd import crop_resize
 from groot_perception.runtime import describe, node_main
 from groot_perception.sync import StampSynchronizer
 from groot_perception.vos.oracle import OracleVos
@@ -56,6 +57,7 @@ class VosNode(Node):
         for stream, spec in (("color", topics.RGBD_COLOR), ("depth", topics.RGBD_DEPTH),
                              ("info", topics.RGBD_CAMERA_INFO)):
             self.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)
+        self.waiting_frame = None   # oracle: a frame whose /sim/masks mask has not arrived yet
         if self.backend_name == "oracle":
             self.create_subscription(Image, SIM_MASKS.name, self.on_sim_mask, SIM_MASKS.qos)
         self.T_base_camera = None
@@ -103,10 +105,23 @@ class VosNode(Node):
         return response
 
     def on_sim_mask(self, msg: Image) -> None:
-        self.backend.feed(stamp_to_ns(msg.header.stamp), image_to_array(msg, source=SIM_MASKS.name).copy())
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.backend.feed(stamp, image_to_array(msg, source=SIM_MASKS.name).copy())
+        waiting, self.waiting_frame = self.waiting_frame, None
+        if waiting is not None and stamp_to_ns(waiting[0].header.stamp) == stamp:
+            self.on_frame(*waiting)
 
     def on_frame(self, color_msg, depth_msg, info_msg) -> None:
         log = self.get_logger()
+        if self.backend_name == "oracle" and not self.backend.has_mask(stamp_to_ns(color_msg.header.stamp)):
+            # /sim/masks and the rgbd topics come from different nodes: the frame may arrive first. It waits for
+            # its mask (the newest frame only; a lockstep source sends nothing else until it is answered).
+            if self.waiting_frame is not None:
+                log.warning(f"oracle VOS: no {SIM_MASKS.name} mask arrived for the frame stamped "
+                            f"{stamp_to_ns(self.waiting_frame[0].header.stamp)} ns; it is dropped",
+                            throttle_duration_sec=THROTTLE_S)
+            self.waiting_frame = (color_msg, depth_msg, info_msg)
+            return
         try:
             if not self.primed:
                 self.prime()
@@ -120,6 +135,8 @@ class VosNode(Node):
                                  f"at the model resolution")
             start = time.perf_counter()
             mask = self.backend.step(color, depth, stamp_ns=stamp_to_ns(color_msg.header.stamp))
+            if mask.shape != color.shape[:2]:   # the simulator's masks are at the camera resolution
+                mask = crop_resize(mask, color.shape[1], color.shape[0], nearest=True)
             self.frame_ms.append((time.perf_counter() - start) * 1e3)
         except (ValueError, LookupError) as error:
             log.error(f"{error}; no mask for this frame", throttle_duration_sec=THROTTLE_S)

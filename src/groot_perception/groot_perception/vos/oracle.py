@@ -26,9 +26,13 @@ class OracleVos:
         while len(self._pending) > MAX_PENDING:
             self._pending.popitem(last=False)
 
+    def has_mask(self, stamp_ns: int) -> bool:
+        return int(stamp_ns) in self._pending
+
     def reset(self, frame, depth_m, mask, *, intrinsics=None) -> None:
+        # Pending masks are kept: they are keyed by frame stamp, and the new episode's first mask may already
+        # have arrived when its frame triggers this reset.
         check_reset_inputs(frame, depth_m, mask)
-        self._pending.clear()
         self._primed = True
 
     def step(self, frame, depth_m, *, stamp_ns: Optional[int] = None) -> np.ndarray:

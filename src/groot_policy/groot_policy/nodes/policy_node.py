@@ -68,6 +68,9 @@ class PolicyNode(Node):
             read_only=True)).value
         if group_masking not in ("checkpoint", "masked", "unmasked"):
             raise ValueError(f"parameter group_masking {group_masking!r}: expected checkpoint, masked or unmasked")
+        history = p("history", 0, describe(
+            "observations the temporal transformer reads (0 = the checkpoint's history; fewer shortens the context)",
+            min=0, max=100, integer=True, read_only=True)).value
         sampling = p("sampling", "mode", describe(
             "mode: the GMM's most likely mean; sample: draw from the mixture", read_only=True)).value
         max_linear = p("max_linear_speed", MAX_LINEAR_SPEED, describe(
@@ -94,7 +97,9 @@ class PolicyNode(Node):
             from dataclasses import replace
             net.config = replace(net.config, mask_at_inference=group_masking == "masked")
         self.num_objects = net.config.num_objects
-        self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed),
+        if history > net.config.history:
+            raise ValueError(f"parameter history {history}: expected at most the checkpoint's {net.config.history}")
+        self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed, history=history or None),
                                 warmup_observations=warmup, stale_after_s=stale_after,
                                 limits=SpeedLimits(max_linear, max_angular), enabled=enabled,
                                 mode=sampling == "mode")
