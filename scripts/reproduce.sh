@@ -12,7 +12,7 @@ EPOCHS=${EPOCHS:-100}
 IMAGES=${IMAGES:-84}   # also keep 84x84 RGB-D frames in the training set, for the end-to-end baseline
 # DART-style actuation noise while collecting (sim_bridge action_noise): the expert's recorded commands stay clean
 # while the executed motion is perturbed, so the demonstrations show recoveries (README, "Demonstrations").
-ACTION_NOISE=${ACTION_NOISE:-0.15}
+ACTION_NOISE=${ACTION_NOISE:-0.0}
 WORK=${WORK:-work/reproduce/$TASK}
 OUT=${OUT:-checkpoints/$TASK}
 BIN=.venv/bin

@@ -26,6 +26,7 @@ import logging
 import os
 import re
 import resource
+import signal
 import subprocess
 import sys
 import time
@@ -105,6 +106,18 @@ def cell_path(out: Path, method: str, setting: str, seed: int) -> Path:
     return out / "cells" / method / setting / f"seed{seed}.json"
 
 
+def stop_graph(process: subprocess.Popen) -> None:
+    """SIGINT to the launcher (it stops its nodes), then kill after 20 s."""
+    if process.poll() is not None:
+        return
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
 def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root: Path,
              timeout_s: float) -> Dict:
     """Run one cell's graph (or return the saved one with the same definition)."""
@@ -123,26 +136,25 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
     with open(log_path, "w") as log:
         process = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)
         last_size, last_growth = 0, time.monotonic()
-        while True:
-            try:
-                returncode = process.wait(timeout=1.0)
-                break
-            except subprocess.TimeoutExpired:
-                pass
-            size = log_path.stat().st_size
-            if size != last_size:
-                last_size, last_growth = size, time.monotonic()
-            # A lockstep graph that logs nothing for this long has stalled (every episode logs its end).
-            if time.monotonic() - last_growth > STALL_S or time.monotonic() - start > timeout_s:
-                why = "stalled (no output for %.0f s)" % STALL_S if time.monotonic() - last_growth > STALL_S else why
-                process.send_signal(2)
+        try:
+            while True:
                 try:
-                    process.wait(timeout=20)
+                    returncode = process.wait(timeout=1.0)
+                    break
                 except subprocess.TimeoutExpired:
-                    process.kill()
-                    process.wait()
-                returncode = None
-                break
+                    pass
+                size = log_path.stat().st_size
+                if size != last_size:
+                    last_size, last_growth = size, time.monotonic()
+                # A lockstep graph that logs nothing for this long has stalled (every episode logs its end).
+                if time.monotonic() - last_growth > STALL_S or time.monotonic() - start > timeout_s:
+                    why = "stalled (no output for %.0f s)" % STALL_S if time.monotonic() - last_growth > STALL_S else why
+                    stop_graph(process)
+                    returncode = None
+                    break
+        except BaseException:   # Ctrl-C or SIGTERM of groot_eval: the graph must not outlive it
+            stop_graph(process)
+            raise
     wall = time.monotonic() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     output = log_path.read_text(errors="replace")
@@ -308,6 +320,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--cell-timeout", type=float, default=3600.0, help="seconds one cell may take")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # as SystemExit, so a running graph is stopped
     from groot_perception.runtime import resolve_executable, ros_child_environment
     try:
         root = repository_root()
@@ -351,7 +364,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             cell = run_cell(spec, args.out, ros_child_environment(domain_id=args.domain_id), launcher, root,
                             args.cell_timeout)
         except RuntimeError as error:
-            LOG.error("%s", error)
+            tqdm.write(f"[ERROR] {error}", file=sys.stderr)   # on its own line, not behind the progress bar
             failures += 1
             continue
         tqdm.write(f"{setting} seed {seed}: {cell['successes']}/{len(cell['episodes'])} "
