@@ -90,3 +90,61 @@ def test_the_rgbd_baseline_runs_through_its_graph(tmp_path, ros_env, domain_id):
                        "--cell-timeout", "240"]) == 0
     cell = json.loads((out / "cells" / "rgbd-baseline" / "canonical" / "seed0.json").read_text())
     assert cell["episodes"][0]["steps"] == HORIZON and cell["spec"]["graph"].endswith("closed_loop_rgbd.yaml")
+
+
+def test_the_oracle_vos_closed_loop_answers_every_frame(tmp_path, tiny_lift_checkpoint, ros_env, domain_id):
+    """/sim/masks and the rgbd frames come from different nodes: whichever arrives first, every frame is answered
+    (the episode's first mask, fed before the frame re-primes the VOS, used to be dropped and stall the loop)."""
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
+    out = tmp_path / "eval"
+    assert groot_eval(["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+                       "--episodes", "2", "--vos", "oracle", "--sim", f"horizon={HORIZON}", "--out", str(out),
+                       "--domain-id", str(domain_id), "--cell-timeout", "240"]) == 0
+    cell = json.loads((out / "cells" / "groot" / "canonical" / "seed0.json").read_text())
+    assert [e["steps"] for e in cell["episodes"]] == [HORIZON, HORIZON] and cell["spec"]["vos"] == "oracle"
+    log = (out / "logs" / "groot" / "canonical" / "seed0.log").read_text()
+    assert "no mask for this frame" not in log and "no /sim/masks mask arrived" not in log, log[-3000:]
+
+
+def descendants(pid):
+    from pathlib import Path
+    children = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        children += [int(c) for c in (task / "children").read_text().split()]
+    return children + [d for c in children for d in descendants(c)]
+
+
+def alive(pid):
+    from pathlib import Path
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "State:\tZ" not in status
+
+
+def test_terminating_groot_eval_stops_its_graph(tmp_path, tiny_lift_checkpoint, ros_env, domain_id):
+    import signal
+    import subprocess
+    import time
+    from groot_perception.runtime import resolve_executable
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
+    out = tmp_path / "eval"
+    process = subprocess.Popen([resolve_executable("groot_policy", "groot_eval"), "--task", "lift", "--checkpoint",
+                                str(tiny_lift_checkpoint), "--annotation", str(annotation), "--episodes", "1",
+                                "--sim", "horizon=100000", "--out", str(out), "--domain-id", str(domain_id)],
+                               env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = out / "logs" / "groot" / "canonical" / "seed0.log"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.is_file() and "episode 0 started" in log.read_text()):
+        time.sleep(0.5)
+    assert log.is_file() and "episode 0 started" in log.read_text()
+    graph = descendants(process.pid)
+    assert len(graph) >= 6, graph   # the launcher and its five nodes
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=60) != 0
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and [p for p in graph if alive(p)]:
+        time.sleep(0.5)
+    assert [p for p in graph if alive(p)] == [], "graph processes left running"
+    assert not (out / "cells" / "groot" / "canonical" / "seed0.json").exists()
