@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 TASK=${TASK:-stack}
 N=${N:-50}
 SEED=${SEED:-0}
-EPOCHS=${EPOCHS:-100}
+EPOCHS=${EPOCHS:-200}   # lift: 200 epochs reached 60 % canonical against 45 % after 100 (README)
 IMAGES=${IMAGES:-84}   # also keep 84x84 RGB-D frames in the training set, for the end-to-end baseline
 # DART-style actuation noise while collecting (sim_bridge action_noise): the expert's recorded commands stay clean
 # while the executed motion is perturbed, so the demonstrations show recoveries (README, "Demonstrations").
@@ -47,8 +47,12 @@ stage "train ($EPOCHS epochs, cpu configuration; resumes from $WORK/run/last.pt)
 RESUME=""; [ -f "$WORK/run/last.pt" ] && RESUME="--resume"
 $BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" --out "$WORK/run" \
   --set epochs="$EPOCHS" --set seed="$SEED" $RESUME
-stage "ship $OUT"
-$BIN/python -m groot_policy.provenance --run "$WORK/run" --dataset "$WORK/dataset.hdf5" \
+# The final epoch's checkpoint (the end of a cosine cycle), not the lowest-loss one: the lowest training loss was
+# not the most robust closed-loop policy in the feasibility runs (notes/policy-feasibility.md).
+CHECKPOINT=$(printf "epoch_%03d.pt" "$EPOCHS")
+[ -f "$WORK/run/$CHECKPOINT" ] || CHECKPOINT=best.pt
+stage "ship $OUT ($CHECKPOINT)"
+$BIN/python -m groot_policy.provenance --run "$WORK/run" --checkpoint "$CHECKPOINT" --dataset "$WORK/dataset.hdf5" \
   --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS ACTION_NOISE=$ACTION_NOISE" \
   --seconds "$(( $(date +%s) - started ))"
 stage "done"
