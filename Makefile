@@ -43,9 +43,8 @@ bench-transport: setup
 	$(PY) bench/transport_bench.py
 
 # The closed-loop demo: a shipped checkpoint through the whole graph (bridge -> rgbd -> vos -> pointcloud ->
-# policy), DEMO_EPISODES episodes, with a video and an overlay strip per episode. DEMO_TASK is lift until a
-# stack checkpoint of the current recipe is shipped (README).
-DEMO_TASK ?= lift
+# policy), DEMO_EPISODES episodes, with a video and an overlay strip per episode (DEMO_TASK=lift for the other one).
+DEMO_TASK ?= stack
 DEMO_EPISODES ?= 3
 DEMO_OUT ?= results/demo
 demo: setup
