@@ -10,5 +10,6 @@ sim_bridge:
     watchdog_timeout: 0.1
     success_hold_steps: 10
     publish_sim_truth: true
+    lockstep_giveup: 30.0     # s without a command for the current observation: the episode ends as a failure
     action_noise: 0.0         # DART-style actuation noise for demonstration collection (make reproduce sets it)
     setting: "canonical"

@@ -232,3 +232,23 @@ def test_lockstep_player_waits_for_each_frame_and_relatches_on_offset(ros_contex
     assert extrinsics, "the latched extrinsics recorded before the offset were not re-published"
     executor.shutdown()
     node.destroy_node()
+
+
+def test_lockstep_episode_without_commands_ends_as_a_failure(ros_context, spawn_node):
+    """A perception or policy failure that never answers an observation must not stall a lockstep evaluation."""
+    from std_msgs.msg import String
+    bridge = spawn_node("groot_bridge", "sim_bridge_node", parameters={
+        "task": "lift", "clock_mode": "lockstep", "lockstep_giveup": 2.0, "resend_period": 0.5, "auto_reset": True,
+        "publish_sim_truth": False})
+    node = Node("giveup_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    events = []
+    node.create_subscription(String, topics.EPISODE.name, lambda m: events.append(json.loads(m.data)),
+                             topics.EPISODE.qos)
+    assert spin_until(executor, lambda: len(events) >= 3, timeout=90), bridge.output()
+    assert [e["event"] for e in events[:3]] == ["start", "end", "start"]
+    assert events[1]["success"] is False and events[1]["steps"] == 0
+    assert bridge.wait_for_output("episode 0 ends as a failure", timeout=5)
+    executor.shutdown()
+    node.destroy_node()

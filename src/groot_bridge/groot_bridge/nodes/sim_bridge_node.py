@@ -96,6 +96,10 @@ class SimBridgeNode(Node):
             "std of Gaussian noise added to the executed translation (normalized OSC units, 1 = 5 cm per step); "
             "the commanded and recorded action is unchanged, so demonstrations collected with it show the expert "
             "correcting perturbed states (DART, Laskey et al. 2017)", min=0.0, max=1.0, read_only=True)).value
+        self.lockstep_giveup = p("lockstep_giveup", 30.0, describe(
+            "lockstep: end the episode as a failure when its current observation has had no command for this long "
+            "(s), so a perception or policy failure cannot stall an evaluation; 0 = wait forever", min=0.0,
+            max=3600.0)).value
         self.publish_truth = p("publish_sim_truth", True, describe(
             "publish /sim/masks and /sim/object_poses (perception measurement only)")).value
         setting = p("setting", "canonical", describe(f"generalization setting: {', '.join(SETTINGS)}")).value
@@ -139,6 +143,7 @@ class SimBridgeNode(Node):
         self.observation_stamp_ns = 0
         self.finished = Future() if self.episodes > 0 else None
         self.last_publish_time = 0.0
+        self.observation_time = 0.0
         self.startup_timer = self.create_timer(0.05, self.startup_tick)
         if self.clock_mode == "lockstep":
             # Steps run in a timer, not in the twist callback, so that a gripper value published just before the
@@ -230,6 +235,8 @@ class SimBridgeNode(Node):
 
     def publish_observation(self, obs: Observation, advance_clock: bool = True) -> None:
         self.last_publish_time = time.monotonic()
+        if advance_clock:   # a new observation (not a re-send): the lockstep give-up timer starts
+            self.observation_time = self.last_publish_time
         if self.clock_mode == "lockstep" and advance_clock:
             self.sim_time_ns += PERIOD_NS
             self.clock_pub.publish(Clock(clock=ns_to_stamp(self.sim_time_ns)))
@@ -290,7 +297,13 @@ class SimBridgeNode(Node):
         if not self.episode_active:
             return
         if self.pending is None:
-            if time.monotonic() - self.last_publish_time > self.resend_period:
+            waited = time.monotonic() - self.observation_time
+            if self.lockstep_giveup and waited > self.lockstep_giveup:
+                self.get_logger().error(
+                    f"no command for the observation of step {self.sim.last.step} within {self.lockstep_giveup:.0f} s "
+                    f"(re-sent every {self.resend_period} s): episode {self.episode_index} ends as a failure")
+                self.end_episode(False)
+            elif time.monotonic() - self.last_publish_time > self.resend_period:
                 self.publish_observation(self.sim.last, advance_clock=False)  # lost, or nobody listened yet
             return
         action, self.pending = self.pending, None
