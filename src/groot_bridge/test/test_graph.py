@@ -123,6 +123,18 @@ def spin_wait(condition, timeout):
     return condition()
 
 
+def episode_probe(ros_context, name):
+    """A node collecting the /groot/episode events (decoded) and its executor."""
+    from std_msgs.msg import String
+    node = Node(name, context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    events = []
+    node.create_subscription(String, topics.EPISODE.name, lambda m: events.append(json.loads(m.data)),
+                             topics.EPISODE.qos)
+    return node, executor, events
+
+
 def test_realtime_bridge_holds_still_without_commands_and_follows_them(ros_context, spawn_node):
     bridge = spawn_node("groot_bridge", "sim_bridge_node", parameters={
         "task": "lift", "clock_mode": "realtime", "watchdog_timeout": 0.1, "publish_sim_truth": False})
@@ -158,16 +170,10 @@ def test_realtime_bridge_holds_still_without_commands_and_follows_them(ros_conte
 
 def test_perturbation_parameters_reach_the_scene(ros_context, spawn_node):
     """Setting + per-field overrides as ROS parameters, reported in the episode event; bad values refused."""
-    from std_msgs.msg import String
     spawn_node("groot_bridge", "sim_bridge_node", parameters={
         "task": "lift", "setting": "camera-hard", "camera_yaw_deg": 35.0, "object_rgba": [0.1, 0.2, 0.9, 1.0],
         "table_texture": "wood-tiles", "publish_sim_truth": False})
-    node = Node("episode_probe", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    events = []
-    node.create_subscription(String, topics.EPISODE.name, lambda m: events.append(json.loads(m.data)),
-                             topics.EPISODE.qos)
+    node, executor, events = episode_probe(ros_context, "episode_probe")
     assert spin_until(executor, lambda: events, timeout=90)
     perturbation = events[0]["perturbation"]
     assert events[0]["setting"] == "camera-hard" and perturbation["camera_yaw_deg"] == 35.0
@@ -181,15 +187,9 @@ def test_perturbation_parameters_reach_the_scene(ros_context, spawn_node):
 
 
 def test_reset_service_starts_the_next_seed(ros_context, spawn_node):
-    from std_msgs.msg import String
     from std_srvs.srv import Trigger
     spawn_node("groot_bridge", "sim_bridge_node", parameters={"task": "lift", "seed": 5, "publish_sim_truth": False})
-    node = Node("reset_probe", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    events = []
-    node.create_subscription(String, topics.EPISODE.name, lambda m: events.append(json.loads(m.data)),
-                             topics.EPISODE.qos)
+    node, executor, events = episode_probe(ros_context, "reset_probe")
     client = node.create_client(Trigger, "/sim_bridge/reset")
     assert spin_until(executor, lambda: client.service_is_ready() and events, timeout=90)
     future = client.call_async(Trigger.Request())
@@ -236,16 +236,10 @@ def test_lockstep_player_waits_for_each_frame_and_relatches_on_offset(ros_contex
 
 def test_lockstep_episode_without_commands_ends_as_a_failure(ros_context, spawn_node):
     """A perception or policy failure that never answers an observation must not stall a lockstep evaluation."""
-    from std_msgs.msg import String
     bridge = spawn_node("groot_bridge", "sim_bridge_node", parameters={
         "task": "lift", "clock_mode": "lockstep", "lockstep_giveup": 2.0, "resend_period": 0.5, "auto_reset": True,
         "publish_sim_truth": False})
-    node = Node("giveup_probe", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    events = []
-    node.create_subscription(String, topics.EPISODE.name, lambda m: events.append(json.loads(m.data)),
-                             topics.EPISODE.qos)
+    node, executor, events = episode_probe(ros_context, "giveup_probe")
     assert spin_until(executor, lambda: len(events) >= 3, timeout=90), bridge.output()
     assert [e["event"] for e in events[:3]] == ["start", "end", "start"]
     assert events[1]["success"] is False and events[1]["steps"] == 0

@@ -97,16 +97,22 @@ def test_bad_perturbations_are_refused(stack):
         perturbation_for("underwater")
 
 
+def run_expert(sim, task, seed):
+    """One scripted-expert episode: (final observation, expert)."""
+    obs, expert = sim.reset(seed=seed), ScriptedExpert(task)
+    for _ in range(sim.spec.horizon):
+        obs = sim.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
+        if obs.success:
+            break
+    return obs, expert
+
+
 @pytest.mark.parametrize("task", ["lift", "stack", "pick_place_can"])
 def test_scripted_expert_solves_the_task(task):
     sim = SimTask(task, render=False)
     try:
         for seed in range(3):
-            obs, expert = sim.reset(seed=100 + seed), ScriptedExpert(task)
-            for _ in range(sim.spec.horizon):
-                obs = sim.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
-                if obs.success:
-                    break
+            obs, expert = run_expert(sim, task, 100 + seed)
             assert obs.success, f"{task} seed {100 + seed}: failed in phase {expert.phase}"
     finally:
         sim.close()
@@ -183,11 +189,7 @@ def test_action_noise_moves_the_arm_reproducibly_and_expert_still_succeeds():
         assert np.linalg.norm(moved - start) > 0.005                                # the executed motion is perturbed
         assert np.allclose(moved, ee_after_zero_commands(noisy, 5))                 # the same per episode seed
         assert not np.allclose(moved, ee_after_zero_commands(noisy, 6))
-        obs, expert = noisy.reset(seed=100), ScriptedExpert("lift")   # the expert corrects the perturbations
-        for _ in range(noisy.spec.horizon):
-            obs = noisy.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
-            if obs.success:
-                break
+        obs, expert = run_expert(noisy, "lift", 100)   # the expert corrects the perturbations
         assert obs.success, f"lift under action noise 0.2: failed in phase {expert.phase}"
     finally:
         still.close()
