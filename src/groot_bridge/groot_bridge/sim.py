@@ -141,7 +141,7 @@ class SimTask:
         if not 0.0 <= float(action_noise) <= 1.0:
             raise ValueError(f"action noise {action_noise}: expected a standard deviation in [0, 1]")
         self.action_noise = float(action_noise)
-        self._noise_rng = np.random.default_rng(seed)
+        self._noise_rng: Optional[np.random.Generator] = None   # seeded per episode in reset()
         self.success_hold_steps = int(success_hold_steps)
         self.seed = int(seed)
         suite = _robosuite()

@@ -49,15 +49,21 @@ def _where(kind: str, source: Optional[str]) -> str:
 
 # --- time and headers -----------------------------------------------------------------------------------
 
-def new_episode_id(data: str, current: Optional[str]) -> Optional[str]:
-    """The id of a ``/groot/episode`` "start" event (JSON in ``data``) for an episode other than ``current``;
-    None for any other event, the same episode again (a latched re-delivery) or unreadable text."""
+def episode_event(data: str) -> Optional[dict]:
+    """A ``/groot/episode`` event (the JSON object in the String's ``data``); None for unreadable text."""
     import json
     try:
         info = json.loads(data)
     except ValueError:
         return None
-    if not isinstance(info, dict) or info.get("event") != "start" or info.get("episode_id") == current:
+    return info if isinstance(info, dict) else None
+
+
+def new_episode_id(data: str, current: Optional[str]) -> Optional[str]:
+    """The id of a ``/groot/episode`` "start" event (JSON in ``data``) for an episode other than ``current``;
+    None for any other event, the same episode again (a latched re-delivery) or unreadable text."""
+    info = episode_event(data)
+    if info is None or info.get("event") != "start" or info.get("episode_id") == current:
         return None
     return info.get("episode_id")
 

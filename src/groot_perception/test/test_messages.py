@@ -224,3 +224,9 @@ def test_new_episode_id_reads_only_start_events_of_another_episode():
     assert new_episode_id('{"event": "start", "episode_id": "a"}', "a") is None     # latched re-delivery
     assert new_episode_id('{"event": "end", "episode_id": "b"}', "a") is None
     assert new_episode_id("not json", "a") is None and new_episode_id("[1]", None) is None
+
+
+def test_episode_event_is_the_json_object_or_none():
+    from groot_perception.messages import episode_event
+    assert episode_event('{"event": "end", "success": false}') == {"event": "end", "success": False}
+    assert episode_event("not json") is None and episode_event("[1]") is None

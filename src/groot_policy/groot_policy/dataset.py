@@ -10,7 +10,6 @@ the annotation (memory cleared per demo), then the same back-projection and grou
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional
@@ -21,8 +20,8 @@ from groot_perception import topics
 from groot_perception.annotation import Annotation
 from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
 from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, pose_to_matrix,
-                                       transform_to_matrix)
+from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, episode_event, image_to_array,
+                                       pose_to_matrix, transform_to_matrix)
 from groot_perception.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, twist_to_action
 from groot_perception.pointcloud import ObjectCloudState, Workspace, group_points, object_points
 from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
@@ -73,11 +72,8 @@ def episode_outcome(bag: Path) -> Optional[bool]:
     teleop without a success check)."""
     outcome = None
     for _, type_name, _, raw in iter_messages(bag, [topics.EPISODE.name]):
-        try:
-            event = json.loads(deserialize(raw, type_name).data)
-        except ValueError:
-            continue
-        if isinstance(event, dict) and event.get("event") == "end" and "success" in event:
+        event = episode_event(deserialize(raw, type_name).data)
+        if event is not None and event.get("event") == "end" and "success" in event:
             outcome = bool(event["success"])
     return outcome
 

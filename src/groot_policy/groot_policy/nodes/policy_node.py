@@ -97,8 +97,6 @@ class PolicyNode(Node):
             from dataclasses import replace
             net.config = replace(net.config, mask_at_inference=group_masking == "masked")
         self.num_objects = net.config.num_objects
-        if history > net.config.history:
-            raise ValueError(f"parameter history {history}: expected at most the checkpoint's {net.config.history}")
         self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed, history=history or None),
                                 warmup_observations=warmup, stale_after_s=stale_after,
                                 limits=SpeedLimits(max_linear, max_angular), enabled=enabled,
