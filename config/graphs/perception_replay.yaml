@@ -27,5 +27,7 @@ nodes:
     executable: bag_player
     parameters:
       lockstep_topic: "/groot/object_points"
-      wait_for_topics: ["/camera/color/image_raw", "/groot/episode"]
+      # the recorder subscribes each result topic only once its node publishes it: wait for those too
+      wait_for_topics: ["/camera/color/image_raw", "/groot/episode", "/groot/rgbd/color", "/groot/masks",
+                        "/groot/object_points"]
     required: true

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from groot_perception import topics
 from groot_perception.bags import bag_topics, deserialize, header_stamp_ns, iter_messages, open_bag
 from groot_perception.runtime import resolve_executable
-from groot_perception.testing import spin_until
+from groot_perception.testing import module_domain_id, spin_until
 
 REPO = Path(__file__).resolve().parents[3]
 COLLECT = REPO / "config" / "graphs" / "collect.yaml"
@@ -33,11 +33,11 @@ def episode_events(bag):
 
 
 @pytest.fixture(scope="module")
-def collected(tmp_path_factory):
+def collected(tmp_path_factory, request):
     """Two stack episodes collected through the whole graph (bridge + expert + recorder, lockstep)."""
     from groot_perception.runtime import ros_child_environment
     out = tmp_path_factory.mktemp("collected")
-    env = ros_child_environment(domain_id=200)  # module-scoped: a domain no per-test id uses
+    env = ros_child_environment(domain_id=module_domain_id(request))
     code, text = run_launch([COLLECT, "-p", f"recorder.output_dir={out}", "-p", "sim_bridge.episodes=2",
                              "-p", "sim_bridge.seed=40"], env, timeout=240)
     assert code == 0, text

@@ -1,6 +1,8 @@
 """pytest fixtures for groot-ros tests (registered as the ``groot_ros`` pytest11 plugin).
 
 * ``domain_id``: a ROS domain id unique to the test, partitioned per xdist worker (safe under ``-n 2``).
+* :func:`module_domain_id`: the domain for a module-scoped graph; xdist builds such a fixture once per worker, so
+  one fixed id would put two workers' graphs on one domain.
 * ``ros_context``: a fresh, initialised ``rclpy.Context`` on that domain, shut down after the test.
 * ``ros_env``: the environment for a subprocess on that domain (localhost discovery, the project profile).
 * ``spawn_node``: starts a node executable as a real process and stops it (SIGINT, then SIGKILL) at teardown.
@@ -25,15 +27,26 @@ from groot_perception.runtime import (configure_ros_environment, format_paramete
 # In-process nodes of every test session get the project's DDS settings before rclpy is initialised.
 configure_ros_environment()
 
-# Domain ids: 40 per xdist worker from 10 up; 10..169 stays inside the range Linux leaves for DDS ports.
+# Domain ids: 40 per xdist worker from 10 up, then one per worker for module-scoped graphs; 10..169 stays
+# inside the range Linux leaves for DDS ports.
 DOMAINS_PER_WORKER = 40
 FIRST_DOMAIN = 10
+MAX_WORKERS = 3
 _domain_counter = itertools.count()
 
 
 def _worker_index(config) -> int:
     worker = getattr(config, "workerinput", {}).get("workerid", "gw0")
-    return int(worker[2:]) if worker.startswith("gw") else 0
+    index = int(worker[2:]) if worker.startswith("gw") else 0
+    if index >= MAX_WORKERS:
+        raise pytest.UsageError(f"xdist worker {worker}: the ROS domain ids are partitioned for at most "
+                                f"{MAX_WORKERS} workers (-n {MAX_WORKERS})")
+    return index
+
+
+def module_domain_id(request) -> int:
+    """A domain no per-test id uses, one per xdist worker (call from a module- or session-scoped fixture)."""
+    return FIRST_DOMAIN + DOMAINS_PER_WORKER * MAX_WORKERS + _worker_index(request.config)
 
 
 @pytest.fixture

@@ -48,7 +48,8 @@ class BagPlayerNode(Node):
         self.frame_topic = p("frame_topic", topics.CAMERA_COLOR.name, describe(
             "lockstep: the topic whose messages are the frames")).value
         wait_for = [t for t in p("wait_for_topics", [topics.CAMERA_COLOR.name], describe(
-            "start only once each of these topics has a subscriber ('*' = every played topic)")).value if t]
+            "start only once each of these topics has a subscriber ('*' = every played topic); a topic the bag "
+            "does not hold (a result a recorder keeps) counts subscribers other than this player")).value if t]
         self.wait_timeout = p("wait_timeout", 10.0, describe(
             "start anyway after waiting this long for subscribers (s)", min=0.0, max=600.0)).value
         if not str(self.bag) or str(self.bag) == ".":
@@ -73,6 +74,7 @@ class BagPlayerNode(Node):
         self.lockstep_seen: set = set()
         self.lockstep_subscription = None
         self.wait_for = [n for n in self.names if "*" in wait_for or n in wait_for]
+        self.wait_for_downstream = [t for t in wait_for if t != "*" and t not in self.names]
         self.wait_started = time.monotonic()
         self.started = False
         self.matched_at = None
@@ -90,6 +92,11 @@ class BagPlayerNode(Node):
                     import_message_type(types[0]), self.lockstep_topic, self.on_lockstep, 10)
                 return True
         return False
+
+    def others_subscribe(self, topic: str) -> bool:
+        """Whether a node other than this player subscribes ``topic`` (the lockstep subscription is ours)."""
+        me = (self.get_name(), self.get_namespace())
+        return any((i.node_name, i.node_namespace) != me for i in self.get_subscriptions_info_by_topic(topic))
 
     # --- playback --------------------------------------------------------------------------------------
     def start_pass(self) -> None:
@@ -111,6 +118,7 @@ class BagPlayerNode(Node):
 
     def ready(self) -> bool:
         waiting = [n for n in self.wait_for if self.publishers_by_topic[n].get_subscription_count() == 0]
+        waiting += [t for t in self.wait_for_downstream if not self.others_subscribe(t)]
         if self.lockstep_topic and not self.subscribe_lockstep():
             waiting.append(f"(a publisher of {self.lockstep_topic})")
         elif self.lockstep_subscription is not None and self.lockstep_subscription.get_publisher_count() == 0:
