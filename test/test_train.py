@@ -1,9 +1,11 @@
 """groot_train end to end on a tiny dataset: loss falls, checkpoints load, resume continues, bad config refused."""
 
 import json
+import math
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from groot_policy.checkpoint import load_checkpoint
@@ -31,7 +33,7 @@ def test_training_lowers_the_loss_keeps_the_best_and_resumes(dataset, tmp_path):
     tool = resolve_executable("groot_policy", "groot_train")
     out = tmp_path / "run"
     base = [tool, "--config", str(REPO / "config" / "train_cpu.yaml"), "--dataset", str(dataset), "--out", str(out),
-            "--set", "lr=0.001"]
+            "--set", "lr=0.001", "--set", "restart_epochs=3"]
     first = subprocess.run(base + ["--set", "epochs=6"], capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr
     log = json.loads((out / "log.json").read_text())
@@ -41,7 +43,15 @@ def test_training_lowers_the_loss_keeps_the_best_and_resumes(dataset, tmp_path):
     assert metadata["loss"] == min(losses) and (out / "loss.png").stat().st_size > 1000
     again = subprocess.run(base + ["--set", "epochs=8", "--resume"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
-    assert [e["epoch"] for e in json.loads((out / "log.json").read_text())["epochs"]] == list(range(8))
+    epochs = json.loads((out / "log.json").read_text())["epochs"]
+    assert [e["epoch"] for e in epochs] == list(range(8))
+    # The cosine cycles end on epoch boundaries, across the resume too: the rate logged after epoch e is the one
+    # the next epoch starts at, back at its maximum after every third epoch.
+    expected = [0.5e-3 * (1 + math.cos(math.pi * ((e + 1) % 3) / 3)) for e in range(8)]
+    assert np.allclose([e["lr"] for e in epochs], expected, rtol=1e-6), [e["lr"] for e in epochs]
+    other = subprocess.run(base[:-1] + ["restart_epochs=4", "--set", "epochs=9", "--resume"], capture_output=True,
+                           text=True, timeout=600)
+    assert other.returncode != 0 and "learning-rate schedule" in other.stderr, other.stderr
 
 
 def test_bad_training_config_is_refused(tmp_path):

@@ -121,10 +121,9 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
                                np.concatenate([d["gripper"] for d in data.demos]))
     net = net.to(device)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    batches_per_epoch = max(1, int(np.ceil(sum(int(np.ceil((n + model_config.history - 1) / model_config.history))
-                                               for n in data.lengths) / config.batch_size)))
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(optimizer, T_0=config.restart_epochs *
-                                                                     batches_per_epoch)
+    # T_0 in epochs, stepped with the fractional epoch: each cycle ends exactly at a multiple of restart_epochs
+    # (where epoch_<n>.pt is saved), however many windows an epoch's random offsets cut.
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(optimizer, T_0=config.restart_epochs)
     out.mkdir(parents=True, exist_ok=True)
     log = {"config": config.__dict__, "model": model_config.to_dict(), "dataset": str(dataset_path), "epochs": [],
            "device": device}
@@ -133,6 +132,10 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         state = torch.load(out / "last.pt", map_location=device, weights_only=True)
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
+        if state["scheduler"].get("T_0") != config.restart_epochs:
+            raise ValueError(f"{out / 'last.pt'}: its learning-rate schedule (T_0={state['scheduler'].get('T_0')}) is "
+                             f"not this run's (restart_epochs={config.restart_epochs} epochs; runs written before "
+                             "the schedule counted epochs kept it in batches): train into a new --out")
         scheduler.load_state_dict(state["scheduler"])
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
@@ -142,14 +145,15 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         net.train()
         windows = epoch_windows(data.lengths, model_config.history, rng)
         started, losses, targets = time.monotonic(), [], 0
-        for i in range(0, len(windows), config.batch_size):
+        batches = int(np.ceil(len(windows) / config.batch_size))
+        for b, i in enumerate(range(0, len(windows), config.batch_size)):
             batch = data.batch(windows[i:i + config.batch_size], device, net.observation_keys)
             loss = net.loss(batch)
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
             optimizer.step()
-            scheduler.step()
+            scheduler.step(epoch + (b + 1) / batches)
             losses.append(loss.item() * float(batch["valid"].sum()))
             targets += int(batch["valid"].sum())
         epoch_loss = sum(losses) / max(targets, 1)
