@@ -11,7 +11,6 @@ latched topic (extrinsics) is written into every new bag, so each episode bag is
 
 from __future__ import annotations
 
-import json
 import logging
 from collections import deque
 from dataclasses import dataclass, field
@@ -19,6 +18,7 @@ from pathlib import Path
 from typing import Callable, Deque, Dict, List, Optional, Tuple
 
 from groot_perception.bags import BagError, BagWriter, deserialize, has_header, header_stamp_ns
+from groot_perception.messages import episode_event
 
 LOG = logging.getLogger("groot.recorder")
 EPISODE_TOPIC = "/groot/episode"
@@ -112,8 +112,19 @@ class EpisodeRecorder:
         return None
 
     def _on_episode(self, receive_ns: int, raw: bytes, now_s: float) -> None:
-        info = json.loads(deserialize(raw, "std_msgs/msg/String").data)
-        event, stamp = info.get("event"), int(info.get("stamp_ns", 0))
+        text = deserialize(raw, "std_msgs/msg/String").data
+        info = episode_event(text)
+        try:
+            event, stamp = (info.get("event"), int(info.get("stamp_ns", 0))) if info is not None else (None, 0)
+        except (TypeError, ValueError):
+            event, stamp = None, 0
+        if event not in ("start", "end"):
+            # Unreadable or unknown: it splits nothing, but it is kept (the bag open now, else the one that just ended).
+            LOG.warning("%s: not a start/end event (%r); recorded without splitting", EPISODE_TOPIC, text[:80])
+            bag = self._bag_for(None)
+            if bag is not None:
+                bag.writer.write(EPISODE_TOPIC, receive_ns, raw)
+            return
         if event == "start":
             if self.current is not None:  # a start without an end: close what was open
                 self._begin_closing(self.current, stamp - 1, now_s)

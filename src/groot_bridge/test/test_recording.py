@@ -87,6 +87,20 @@ def test_close_mid_episode_leaves_a_readable_bag(tmp_path):
     assert camera_stamps(tmp_path / "bags" / "cut") == [s * MS for s in range(1, 11)]
 
 
+def test_an_unreadable_episode_event_is_kept_and_splits_nothing(tmp_path):
+    recorder = make_recorder(tmp_path)
+    recorder.record("/groot/episode", 1, event("start", "kept", 0), now_s=0.0)
+    recorder.record("/camera", 2, image(1 * MS), now_s=0.0)
+    for text in ("not json", json.dumps(["start"]), json.dumps({"event": "start", "stamp_ns": "soon"})):
+        recorder.record("/groot/episode", 3, serialize_message(String(data=text)), now_s=0.0)
+    recorder.record("/camera", 4, image(2 * MS), now_s=0.0)
+    recorder.record("/groot/episode", 5, event("end", "kept", 3 * MS), now_s=0.0)
+    recorder.expire(1.0)
+    assert [p.name for p in recorder.written] == ["kept"]
+    assert camera_stamps(recorder.written[0]) == [1 * MS, 2 * MS]
+    assert {t.name: t.count for t in bag_topics(recorder.written[0])}["/groot/episode"] == 5
+
+
 def test_an_existing_bag_is_never_overwritten(tmp_path):
     recorder = make_recorder(tmp_path)
     for _ in range(2):

@@ -7,8 +7,6 @@ The expert restarts on every ``/groot/episode`` start event.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
 from rclpy.node import Node
@@ -19,7 +17,7 @@ from groot_bridge.sim import BASE_FRAME, TASKS
 from groot_perception.osc import action_to_twist
 from groot_perception import topics
 from groot_perception.topics import SIM_OBJECT_POSES
-from groot_perception.messages import pose_to_matrix, stamp_to_ns
+from groot_perception.messages import episode_event, pose_to_matrix, stamp_to_ns
 from groot_perception.runtime import describe, node_main
 from groot_perception.sync import StampSynchronizer
 
@@ -43,9 +41,18 @@ class ExpertTeleopNode(Node):
         self.commands = 0
 
     def on_episode(self, msg: String) -> None:
-        info = json.loads(msg.data)
+        info = episode_event(msg.data)
+        if info is None:
+            self.get_logger().error(f"{topics.EPISODE.name}: unreadable event {msg.data[:80]!r}; ignored",
+                                    throttle_duration_sec=1.0)
+            return
         if info.get("event") == "start":
-            scale = float(info.get("perturbation", {}).get("object_scale", 1.0))
+            try:
+                scale = float((info.get("perturbation") or {}).get("object_scale", 1.0))
+            except (AttributeError, TypeError, ValueError):
+                self.get_logger().error(f"{topics.EPISODE.name}: perturbation {info.get('perturbation')!r} has no "
+                                        "numeric object_scale; the expert assumes 1.0")
+                scale = 1.0
             if scale != self.expert.object_scale:
                 self.expert = ScriptedExpert(self.task, object_scale=scale)
             self.expert.reset()
