@@ -25,6 +25,7 @@ setup(
             "expert_teleop_node = groot_bridge.nodes.expert_teleop_node:main",
             "recorder_node = groot_bridge.nodes.recorder_node:main",
             "bag_player = groot_bridge.nodes.bag_player_node:main",
+            "arm_adapter_node = groot_bridge.nodes.arm_adapter_node:main",
         ],
     },
 )
