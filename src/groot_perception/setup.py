@@ -20,6 +20,7 @@ setup(
     entry_points={
         "console_scripts": [
             "rgbd_node = groot_perception.nodes.rgbd_node:main",
+            "realsense_node = groot_perception.nodes.realsense_node:main",
             "pointcloud_node = groot_perception.nodes.pointcloud_node:main",
             "vos_node = groot_perception.nodes.vos_node:main",
             "groot_annotate = groot_perception.annotate_tool:main",
