@@ -129,3 +129,64 @@ def test_a_failed_demonstration_is_left_out_unless_kept(converted, tmp_path):
         assert ("failed demonstration" in run.stdout) == (not extra)
         with h5py.File(out) as f:
             assert f["data"].attrs["num_demos"] == demos
+
+
+def retimed_copy(bag, out):
+    """``bag`` as a real robot would record it: joint states 3 ms and the end-effector pose 4 ms after each camera
+    frame (plus 100 Hz joint states in between), teleop commands stamped 7 ms after the frame they follow."""
+    from groot_perception.bags import TYPESTORE, BagWriter, bag_topics
+    from groot_perception.messages import ns_to_stamp
+    shift = {topics.JOINT_STATES_TOPIC.name: 3, topics.EE_POSE.name: 4, topics.CMD_TWIST.name: 7}
+    writer = BagWriter(out)
+    for topic in bag_topics(bag):
+        writer.add_topic(topic.name, topic.type_name, topic.qos)
+    for topic, type_name, bag_time, raw in iter_messages(bag):
+        if topic in shift:
+            msg = deserialize(raw, type_name)
+            stamp = header_stamp_ns(raw)
+            copies = [(shift[topic], 1.0)] + ([(23, 1.01), (33, 1.02)] if topic == topics.JOINT_STATES_TOPIC.name else [])
+            for offset_ms, scale in copies:   # the in-between joint states are off by a few per cent: never picked
+                msg.header.stamp = ns_to_stamp(stamp + offset_ms * 1_000_000)
+                if scale != 1.0:
+                    msg.position = np.asarray(msg.position) * scale
+                writer.write(topic, bag_time + offset_ms * 1_000_000, TYPESTORE.serialize_cdr(msg, type_name))
+            continue
+        writer.write(topic, bag_time, raw)
+    writer.close()
+    return out
+
+
+def test_a_recording_with_separate_clocks_converts_like_the_stamped_one(converted, tmp_path):
+    _, annotation, paths = converted
+    retimed = retimed_copy(BAGS[0], tmp_path / "retimed")
+    out = tmp_path / "retimed.hdf5"
+    run = subprocess.run([resolve_executable("groot_policy", "groot_bag2dataset"), str(retimed), "--annotation",
+                          str(annotation), "--out", str(out), "--vos", "oracle"], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr + run.stdout
+    with h5py.File(out) as f, h5py.File(paths["oracle"]) as g:
+        a, b = f["data/demo_0"], g["data/demo_0"]
+        assert a.attrs["num_samples"] == b.attrs["num_samples"]
+        assert np.array_equal(a["actions"][:], b["actions"][:])
+        assert np.array_equal(a["obs/joint_states"][:], b["obs/joint_states"][:])
+        assert np.allclose(a["obs/object_points"][:], b["obs/object_points"][:])
+
+
+def test_streams_are_taken_at_the_control_rate_with_the_nearest_state():
+    from groot_policy.dataset import align_streams
+    ms = 1_000_000
+    frames = {int(round(i * 1000 / 30)) * ms: {"rgb": i, "depth": i, "intrinsics": i} for i in range(31)}   # 30 Hz
+    for t in range(0, 1001, 10):                                                                        # 100 Hz arm
+        frames.setdefault(t * ms + 2 * ms, {}).update(joints=t, fingers=t, ee=t)
+    actions = {(t + 5) * ms: np.full(7, t) for t in range(0, 1000, 50)}                                # 20 Hz teleop
+    kept, commands = align_streams(frames, actions)
+    stamps = sorted(kept)
+    assert 19 <= len(stamps) <= 21 and np.all(np.diff(stamps) >= 33 * ms) and np.all(np.diff(stamps) <= 67 * ms)
+    for s in stamps:
+        assert abs(kept[s]["joints"] * ms + 2 * ms - s) <= 5 * ms        # the nearest 100 Hz state
+        assert 0 <= commands[s][0] * ms + 5 * ms - s < 50 * ms or s - (commands[s][0] + 5) * ms <= 100 * ms
+    # No state near a frame: the frame is left out, not given a far-away state.
+    sparse = {s: e for s, e in frames.items() if "rgb" in e}
+    sparse[502 * ms] = {"joints": 1, "fingers": 1, "ee": 1}
+    kept, _ = align_streams(sparse, actions)
+    assert sorted(kept) and all(abs(s - 500 * ms) <= 25 * ms for s in kept)

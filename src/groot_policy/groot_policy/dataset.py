@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -126,6 +126,57 @@ def read_episode(bag: Path):
     return frames, actions, extrinsics
 
 
+CAMERA_KEYS, STATE_KEYS = ("rgb", "depth", "intrinsics"), (("joints", "fingers"), ("ee",))
+
+
+def align_streams(frames: Dict[int, Dict], actions: Dict[int, np.ndarray], *, period_ns: int = 50_000_000,
+                  state_slop_ns: int = 25_000_000, hold_ns: int = 100_000_000) -> Tuple[Dict[int, Dict], Dict]:
+    """One entry per control step: camera frame + robot state + the command that answers it.
+
+    The stand-in (and the policy in lockstep) stamps state and command with the camera frame's stamp, so they
+    match exactly. A real recording has separate clocks: a 30 Hz camera, joint states at their own rate, a
+    teleop's commands stamped when sent. Frames are then taken at the control rate (the camera frame nearest to
+    each ``period_ns`` tick), each with the joint state and end-effector pose nearest to it (within
+    ``state_slop_ns``) and the first command sent in the period after it — else the newest one before it, held
+    at most ``hold_ns`` (a teleop re-sends while the user holds still). Frames left without state or command
+    are left out. Returns (frames, actions) keyed by the kept camera stamps."""
+    camera = sorted(s for s, e in frames.items() if all(k in e for k in CAMERA_KEYS))
+    complete = [s for s in camera if s in actions and all(k in frames[s] for keys in STATE_KEYS for k in keys)]
+    if camera and len(complete) >= 0.9 * len(camera):    # one clock (the stand-in): exact matches
+        return {s: frames[s] for s in complete}, {s: actions[s] for s in complete}
+    ticks, taken = [], set()
+    if camera:
+        times = np.asarray(camera, np.int64)
+        for tick in range(camera[0], camera[-1] + 1, period_ns):
+            nearest = int(times[np.argmin(np.abs(times - tick))])
+            if abs(nearest - tick) <= period_ns // 2 and nearest not in taken:
+                taken.add(nearest)
+                ticks.append(nearest)
+    state_stamps = [np.asarray(sorted(s for s, e in frames.items() if all(k in e for k in keys)), np.int64)
+                    for keys in STATE_KEYS]
+    command_stamps = np.asarray(sorted(actions), np.int64)
+    out_frames, out_actions = {}, {}
+    for stamp in ticks:
+        entry = {k: frames[stamp][k] for k in frames[stamp]}
+        for keys, stamps in zip(STATE_KEYS, state_stamps):
+            if not stamps.size:
+                break
+            nearest = int(stamps[np.argmin(np.abs(stamps - stamp))])
+            if abs(nearest - stamp) > state_slop_ns:
+                break
+            entry.update({k: frames[nearest][k] for k in keys})
+        else:
+            i = int(np.searchsorted(command_stamps, stamp))
+            if i < command_stamps.size and command_stamps[i] < stamp + period_ns:
+                command = int(command_stamps[i])
+            elif i > 0 and stamp - command_stamps[i - 1] <= hold_ns:
+                command = int(command_stamps[i - 1])
+            else:
+                continue
+            out_frames[stamp], out_actions[stamp] = entry, actions[command]
+    return out_frames, out_actions
+
+
 def prepare_frames(frames: Dict[int, Dict], width: int, height: int) -> None:
     """Crop and resize every frame to the model resolution exactly as rgbd_node does (in place)."""
     for entry in frames.values():
@@ -145,8 +196,8 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
     frames, actions, T = read_episode(bag)
     if size is not None:
         prepare_frames(frames, *size)
-    required = ("rgb", "depth", "intrinsics", "joints", "ee")
-    stamps = [s for s in sorted(frames) if all(k in frames[s] for k in required) and s in actions]
+    frames, actions = align_streams(frames, actions)
+    stamps = sorted(frames)
     if not stamps:
         raise ValueError(f"bag {bag}: no frame with color, depth, camera_info, joints, ee pose and a command")
     first_motion = next((i for i, s in enumerate(stamps) if np.abs(actions[s][:6]).max() >= IDLE_THRESHOLD), None)
