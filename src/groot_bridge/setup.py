@@ -26,6 +26,7 @@ setup(
             "recorder_node = groot_bridge.nodes.recorder_node:main",
             "bag_player = groot_bridge.nodes.bag_player_node:main",
             "arm_adapter_node = groot_bridge.nodes.arm_adapter_node:main",
+            "groot_episode = groot_bridge.episode_tool:main",
         ],
     },
 )

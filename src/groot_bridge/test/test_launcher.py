@@ -141,3 +141,11 @@ def test_overrides_must_name_a_node_and_parameter():
         load_graph(TALKER_LISTENER, ["planner.rate=1"])
     with pytest.raises(ValueError, match="expected NODE.PARAM=VALUE"):
         load_graph(TALKER_LISTENER, ["rate=1"])
+
+
+@pytest.mark.parametrize("graph", sorted((REPO / "config" / "graphs").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_graph_loads_and_names_installed_executables(graph):
+    specs = load_graph(graph, [])
+    assert specs, graph
+    for spec in specs:
+        assert os.access(spec.command()[0], os.X_OK), f"{graph.name}: {spec.name} runs {spec.command()[0]}"

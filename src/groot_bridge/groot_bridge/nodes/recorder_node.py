@@ -27,7 +27,8 @@ from groot_perception.topics import import_message_type
 
 #: What a training set needs, plus the episode events and the simulator's truth (absent on a real robot).
 DEFAULT_TOPICS = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,
-                  topics.SOURCE_EXTRINSICS.name, topics.JOINT_STATES_TOPIC.name, topics.EE_POSE.name,
+                  topics.SOURCE_EXTRINSICS.name, topics.CAMERA_EXTRINSICS.name,   # the source's or the calibration's
+                  topics.JOINT_STATES_TOPIC.name, topics.EE_POSE.name,
                   topics.CMD_TWIST.name, topics.CMD_GRIPPER.name, topics.EPISODE.name,
                   topics.SIM_MASKS.name, topics.SIM_OBJECT_POSES.name]
 
