@@ -27,6 +27,7 @@ setup(
             "bag_player = groot_bridge.nodes.bag_player_node:main",
             "arm_adapter_node = groot_bridge.nodes.arm_adapter_node:main",
             "groot_episode = groot_bridge.episode_tool:main",
+            "groot_calibrate = groot_bridge.calibrate_tool:main",
         ],
     },
 )

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -82,9 +83,25 @@ DISTRACTOR_RGBA = ((0.15, 0.35, 0.9, 1.0), (0.95, 0.85, 0.1, 1.0), (0.6, 0.2, 0.
 DISTRACTOR_CLEARANCE = 0.09
 
 
-def _with_distractors(base_cls):
+@dataclass(frozen=True)
+class HandBoard:
+    """A calibration plate fixed to the Panda hand (``robot0_right_hand``): a thin box whose +z face shows
+    ``texture_png`` (e.g. a ChArUco board) over ``size_m`` (width, height), at ``pos`` / ``quat_wxyz`` in the
+    hand's frame. It has no collisions and next to no mass."""
+
+    texture_png: str
+    size_m: Tuple[float, float]
+    pos: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat_wxyz: Tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+HAND_BODY = "robot0_right_hand"
+
+
+def _with_distractors(base_cls, hand_board: Optional[HandBoard] = None):
     """``base_cls`` with MAX_DISTRACTORS extra free boxes merged into its model (robosuite scenes cannot gain
-    bodies at run time, so they are always built and parked when a setting does not use them)."""
+    bodies at run time, so they are always built and parked when a setting does not use them), and optionally a
+    calibration plate on the hand."""
     from robosuite.models.objects import BoxObject
 
     def _load_model(self):
@@ -93,9 +110,29 @@ def _with_distractors(base_cls):
                                              rgba=list(DISTRACTOR_RGBA[i]), rng=self.rng)
                                    for i in range(MAX_DISTRACTORS)]
         self.model.merge_objects(self.distractor_objects)
+        if hand_board is not None:
+            _add_hand_board(self.model, hand_board)
 
     # robosuite's metaclass registers every subclass by name; the name says what it is.
-    return type(f"{base_cls.__name__}WithDistractors", (base_cls,), {"_load_model": _load_model})
+    suffix = "WithDistractors" + ("AndHandBoard" if hand_board is not None else "")
+    return type(f"{base_cls.__name__}{suffix}", (base_cls,), {"_load_model": _load_model})
+
+
+def _add_hand_board(model, board: HandBoard) -> None:
+    from xml.etree import ElementTree as ET
+    if not Path(board.texture_png).is_file():
+        raise ValueError(f"hand board texture {board.texture_png}: not found")
+    hand = next((b for b in model.worldbody.iter("body") if b.get("name") == HAND_BODY), None)
+    if hand is None:
+        raise ValueError(f"hand board: no body {HAND_BODY!r} in the scene")
+    ET.SubElement(model.asset, "texture", name="groot_board_texture", type="2d", file=str(board.texture_png))
+    ET.SubElement(model.asset, "material", name="groot_board_material", texture="groot_board_texture",
+                  texrepeat="1 1", texuniform="false", specular="0", shininess="0", reflectance="0")
+    plate = ET.SubElement(hand, "body", name="groot_board", pos=" ".join(map(str, board.pos)),
+                          quat=" ".join(map(str, board.quat_wxyz)))
+    ET.SubElement(plate, "geom", name="groot_board_geom", type="box", material="groot_board_material",
+                  size=f"{board.size_m[0] / 2} {board.size_m[1] / 2} 0.001", contype="0", conaffinity="0",
+                  group="1", mass="0.0001")
 
 
 def _robosuite():
@@ -127,7 +164,7 @@ class Observation:
 class SimTask:
     def __init__(self, task: str = "stack", *, camera: str = "agentview", width: int = 224, height: int = 224,
                  seed: int = 0, perturbation: Perturbation = Perturbation(), success_hold_steps: int = 10,
-                 render: bool = True, action_noise: float = 0.0) -> None:
+                 render: bool = True, action_noise: float = 0.0, hand_board: Optional[HandBoard] = None) -> None:
         """``action_noise``: std of Gaussian noise added to the executed translation (normalized units; 1 = 5 cm per
         step), drawn reproducibly per episode seed. Demonstrations collected with it show the expert correcting
         perturbed states while its recorded commands stay clean (DART, Laskey et al. 2017)."""
@@ -154,7 +191,7 @@ class SimTask:
             kwargs.update(camera_names=[camera], camera_heights=self.height, camera_widths=self.width,
                           camera_depths=True, camera_segmentations="instance")
         from robosuite.environments.base import REGISTERED_ENVS
-        self.env = _with_distractors(REGISTERED_ENVS[self.spec.env_name])(**kwargs)
+        self.env = _with_distractors(REGISTERED_ENVS[self.spec.env_name], hand_board)(**kwargs)
         self.sim = self.env.sim
         self.model = self.sim.model
         self._mujoco_names()
@@ -364,6 +401,15 @@ class SimTask:
         self._step += 1
         self.last = self._observe(raw)
         return self.last
+
+    def set_camera_rendering(self, enabled: bool) -> None:
+        """Stop rendering the camera (moving the arm many steps between pictures) or start again; the observation
+        holds zero images while it is off. Needs a task built with ``render=True``."""
+        if not self.env.has_offscreen_renderer:
+            raise ValueError("camera rendering: this SimTask was built with render=False")
+        for suffix in ("image", "depth", "segmentation_instance"):
+            self.env.modify_observable(f"{self.camera}_{suffix}", "enabled", bool(enabled))
+        self.render = bool(enabled)
 
     def _check_success(self) -> bool:
         if self.task_name == "lift":

@@ -83,6 +83,22 @@ def find_board(image: np.ndarray, intrinsics: CameraIntrinsics, spec: BoardSpec 
     return BoardView(to_matrix(rvec, tvec), int(len(ids)), rms, image_points, object_points)
 
 
+def render_board_view(T_camera_board: np.ndarray, intrinsics: CameraIntrinsics, spec: BoardSpec = BoardSpec(),
+                      pixels_per_square: int = 60, background: int = 90) -> np.ndarray:
+    """A synthetic grey view of the board at ``T_camera_board`` through a pinhole camera (no distortion). The
+    board frame is OpenCV's: origin at the outer corner, x along a row, y down the columns, z into the board (a
+    camera reading it looks along +z)."""
+    image = spec.image(pixels_per_square, margin_squares=0.5)
+    scale, margin = spec.square_m / pixels_per_square, 0.5 * spec.square_m
+    h, w = image.shape
+    corners_px = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float64)
+    corners_board = np.column_stack([corners_px * scale - margin, np.zeros(4)])
+    projected, _ = cv2.projectPoints(corners_board, cv2.Rodrigues(T_camera_board[:3, :3])[0], T_camera_board[:3, 3],
+                                     intrinsics.k, None)
+    H = cv2.getPerspectiveTransform(corners_px.astype(np.float32), projected.reshape(4, 2).astype(np.float32))
+    return cv2.warpPerspective(image, H, (intrinsics.width, intrinsics.height), borderValue=background)
+
+
 def to_matrix(rvec, tvec) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3, 1))[0]

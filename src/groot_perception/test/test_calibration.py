@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from groot_perception.calibration import (BoardSpec, BoardView, CalibrationError, check_intrinsics, find_board,
-                                          pose_difference, solve_hand_eye, write_calibration)
+                                          pose_difference, render_board_view, solve_hand_eye, write_calibration)
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.rgbd import load_calibration
 from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
@@ -39,18 +39,8 @@ def views_for(poses, rng=None, noise=0.0):
     return views
 
 
-def render_board(T_camera_board, spec=SPEC, pixels_per_square=60):
-    """The board seen by the pinhole camera K at T_camera_board (board frame: origin at a corner, z out)."""
-    image = spec.image(pixels_per_square, margin_squares=0.5)
-    scale = spec.square_m / pixels_per_square
-    margin = 0.5 * spec.square_m
-    h, w = image.shape
-    corners_px = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float64)
-    corners_board = np.column_stack([corners_px * scale - margin, np.zeros(4)])
-    projected, _ = cv2.projectPoints(corners_board, cv2.Rodrigues(T_camera_board[:3, :3])[0], T_camera_board[:3, 3], K,
-                                     None)
-    H = cv2.getPerspectiveTransform(corners_px.astype(np.float32), projected.reshape(4, 2).astype(np.float32))
-    return cv2.warpPerspective(image, H, (640, 480), borderValue=90)
+def render_board(T_camera_board, spec=SPEC):
+    return render_board_view(T_camera_board, INTRINSICS, spec)
 
 
 def test_the_board_pose_is_found_in_a_rendered_view():
