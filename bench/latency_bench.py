@@ -48,6 +48,9 @@ def main() -> None:
     parser.add_argument("--task", default="stack")
     parser.add_argument("--duration", type=float, default=30.0, help="seconds measured after the warm-up")
     parser.add_argument("--warmup", type=float, default=3.0, help="seconds ignored after the first command")
+    parser.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE",
+                        help="a policy_node parameter, e.g. trigger=frame or group_masking=masked")
+    parser.add_argument("--name", default="latency", help="results file name (bench/results/NAME.{json,md})")
     args = parser.parse_args()
 
     from groot_perception.runtime import configure_ros_environment, resolve_executable, ros_child_environment
@@ -70,7 +73,8 @@ def main() -> None:
          "-p", "sim_bridge.episodes=0",   # episodes follow one another for the whole measurement
          "-p", "policy_node.clock_mode=realtime", "-p", f"policy_node.checkpoint={args.checkpoint.resolve()}",
          "-p", f"vos_node.annotation={args.annotation.resolve()}",
-         "-p", f"pointcloud_node.object_ids={json.dumps(TASK_OBJECT_IDS[args.task])}"],
+         "-p", f"pointcloud_node.object_ids={json.dumps(TASK_OBJECT_IDS[args.task])}",
+         *[a for kv in args.policy for a in ("-p", f"policy_node.{kv}")]],
         env=ros_child_environment(domain_id=DOMAIN_ID), stdout=graph_log, stderr=subprocess.STDOUT)
     rclpy.init()
     node = Node("latency_bench")
@@ -130,8 +134,10 @@ def main() -> None:
         f"{tick['p99']:.2f} | {tick['max']:.2f} |\n\n"
         f"{len(measured_cmd)} commands in {args.duration:.0f} s answering {answered} distinct frames; "
         f"stale commands: {values.get('stale_commands', '?')}, missing: {values.get('missing_commands', '?')}.")
-    save_results("latency", f"Realtime closed loop, {args.task}, tabletop VOS, checkpoint {args.checkpoint.name}",
-                 table, rows=rows, policy_tick=tick, diagnostics=values, duration_s=args.duration)
+    save_results(args.name, f"Realtime closed loop, {args.task}, tabletop VOS, checkpoint {args.checkpoint.name}"
+                 f"{', policy ' + ', '.join(args.policy) if args.policy else ''}",
+                 table, rows=rows, policy_tick=tick, diagnostics=values, duration_s=args.duration,
+                 policy_parameters=args.policy)
 
 
 if __name__ == "__main__":

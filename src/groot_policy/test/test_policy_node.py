@@ -167,6 +167,26 @@ def test_lockstep_answers_each_observation_once_with_its_stamp(ros_context, spaw
     assert probe.twists[3][1].twist == probe.twists[2][1].twist
 
 
+def test_frame_trigger_answers_each_frame_as_it_arrives_and_still_stops_when_frames_stop(ros_context, spawn_node,
+                                                                                        checkpoint):
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "trigger": "frame", "enabled": True,
+        "stale_after": STALE_AFTER})
+    probe = Probe(ros_context)
+    assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
+    probe.stream(1.0)
+    answered = [stamp_to_ns(m.header.stamp) for _, m in probe.twists if not is_zero(m)]
+    # One command per frame (the timer adds nothing while frames keep coming), each carrying its frame's stamp.
+    assert len(answered) >= len(probe.stamps) // 2 and len(set(answered)) == len(answered), node.output()
+    assert set(answered) <= set(probe.stamps)
+    stopped = time.monotonic()
+    probe.spin(STALE_AFTER + 0.4)
+    later = [(t, m) for t, m in probe.twists if t > stopped]
+    assert later and is_zero(later[-1][1]), "the arm was not stopped after frames stopped"
+    bad = spawn_node("groot_policy", "policy_node", parameters={"checkpoint": str(checkpoint), "trigger": "sometimes"})
+    assert bad.process.wait(timeout=60) != 0 and "parameter trigger 'sometimes'" in bad.output()
+
+
 def test_missing_checkpoint_is_refused_by_name(spawn_node, tmp_path):
     node = spawn_node("groot_policy", "policy_node", parameters={"checkpoint": str(tmp_path / "nope.pt")})
     assert node.process.wait(timeout=30) != 0

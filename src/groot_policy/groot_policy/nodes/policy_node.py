@@ -60,6 +60,12 @@ class PolicyNode(Node):
         stale_after = p("stale_after", 0.15, describe(
             "an observation older than this (s) is stale: zero twist until fresh input arrives", min=0.01,
             max=5.0)).value
+        self.trigger = p("trigger", "timer", describe(
+            "realtime: timer = act on the newest frame at rate_hz (a steady command stream); frame = act as each "
+            "frame arrives (less latency; the timer then only holds the command or stops the arm when frames stop)",
+            read_only=True)).value
+        if self.trigger not in ("timer", "frame"):
+            raise ValueError(f"parameter trigger {self.trigger!r}: expected 'timer' or 'frame'")
         self.phase_margin = p("phase_margin", 0.008, describe(
             "realtime: the control tick is kept this long (s) after observations arrive, so a frame waits for the "
             "tick at most about this long; 0 = never re-phase the timer", min=0.0, max=0.05)).value
@@ -130,6 +136,7 @@ class PolicyNode(Node):
         self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(SetBool, "~/enable", self.on_enable)
+        self.period_s, self.published_at = 1.0 / rate_hz, 0.0
         if self.clock_mode == "realtime":
             self.control_timer = self.create_timer(1.0 / rate_hz, self.on_timer)
         self.create_timer(1.0, self.publish_diagnostics)
@@ -221,6 +228,9 @@ class PolicyNode(Node):
         self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers), ee_position=ee, rgb=rgb,
                                              depth=depth))
         self.arrived_at = time.monotonic()
+        if self.clock_mode == "realtime" and self.trigger == "frame":
+            self.run_tick(age_s=max(0.0, (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9))
+            return
         if self.clock_mode == "realtime" and self.phase_pending:
             self.rephase()
         if self.clock_mode == "lockstep":
@@ -255,10 +265,12 @@ class PolicyNode(Node):
 
     # --- control ------------------------------------------------------------------------------------------
     def on_timer(self) -> None:
+        if self.trigger == "frame" and time.monotonic() - self.published_at < self.period_s:
+            return   # a frame was answered within the period: nothing to hold or to stop
         age = (self.get_clock().now().nanoseconds - self.latest[0]) * 1e-9 if self.latest else float("inf")
         fresh = self.latest is not None and self.latest[0] != self.loop.last_stamp_ns
         self.run_tick(age_s=age)
-        if fresh and self.phase_margin > 0:
+        if fresh and self.phase_margin > 0 and self.trigger == "timer":
             self.note_wait(time.monotonic() - self.arrived_at)
 
     # --- phase: a frame should not wait most of a period for the tick ------------------------------------
@@ -307,6 +319,7 @@ class PolicyNode(Node):
 
     def publish(self, command) -> None:
         self.last_command = command
+        self.published_at = time.monotonic()
         self.gripper_pub.publish(Float32(data=float(command.gripper)))
         twist = TwistStamped()
         if command.stamp_ns:
