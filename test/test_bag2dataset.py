@@ -96,13 +96,25 @@ def test_a_truncated_bag_is_named_and_can_be_skipped(converted, tmp_path):
         assert f["data"].attrs["num_demos"] == 1
 
 
-def failed_copy(bag: Path, out: Path) -> Path:
-    """``bag`` rewritten with its /groot/episode end event reporting success=false."""
-    from groot_perception.bags import TYPESTORE, BagWriter, bag_topics
+def rewritten_bag(bag: Path, out: Path, edit) -> Path:
+    """A copy of ``bag`` where ``edit(topic, type_name, bag_time, raw)`` gives each message's replacements, as a
+    list of (bag_time, raw) (the same message untouched: ``[(bag_time, raw)]``)."""
+    from groot_perception.bags import BagWriter, bag_topics
     writer = BagWriter(out)
     for topic in bag_topics(bag):
         writer.add_topic(topic.name, topic.type_name, topic.qos)
-    for topic, type_name, stamp, raw in iter_messages(bag):
+    for topic, type_name, bag_time, raw in iter_messages(bag):
+        for when, data in edit(topic, type_name, bag_time, raw):
+            writer.write(topic, when, data)
+    writer.close()
+    return out
+
+
+def failed_copy(bag: Path, out: Path) -> Path:
+    """``bag`` rewritten with its /groot/episode end event reporting success=false."""
+    from groot_perception.bags import TYPESTORE
+
+    def edit(topic, type_name, bag_time, raw):
         if topic == topics.EPISODE.name:
             msg = deserialize(raw, type_name)
             event = json.loads(msg.data)
@@ -110,9 +122,9 @@ def failed_copy(bag: Path, out: Path) -> Path:
                 event["success"] = False
                 msg.data = json.dumps(event)
                 raw = TYPESTORE.serialize_cdr(msg, type_name)
-        writer.write(topic, stamp, raw)
-    writer.close()
-    return out
+        return [(bag_time, raw)]
+
+    return rewritten_bag(bag, out, edit)
 
 
 def test_a_failed_demonstration_is_left_out_unless_kept(converted, tmp_path):
@@ -134,26 +146,23 @@ def test_a_failed_demonstration_is_left_out_unless_kept(converted, tmp_path):
 def retimed_copy(bag, out):
     """``bag`` as a real robot would record it: joint states 3 ms and the end-effector pose 4 ms after each camera
     frame (plus 100 Hz joint states in between), teleop commands stamped 7 ms after the frame they follow."""
-    from groot_perception.bags import TYPESTORE, BagWriter, bag_topics
+    from groot_perception.bags import TYPESTORE
     from groot_perception.messages import ns_to_stamp
     shift = {topics.JOINT_STATES_TOPIC.name: 3, topics.EE_POSE.name: 4, topics.CMD_TWIST.name: 7}
-    writer = BagWriter(out)
-    for topic in bag_topics(bag):
-        writer.add_topic(topic.name, topic.type_name, topic.qos)
-    for topic, type_name, bag_time, raw in iter_messages(bag):
-        if topic in shift:
-            msg = deserialize(raw, type_name)
-            stamp = header_stamp_ns(raw)
-            copies = [(shift[topic], 1.0)] + ([(23, 1.01), (33, 1.02)] if topic == topics.JOINT_STATES_TOPIC.name else [])
-            for offset_ms, scale in copies:   # the in-between joint states are off by a few per cent: never picked
-                msg.header.stamp = ns_to_stamp(stamp + offset_ms * 1_000_000)
-                if scale != 1.0:
-                    msg.position = np.asarray(msg.position) * scale
-                writer.write(topic, bag_time + offset_ms * 1_000_000, TYPESTORE.serialize_cdr(msg, type_name))
-            continue
-        writer.write(topic, bag_time, raw)
-    writer.close()
-    return out
+
+    def edit(topic, type_name, bag_time, raw):
+        if topic not in shift:
+            return [(bag_time, raw)]
+        msg, stamp, copies = deserialize(raw, type_name), header_stamp_ns(raw), []
+        extra = [(23, 1.01), (33, 1.02)] if topic == topics.JOINT_STATES_TOPIC.name else []
+        for offset_ms, scale in [(shift[topic], 1.0)] + extra:   # the in-between states are off by a few per cent
+            msg.header.stamp = ns_to_stamp(stamp + offset_ms * 1_000_000)
+            if scale != 1.0:
+                msg.position = np.asarray(msg.position) * scale
+            copies.append((bag_time + offset_ms * 1_000_000, TYPESTORE.serialize_cdr(msg, type_name)))
+        return copies
+
+    return rewritten_bag(bag, out, edit)
 
 
 def test_a_recording_with_separate_clocks_converts_like_the_stamped_one(converted, tmp_path):
