@@ -19,8 +19,7 @@ import numpy as np
 import torch
 from results_io import save_results
 
-from groot_policy.model import GrootPolicyNet, config_named
-from groot_policy.train import DemoSet
+from groot_policy.train import network_for
 from groot_policy.windows import epoch_windows, overlapping_windows
 
 
@@ -30,7 +29,7 @@ def measure(net, data, windows, batch_size, batches, last_only):
     for i in range(batches + 1):
         chunk = windows[i * batch_size:(i + 1) * batch_size]
         start = time.perf_counter()
-        batch = data.batch(chunk, "cpu")
+        batch = data.batch(chunk, "cpu", net.observation_keys)
         if last_only:  # the straightforward loop: only the window's last step is a target
             batch["valid"] = torch.zeros_like(batch["valid"])
             batch["valid"][:, -1] = 1.0
@@ -53,9 +52,8 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=16)
     args = parser.parse_args()
     torch.manual_seed(0)
-    data = DemoSet(args.dataset)
-    config = config_named(args.model, num_objects=data.num_objects, group_size=data.group_size)
-    net = GrootPolicyNet(config).train()
+    data, config, net = network_for(args.dataset, args.model)   # the network groot_train builds
+    net.train()
     rng = np.random.default_rng(0)
     ours = epoch_windows(data.lengths, config.history, rng)
     straight = overlapping_windows(data.lengths, config.history)

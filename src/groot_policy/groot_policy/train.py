@@ -105,20 +105,26 @@ class DemoSet:
         return out
 
 
-def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = False) -> Dict:
-    torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    named = config_named(config.model)
+def network_for(dataset_path: Path, model: str):
+    """The training set read for configuration ``model`` and a fresh network sized to it, with the set's
+    proprioception statistics: (DemoSet, model config, network). ``groot_train`` and bench/train_bench.py."""
+    named = config_named(model)
     images = named.observation == "rgbd"
     data = DemoSet(dataset_path, images=images, ee_position=named.ee_dim > 0)
-    model_config = config_named(config.model, num_objects=0 if images else data.num_objects,
-                                group_size=data.group_size)
+    model_config = config_named(model, num_objects=0 if images else data.num_objects, group_size=data.group_size)
     if images and data.demos[0]["rgb"].shape[1] != model_config.image_size:
         model_config = replace(model_config, image_size=int(data.demos[0]["rgb"].shape[1]))
     net = build_network(model_config)
     net.set_proprio_statistics(np.concatenate([d["joints"] for d in data.demos]),
                                np.concatenate([d["gripper"] for d in data.demos]))
+    return data, model_config, net
+
+
+def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = False) -> Dict:
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    data, model_config, net = network_for(dataset_path, config.model)
     net = net.to(device)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     # T_0 in epochs, stepped with the fractional epoch: each cycle ends exactly at a multiple of restart_epochs
