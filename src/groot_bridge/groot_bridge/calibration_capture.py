@@ -28,7 +28,7 @@ def capture_samples(folder: Path, stdin: TextIO, timeout_s: float = 30.0, log=pr
     from sensor_msgs.msg import CameraInfo, Image
 
     from groot_bridge.calibrate_tool import save_samples
-    from groot_perception.messages import camera_info_to_intrinsics, image_to_array, pose_to_matrix, stamp_to_ns
+    from groot_perception.messages import camera_info_to_intrinsics, color_image_to_rgb, pose_to_matrix, stamp_to_ns
 
     rclpy.init()
     node = rclpy.create_node("groot_calibrate_capture")
@@ -80,8 +80,7 @@ def capture_samples(folder: Path, stdin: TextIO, timeout_s: float = 30.0, log=pr
                 log(f"not kept: the nearest end-effector pose is {gap / 1e6:.0f} ms from the image (limit "
                     f"{MAX_POSE_GAP_S * 1e3:.0f} ms); is the arm driver publishing?")
                 continue
-            image = image_to_array(image_msg, source=topics.CAMERA_COLOR.name, expected_encodings=("rgb8", "bgr8"))
-            images.append(np.ascontiguousarray(image[:, :, ::-1] if image_msg.encoding == "bgr8" else image))
+            images.append(np.ascontiguousarray(color_image_to_rgb(image_msg, source=topics.CAMERA_COLOR.name)))
             kept.append(pose)
             intrinsics = camera_info_to_intrinsics(info_msg, source=topics.CAMERA_INFO.name)
             frame_id = info_msg.header.frame_id or frame_id

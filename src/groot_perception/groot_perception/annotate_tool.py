@@ -28,7 +28,7 @@ from groot_perception.annotation import (iou, load_scribbles, masks_from_scribbl
 from groot_perception.bags import BagError, deserialize, iter_messages
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
-from groot_perception.messages import image_to_array, stamp_to_ns
+from groot_perception.messages import color_image_to_rgb, image_to_array, stamp_to_ns
 
 LOG = logging.getLogger("groot.annotate")
 SIM_MASKS_TOPIC = topics.SIM_MASKS.name
@@ -70,8 +70,7 @@ def first_visible_frame(bag: Path, object_count: Optional[int]) -> Tuple[np.ndar
         if topic == SIM_MASKS_TOPIC:
             masks[stamp] = image_to_array(msg, source=f"{bag}:{topic}").copy()
         else:
-            color = image_to_array(msg, source=f"{bag}:{topic}", expected_encodings=("rgb8", "bgr8"))
-            colors[stamp] = (color[:, :, ::-1] if msg.encoding == "bgr8" else color).copy()
+            colors[stamp] = color_image_to_rgb(msg, source=f"{bag}:{topic}").copy()
             if object_count is None:
                 return colors[stamp], stamp, None
         if stamp in colors and stamp in masks:

@@ -88,6 +88,12 @@ def make_header(stamp_ns: int, frame_id: str):
 
 # --- sensor_msgs/Image ----------------------------------------------------------------------------------
 
+def color_image_to_rgb(msg, *, source: Optional[str] = None) -> np.ndarray:
+    """A color ``sensor_msgs/Image`` (rgb8 or bgr8) → (H, W, 3) uint8 RGB (a view; bgr8 reversed, not copied)."""
+    color = image_to_array(msg, source=source, expected_encodings=("rgb8", "bgr8"))
+    return color[:, :, ::-1] if msg.encoding == "bgr8" else color
+
+
 def image_to_array(msg, *, source: Optional[str] = None, expected_encodings: Optional[Sequence[str]] = None
                    ) -> np.ndarray:
     """``sensor_msgs/Image`` → (H, W) or (H, W, C) array in native byte order.

@@ -121,12 +121,6 @@ class RealSenseCamera:
             self.pipeline = None
 
 
-def open_camera(settings: RealSenseSettings, sdk=None) -> RealSenseCamera:
-    camera = RealSenseCamera(settings, sdk)
-    camera.start()
-    return camera
-
-
 def frame_summary(frame: Optional[RealSenseFrame]) -> str:
     if frame is None:
         return "no frame"

@@ -15,7 +15,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
 from groot_perception import topics
-from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, image_to_array,
+from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, color_image_to_rgb, image_to_array,
                                        intrinsics_to_camera_info, matrix_to_transform, stamp_to_ns,
                                        transform_to_matrix)
 from groot_perception.rgbd import RgbdFrame, StampGuard, load_calibration, prepare_frame
@@ -86,9 +86,7 @@ class RgbdNode(Node):
             log.warning(f"{topics.CAMERA_COLOR.name}: {reason}; frame dropped", throttle_duration_sec=THROTTLE_S)
             return
         try:
-            color = image_to_array(color_msg, source=topics.CAMERA_COLOR.name, expected_encodings=("rgb8", "bgr8"))
-            if color_msg.encoding == "bgr8":
-                color = color[:, :, ::-1]
+            color = color_image_to_rgb(color_msg, source=topics.CAMERA_COLOR.name)
             depth = image_to_array(depth_msg, source=topics.CAMERA_DEPTH.name, expected_encodings=("16UC1", "32FC1"))
             intrinsics = camera_info_to_intrinsics(info_msg, source=topics.CAMERA_INFO.name)
             frame = prepare_frame(RgbdFrame(color, depth, intrinsics), self.width, self.height)
