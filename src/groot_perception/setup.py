@@ -24,6 +24,7 @@ setup(
             "pointcloud_node = groot_perception.nodes.pointcloud_node:main",
             "vos_node = groot_perception.nodes.vos_node:main",
             "groot_annotate = groot_perception.annotate_tool:main",
+            "groot_correspond = groot_perception.correspond_tool:main",
         ],
         # Test fixtures (fresh rclpy Context, unique domain id, node subprocesses) for every package's tests.
         "pytest11": ["groot_ros = groot_perception.testing"],

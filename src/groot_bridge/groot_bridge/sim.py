@@ -79,6 +79,13 @@ MAX_DISTRACTORS = 4
 #: Distractors: small boxes unlike the task objects in colour; unused ones are parked out of view on the floor.
 DISTRACTOR_SIZES = ((0.022, 0.022, 0.022), (0.03, 0.018, 0.02), (0.018, 0.018, 0.035), (0.025, 0.025, 0.015))
 DISTRACTOR_RGBA = ((0.15, 0.35, 0.9, 1.0), (0.95, 0.85, 0.1, 1.0), (0.6, 0.2, 0.7, 1.0), (0.95, 0.95, 0.95, 1.0))
+#: Distractor sets (chosen when a SimTask is built): ``boxes`` — the boxes above, the same category as the stack and
+#: lift cubes; ``mixed`` — cylinders and balls of similar size and the same colours, other categories (what a
+#: person would call a distractor next to a box). Each entry: (kind, robosuite size), kind box | cylinder | ball.
+DISTRACTOR_SETS = {
+    "boxes": tuple(("box", size) for size in DISTRACTOR_SIZES),
+    "mixed": (("cylinder", (0.022, 0.022)), ("ball", (0.024,)), ("cylinder", (0.018, 0.035)), ("ball", (0.02,))),
+}
 #: Minimum centre distance (m) between a distractor and a task object or another distractor.
 DISTRACTOR_CLEARANCE = 0.09
 
@@ -98,23 +105,31 @@ class HandBoard:
 HAND_BODY = "robot0_right_hand"
 
 
-def _with_distractors(base_cls, hand_board: Optional[HandBoard] = None):
-    """``base_cls`` with MAX_DISTRACTORS extra free boxes merged into its model (robosuite scenes cannot gain
-    bodies at run time, so they are always built and parked when a setting does not use them), and optionally a
-    calibration plate on the hand."""
-    from robosuite.models.objects import BoxObject
+def distractor_half_height(kind: str, size: Sequence[float]) -> float:
+    return float(size[0] if kind == "ball" else size[1] if kind == "cylinder" else size[2])
+
+
+def _with_distractors(base_cls, hand_board: Optional[HandBoard] = None, distractor_set: str = "boxes"):
+    """``base_cls`` with MAX_DISTRACTORS extra free objects (``DISTRACTOR_SETS[distractor_set]``) merged into its
+    model (robosuite scenes cannot gain bodies at run time, so they are always built and parked when a setting
+    does not use them), and optionally a calibration plate on the hand."""
+    from robosuite.models.objects import BallObject, BoxObject, CylinderObject
+    classes = {"box": BoxObject, "cylinder": CylinderObject, "ball": BallObject}
 
     def _load_model(self):
         base_cls._load_model(self)
-        self.distractor_objects = [BoxObject(name=f"distractor{i}", size=list(DISTRACTOR_SIZES[i]),
-                                             rgba=list(DISTRACTOR_RGBA[i]), rng=self.rng)
-                                   for i in range(MAX_DISTRACTORS)]
+        # Sizes are fixed, so the generator robosuite draws random ones from is not needed (and not every
+        # primitive takes it).
+        self.distractor_objects = [classes[kind](name=f"distractor{i}", size=list(size),
+                                                 rgba=list(DISTRACTOR_RGBA[i]))
+                                   for i, (kind, size) in enumerate(DISTRACTOR_SETS[distractor_set])]
         self.model.merge_objects(self.distractor_objects)
         if hand_board is not None:
             _add_hand_board(self.model, hand_board)
 
     # robosuite's metaclass registers every subclass by name; the name says what it is.
-    suffix = "WithDistractors" + ("AndHandBoard" if hand_board is not None else "")
+    suffix = ("WithDistractors" if distractor_set == "boxes" else f"With{distractor_set.title()}Distractors") + (
+        "AndHandBoard" if hand_board is not None else "")
     return type(f"{base_cls.__name__}{suffix}", (base_cls,), {"_load_model": _load_model})
 
 
@@ -164,7 +179,8 @@ class Observation:
 class SimTask:
     def __init__(self, task: str = "stack", *, camera: str = "agentview", width: int = 224, height: int = 224,
                  seed: int = 0, perturbation: Perturbation = Perturbation(), success_hold_steps: int = 10,
-                 render: bool = True, action_noise: float = 0.0, hand_board: Optional[HandBoard] = None) -> None:
+                 render: bool = True, action_noise: float = 0.0, hand_board: Optional[HandBoard] = None,
+                 distractor_set: str = "boxes") -> None:
         """``action_noise``: std of Gaussian noise added to the executed translation (normalized units; 1 = 5 cm per
         step), drawn reproducibly per episode seed. Demonstrations collected with it show the expert correcting
         perturbed states while its recorded commands stay clean (DART, Laskey et al. 2017)."""
@@ -191,7 +207,10 @@ class SimTask:
             kwargs.update(camera_names=[camera], camera_heights=self.height, camera_widths=self.width,
                           camera_depths=True, camera_segmentations="instance")
         from robosuite.environments.base import REGISTERED_ENVS
-        self.env = _with_distractors(REGISTERED_ENVS[self.spec.env_name], hand_board)(**kwargs)
+        if distractor_set not in DISTRACTOR_SETS:
+            raise ValueError(f"distractor set {distractor_set!r}: expected one of {', '.join(DISTRACTOR_SETS)}")
+        self.distractor_set = distractor_set
+        self.env = _with_distractors(REGISTERED_ENVS[self.spec.env_name], hand_board, distractor_set)(**kwargs)
         self.sim = self.env.sim
         self.model = self.sim.model
         self._mujoco_names()
@@ -360,7 +379,7 @@ class SimTask:
                     if all(np.linalg.norm(xy - other) > DISTRACTOR_CLEARANCE for other in taken):
                         break
                 taken.append(xy)
-                z = table_z + DISTRACTOR_SIZES[i][2] + 0.005
+                z = table_z + distractor_half_height(*DISTRACTOR_SETS[self.distractor_set][i]) + 0.005
                 yaw = rng.uniform(0, np.pi)
                 quat = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]  # MuJoCo order w, x, y, z
                 position = [xy[0], xy[1], z]

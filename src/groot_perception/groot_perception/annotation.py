@@ -226,6 +226,15 @@ class Annotation:
         return None if k is None else np.asarray(k, float).reshape(3, 3)
 
     @property
+    def robot_id(self) -> Optional[int]:
+        """The robot's id: the object named "robot", else (the annotation convention: the robot last) the last
+        id when there are several objects."""
+        lowered = [n.strip().lower() for n in self.names]
+        if "robot" in lowered:
+            return lowered.index("robot") + 1
+        return len(self.names) if len(self.names) > 1 else None
+
+    @property
     def T_base_camera(self) -> Optional[np.ndarray]:
         """The camera pose when the annotated frame was taken (recorded by groot_annotate when the bag had it)."""
         t = self.info.get("T_base_camera")

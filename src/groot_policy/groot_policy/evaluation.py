@@ -5,6 +5,7 @@
     groot_eval ... --vos oracle                                   # the perception upper bound
     groot_eval ... --setting-param camera-hard:camera_yaw_deg=30  # a magnitude of one setting
     groot_eval ... --sim horizon=200                              # any sim_bridge parameter, every setting
+    groot_eval ... --settings new-object --new-object-correspondence   # also: new-object primed by correspondence
 
 Each (setting, seed) cell runs ``config/graphs/closed_loop.yaml`` (sim bridge → rgbd → vos → pointcloud → policy,
 lockstep) as real processes for ``--episodes`` episodes, and is saved as ``cells/<method>/<setting>/seed<k>.json`` with the
@@ -12,6 +13,11 @@ episodes, the wall and CPU seconds it took and everything that defines it. A cel
 definition is skipped, so an interrupted or partial protocol resumes and the table can be built in parts.
 ``episodes.csv``, ``summary.json``, ``table.md`` (success mean ± std over seeds, the paper's Table 1 layout) and
 ``success.png`` are rewritten from every saved cell after each one.
+
+``--new-object-correspondence`` adds, for each new-object seed, a cell of method ``<method>+correspondence``:
+``vos_node`` primes every episode on its first frame through the correspondence model
+(:mod:`groot_perception.correspondence`) instead of on the training annotation, so both rows stand side by side
+in the table. Its VOS is recorded as ``tabletop+correspondence``.
 
 Seed ``k`` runs episodes with simulator seeds ``EVAL_SEED_BASE + 1000 k + i`` (the demonstrations use 0..N-1)
 and the policy with seed ``k``.
@@ -44,6 +50,7 @@ LOG = logging.getLogger("groot.eval")
 SETTINGS = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard", "new-object")
 TASK_OBJECT_IDS = {"lift": [1], "stack": [1, 2], "pick_place_can": [1]}
 EVAL_SEED_BASE = 100_000
+CORRESPONDENCE = "correspondence"
 STALL_S = 120.0   # a cell whose graph prints nothing for this long is stopped and reported
 ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
 STARTED = re.compile(r"episode (\d+) started: (\S+)")
@@ -80,8 +87,11 @@ class CellSpec:
                   "sim_bridge.seed": str(EVAL_SEED_BASE + 1000 * self.seed),
                   "policy_node.checkpoint": self.checkpoint, "policy_node.seed": str(self.seed)}
         if self.vos:   # the point-cloud graph (the RGB-D baseline's graph has no VOS)
-            params.update({"vos_node.backend": self.vos, "vos_node.annotation": self.annotation,
+            backend, _, priming = self.vos.partition("+")
+            params.update({"vos_node.backend": backend, "vos_node.annotation": self.annotation,
                            "pointcloud_node.object_ids": json.dumps(TASK_OBJECT_IDS[self.task])})
+            if priming == CORRESPONDENCE:
+                params["vos_node.correspond_on_episode"] = "true"
         params.update({f"sim_bridge.{k}": v for k, v in self.sim_parameters.items()})
         params.update({f"policy_node.{k}": v for k, v in self.policy_parameters.items()})
         if self.media_dir:
@@ -306,6 +316,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--vos", default="tabletop", choices=["tabletop", "oracle"])
+    parser.add_argument("--new-object-correspondence", action="store_true",
+                        help="also run each new-object seed primed by the correspondence model (method "
+                             "<method>+correspondence), beside the annotated one")
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
                         help="a sim_bridge parameter for every setting (e.g. horizon=200)")
     parser.add_argument("--setting-param", action="append", default=[], metavar="SETTING:KEY=VALUE",
@@ -341,25 +354,31 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                  f"{', '.join(SETTINGS)}")
             per_setting.setdefault(setting, {}).update(parse_assignments([assignment], "--setting-param"))
         policy = parse_assignments(args.policy, "--policy")
+        if args.new_object_correspondence and ("new-object" not in args.settings or args.vos != "tabletop"):
+            raise ValueError("--new-object-correspondence: expected new-object among --settings and --vos tabletop")
         checkpoint_sha = sha256(args.checkpoint)[:16]
     except ValueError as error:
         print(f"groot_eval: {error}", file=sys.stderr)
         return 2
     launcher = resolve_executable("groot_bridge", "groot_launch")
     args.out.mkdir(parents=True, exist_ok=True)
-    cells = [(setting, seed) for setting in args.settings for seed in args.seeds]
+    cells = [(setting, seed, False) for setting in args.settings for seed in args.seeds]
+    if args.new_object_correspondence and not images:
+        cells += [("new-object", seed, True) for seed in args.seeds]
     failures = 0
     progress = tqdm(cells, desc="cells", unit="cell")
-    for setting, seed in progress:
-        spec = CellSpec(args.method, args.task, setting, seed, args.episodes, str(args.checkpoint.resolve()),
-                        checkpoint_sha, "" if images else str(args.annotation.resolve()), "" if images else args.vos,
+    for setting, seed, corresponded in progress:
+        method = f"{args.method}+{CORRESPONDENCE}" if corresponded else args.method
+        vos = f"{args.vos}+{CORRESPONDENCE}" if corresponded else args.vos
+        spec = CellSpec(method, args.task, setting, seed, args.episodes, str(args.checkpoint.resolve()),
+                        checkpoint_sha, "" if images else str(args.annotation.resolve()), "" if images else vos,
                         {**sim, **per_setting.get(setting, {})}, policy)
         if images:
             spec.graph = "config/graphs/closed_loop_rgbd.yaml"
         elif args.media:
             spec.graph = "config/graphs/closed_loop_recorded.yaml"
-            spec.media_dir = str((args.out / "recorded" / args.method / setting / f"seed{seed}" / "bags").resolve())
-        progress.set_postfix_str(f"{setting} seed {seed}")
+            spec.media_dir = str((args.out / "recorded" / method / setting / f"seed{seed}" / "bags").resolve())
+        progress.set_postfix_str(f"{method} {setting} seed {seed}")
         try:
             cell = run_cell(spec, args.out, ros_child_environment(domain_id=args.domain_id), launcher, root,
                             args.cell_timeout)
@@ -367,7 +386,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             tqdm.write(f"[ERROR] {error}", file=sys.stderr)   # on its own line, not behind the progress bar
             failures += 1
             continue
-        tqdm.write(f"{setting} seed {seed}: {cell['successes']}/{len(cell['episodes'])} "
+        tqdm.write(f"{method} {setting} seed {seed}: {cell['successes']}/{len(cell['episodes'])} "
                    f"({cell['wall_s']:.0f} s)")
         for e in cell["episodes"]:
             if "video" in e:

@@ -5,6 +5,12 @@ Primed, as the authors do, with the annotation folder's frame, depth and mask at
 each synchronized color + depth frame is segmented by the configured backend: ``tabletop`` (weight-free
 default) or ``oracle`` (the simulator's ``/sim/masks``, for ablations and measurement only). The backend in use
 and the per-frame time are logged.
+
+New object instances (:mod:`groot_perception.correspondence`): ``~/correspond`` (``std_srvs/Trigger``) finds the
+annotation's objects in the latest frame, re-primes the tracker on that frame and saves the result as an annotation
+folder beside the original (``<annotation>_correspond_<stamp>``, with ``correspondence.png``); an ambiguous
+result is refused with both candidates named and nothing changes. With ``correspond_on_episode`` every episode
+is primed that way on its first frame (an ambiguous object is then logged as a warning and the best guess used).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from std_srvs.srv import Trigger
 from groot_perception import topics
 from groot_perception.annotation import load_annotation
 from groot_perception.camera import CameraIntrinsics
+from groot_perception.correspondence import Correspondence, write_correspondence
 from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
                                        new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_perception.rgbd import crop_resize
@@ -49,6 +56,15 @@ class VosNode(Node):
         self.annotation = load_annotation(folder)
         if self.annotation.depth_mm is None or self.annotation.camera_k is None:
             raise ValueError(f"annotation {folder}: no depth.png / camera_k; re-run groot_annotate on the bag")
+        self.correspond_on_episode = p("correspond_on_episode", False, describe(
+            "prime each episode on its first frame through the correspondence model (new object instances) "
+            "instead of on the annotation frame", read_only=True)).value
+        if self.correspond_on_episode and self.backend_name != "tabletop":
+            raise ValueError(f"vos_node: correspond_on_episode needs the tabletop backend, not {self.backend_name!r}")
+        self.folder = folder
+        self.correspondence = Correspondence.from_annotation(self.annotation) if self.backend_name == "tabletop" \
+            else None
+        self.latest = None   # (color, depth m, intrinsics, stamp ns) of the last segmented frame, for ~/correspond
         self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
         self.primed = False
         self.frame_ms = deque(maxlen=1000)
@@ -66,6 +82,7 @@ class VosNode(Node):
                                  topics.CAMERA_EXTRINSICS.qos)
         self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
         self.create_service(Trigger, "~/reset", self.on_reset)
+        self.create_service(Trigger, "~/correspond", self.on_correspond)
         self.get_logger().info(f"VOS backend '{self.backend_name}', annotation {folder} "
                                f"({', '.join(self.annotation.names)})")
 
@@ -79,6 +96,43 @@ class VosNode(Node):
             intrinsics = CameraIntrinsics(a.frame.shape[1], a.frame.shape[0], a.camera_k)
             self.backend.reset(a.frame, depth_to_metres(a.depth_mm, "16UC1"), a.labels, intrinsics=intrinsics)
         self.primed = True
+
+    def prime_on(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics, labels: np.ndarray) -> None:
+        """Prime the tabletop tracker on a live frame and its correspondence mask (objects where they stand)."""
+        backend = TabletopVos(robot_id=self.annotation.robot_id)
+        backend.reset(color, depth, labels, intrinsics=intrinsics)
+        self.backend, self.primed = backend, True
+
+    def correspond(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics):
+        result = self.correspondence.find(color, depth, intrinsics, T_base_camera=self.T_base_camera)
+        self.get_logger().info(f"correspondence ({result.timings_ms['total']:.0f} ms): {result.describe()}")
+        return result
+
+    def on_correspond(self, request, response):
+        if self.correspondence is None:
+            response.success, response.message = False, f"correspondence needs the tabletop backend, not " \
+                                                         f"{self.backend_name!r}"
+            return response
+        if self.latest is None:
+            response.success, response.message = False, "no frame segmented yet; call again once frames arrive"
+            return response
+        color, depth, intrinsics, stamp = self.latest
+        try:
+            result = self.correspond(color, depth, intrinsics)
+            if result.ambiguous:
+                response.success = False
+                response.message = (f"ambiguous: {', '.join(result.ambiguous)} each have two equally good candidates "
+                                    f"({result.describe()}); VOS not re-primed")
+                return response
+            folder = write_correspondence(f"{self.folder.rstrip('/')}_correspond_{stamp}", self.folder,
+                                          self.annotation, result, color, depth, intrinsics, stamp_ns=stamp,
+                                          T_base_camera=self.T_base_camera)
+        except (ValueError, FileExistsError) as error:
+            response.success, response.message = False, f"correspondence failed: {error}; VOS not re-primed"
+            return response
+        self.prime_on(color, depth, intrinsics, result.labels)
+        response.success, response.message = True, f"VOS re-primed on frame {stamp}; annotation saved to {folder}"
+        return response
 
     def on_extrinsics(self, msg: TransformStamped) -> None:
         try:
@@ -123,8 +177,6 @@ class VosNode(Node):
             self.waiting_frame = (color_msg, depth_msg, info_msg)
             return
         try:
-            if not self.primed:
-                self.prime()
             color = image_to_array(color_msg, source=topics.RGBD_COLOR.name, expected_encodings=("rgb8",))
             depth = depth_to_metres(image_to_array(depth_msg, source=topics.RGBD_DEPTH.name,
                                                    expected_encodings=("16UC1", "32FC1")), depth_msg.encoding)
@@ -133,11 +185,23 @@ class VosNode(Node):
                 raise ValueError(f"frames are {intrinsics.width}x{intrinsics.height} but the annotation is "
                                  f"{self.annotation.frame.shape[1]}x{self.annotation.frame.shape[0]}: annotate "
                                  f"at the model resolution")
+            if not self.primed and self.correspond_on_episode:
+                try:
+                    result = self.correspond(color, depth, intrinsics)
+                    if result.ambiguous:
+                        log.warning(f"correspondence ambiguous for {', '.join(result.ambiguous)}; using the best "
+                                    f"guess")
+                    self.prime_on(color, depth, intrinsics, result.labels)
+                except ValueError as error:
+                    log.error(f"correspondence failed ({error}); primed on the annotation instead")
+            if not self.primed:
+                self.prime()
             start = time.perf_counter()
             mask = self.backend.step(color, depth, stamp_ns=stamp_to_ns(color_msg.header.stamp))
             if mask.shape != color.shape[:2]:   # the simulator's masks are at the camera resolution
                 mask = crop_resize(mask, color.shape[1], color.shape[0], nearest=True)
             self.frame_ms.append((time.perf_counter() - start) * 1e3)
+            self.latest = (color, depth, intrinsics, stamp_to_ns(color_msg.header.stamp))
         except (ValueError, LookupError) as error:
             log.error(f"{error}; no mask for this frame", throttle_duration_sec=THROTTLE_S)
             return

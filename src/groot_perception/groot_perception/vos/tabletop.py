@@ -61,9 +61,13 @@ def histogram(indices: np.ndarray) -> np.ndarray:
     return ((counts / total) if total else counts).reshape(-1) + 1e-5
 
 
-def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 200, tolerance: float = 0.004):
-    """RANSAC plane (unit normal n, offset d with n·p + d = 0) of (N, 3) points, normal towards the camera."""
+def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 200, tolerance: float = 0.004,
+              up: Optional[np.ndarray] = None, max_tilt_deg: float = 30.0):
+    """RANSAC plane (unit normal n, offset d with n·p + d = 0) of (N, 3) points, normal towards the camera.
+    ``up``: when known (the base frame's z in camera coordinates), planes tilted more than ``max_tilt_deg`` from
+    it (a wall, the robot's side) are not candidates."""
     best, best_count = None, -1
+    min_alignment = np.cos(np.radians(max_tilt_deg))
     triples = rng.integers(0, len(points), (iterations, 3))  # a repeated index gives a degenerate triple: skipped
     for triple in triples:
         sample = points[triple]
@@ -72,10 +76,15 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 20
         if norm < 1e-9:
             continue
         normal /= norm
+        if up is not None and abs(normal @ up) < min_alignment:
+            continue
         offset = -normal @ sample[0]
         count = int((np.abs(points @ normal + offset) < tolerance).sum())
         if count > best_count:
             best, best_count = (normal, offset), count
+    if best is None:
+        raise ValueError("table plane: no plane found in the depth" + (" within "
+                         f"{max_tilt_deg:.0f}° of the base frame's up axis" if up is not None else ""))
     normal, offset = best
     inliers = points[np.abs(points @ normal + offset) < tolerance]
     centre = inliers.mean(0)
@@ -84,6 +93,52 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 20
     if offset < 0:  # the camera (origin) must be on the positive side: heights above the table are positive
         normal, offset = -normal, -offset
     return normal.astype(np.float32), np.float32(offset)
+
+
+@dataclass
+class TableExtent:
+    """The table as an occupancy grid in plane coordinates (1 cm cells), holes filled and grown by a margin: a
+    point is over the table when its foot on the plane falls in it — wherever it shows in the image, so an object
+    lifted in front of the wall still counts."""
+
+    e1: np.ndarray
+    e2: np.ndarray
+    origin: np.ndarray
+    grid: np.ndarray
+
+    @classmethod
+    def from_points(cls, normal: np.ndarray, table_points: np.ndarray) -> "TableExtent":
+        helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        e1 = np.cross(normal, helper).astype(np.float32)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(normal, e1).astype(np.float32)
+        uv = np.stack([table_points @ e1, table_points @ e2], -1)
+        origin = uv.min(0) - TABLE_MARGIN_M
+        size = np.ceil((uv.max(0) + TABLE_MARGIN_M - origin) / GRID_CELL_M).astype(int) + 1
+        grid = np.zeros((size[1], size[0]), np.uint8)
+        cells = ((uv - origin) / GRID_CELL_M).astype(int)
+        grid[cells[:, 1], cells[:, 0]] = 1
+        margin = int(round(TABLE_MARGIN_M / GRID_CELL_M)) * 2 + 1
+        grid = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
+        contours, _ = cv2.findContours(grid, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(grid, contours, -1, 1, thickness=-1)
+        return cls(e1, e2, origin, cv2.dilate(grid, np.ones((margin, margin), np.uint8)) > 0)
+
+    def plane_coordinates(self, points: np.ndarray) -> np.ndarray:
+        return np.stack([points @ self.e1, points @ self.e2], -1)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        cells = ((self.plane_coordinates(points) - self.origin) / GRID_CELL_M).astype(int)
+        h, w = self.grid.shape
+        inside = (cells[..., 0] >= 0) & (cells[..., 0] < w) & (cells[..., 1] >= 0) & (cells[..., 1] < h)
+        out = np.zeros(points.shape[:-1], bool)
+        out[inside] = self.grid[cells[..., 1][inside], cells[..., 0][inside]]
+        return out
+
+    def moved(self, R: np.ndarray, t: np.ndarray) -> "TableExtent":
+        """The same extent seen from a camera moved by (R, t) (a point in the new frame → the old one)."""
+        origin = (self.origin - np.array([t @ self.e1, t @ self.e2])).astype(self.origin.dtype)
+        return TableExtent((R.T @ self.e1).astype(np.float32), (R.T @ self.e2).astype(np.float32), origin, self.grid)
 
 
 @dataclass
@@ -138,7 +193,7 @@ class TabletopVos:
         self.normal, self.offset = fit_plane(sample, self.rng)
         height = points @ self.normal + self.offset
         table = valid & (np.abs(height) < 0.006) & (mask == 0)
-        self._build_table_extent(points[table])
+        self.table = TableExtent.from_points(self.normal, points[table])
         chroma = lab_chroma_index(frame)
         above = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M)
         self.clutter_histogram = histogram(chroma[above & (mask == 0)]) if np.any(above & (mask == 0)) else None
@@ -155,34 +210,6 @@ class TabletopVos:
                                               position.astype(np.float32)))
         self.primed = True
 
-    def _build_table_extent(self, table_points: np.ndarray) -> None:
-        """The table as an occupancy grid in plane coordinates (1 cm cells), holes filled and grown by a margin:
-        a point is over the table when its foot on the plane falls in it — wherever it shows in the image, so
-        an object lifted in front of the wall still counts."""
-        helper = np.array([1.0, 0.0, 0.0]) if abs(self.normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        self._e1 = np.cross(self.normal, helper).astype(np.float32)
-        self._e1 /= np.linalg.norm(self._e1)
-        self._e2 = np.cross(self.normal, self._e1).astype(np.float32)
-        uv = np.stack([table_points @ self._e1, table_points @ self._e2], -1)
-        self._grid_origin = uv.min(0) - TABLE_MARGIN_M
-        size = np.ceil((uv.max(0) + TABLE_MARGIN_M - self._grid_origin) / GRID_CELL_M).astype(int) + 1
-        grid = np.zeros((size[1], size[0]), np.uint8)
-        cells = ((uv - self._grid_origin) / GRID_CELL_M).astype(int)
-        grid[cells[:, 1], cells[:, 0]] = 1
-        margin = int(round(TABLE_MARGIN_M / GRID_CELL_M)) * 2 + 1
-        grid = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
-        contours, _ = cv2.findContours(grid, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        cv2.drawContours(grid, contours, -1, 1, thickness=-1)
-        self._table_grid = cv2.dilate(grid, np.ones((margin, margin), np.uint8)) > 0
-
-    def _over_table(self, points: np.ndarray) -> np.ndarray:
-        cells = ((np.stack([points @ self._e1, points @ self._e2], -1) - self._grid_origin) / GRID_CELL_M).astype(int)
-        h, w = self._table_grid.shape
-        inside = (cells[..., 0] >= 0) & (cells[..., 0] < w) & (cells[..., 1] >= 0) & (cells[..., 1] < h)
-        out = np.zeros(points.shape[:-1], bool)
-        out[inside] = self._table_grid[cells[..., 1][inside], cells[..., 0][inside]]
-        return out
-
     def _points(self, depth_m: np.ndarray):
         valid = np.isfinite(depth_m) & (depth_m > 0)
         points = self._rays * np.where(valid, depth_m, 0.0)[..., None].astype(np.float32)
@@ -198,7 +225,7 @@ class TabletopVos:
         points, valid = self._points(depth_m)
         height = points @ self.normal + self.offset
         foreground = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M)
-        foreground[foreground] = self._over_table(points[foreground])
+        foreground[foreground] = self.table.contains(points[foreground])
         out = np.zeros(depth_m.shape, np.uint8)
         if not foreground.any():
             for obj in self.objects:
@@ -250,10 +277,8 @@ class TabletopVos:
         R, t = T[:3, :3], T[:3, 3]
         # n·p_old + d = (Rᵀn)·p_new + (n·t + d); plane coordinates shift by t projected on the old axes.
         self.offset = float(self.offset + self.normal @ t)
-        self._grid_origin = (self._grid_origin - np.array([t @ self._e1, t @ self._e2])).astype(self._grid_origin.dtype)
+        self.table = self.table.moved(R, t)
         self.normal = (R.T @ self.normal).astype(np.float32)
-        self._e1 = (R.T @ self._e1).astype(np.float32)
-        self._e2 = (R.T @ self._e2).astype(np.float32)
         for obj in self.objects:
             obj.position = (R.T @ (obj.position - t)).astype(np.float32)
             obj.velocity = (R.T @ obj.velocity).astype(np.float32)
@@ -316,7 +341,7 @@ def tabletop_from_annotation(annotation, T_base_camera: Optional[np.ndarray] = N
     if annotation.depth_mm is None or annotation.camera_k is None:
         raise ValueError("annotation: no depth.png / camera_k (re-run groot_annotate on the bag)")
     frame = annotation.frame
-    vos = TabletopVos()
+    vos = TabletopVos(robot_id=annotation.robot_id)
     vos.reset(frame, depth_to_metres(annotation.depth_mm, "16UC1"), annotation.labels,
               intrinsics=CameraIntrinsics(frame.shape[1], frame.shape[0], annotation.camera_k))
     if T_base_camera is not None and annotation.T_base_camera is not None:

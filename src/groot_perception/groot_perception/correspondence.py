@@ -1,0 +1,437 @@
+"""Segmentation correspondence (paper §3.3): the training annotation's objects found in a new scene, weight-free.
+
+Given the annotation a person made once (frame, depth, masks) and one RGB-D frame of a new scene — other object
+instances, distractors, another camera pose — produce the new scene's first-frame annotation in the same ids, so
+VOS can be primed on it. Two stages behind protocols (:class:`ProposalSource`, :class:`Matcher`):
+
+* **Proposals** (:class:`DepthProposals`): the table plane is fitted to the frame's depth (RANSAC; tilt-limited
+  by the camera's extrinsics when known). Pixels standing above it, over the table, are split where colour (Lab
+  chroma) or depth jumps; the cores that remain seed a watershed on the colour image, which hands the edges and
+  the last millimetres above the table to the segment they belong to. A segment whose lowest points float above
+  the table is the robot (or what it holds), never a proposal.
+* **Matching** (:class:`GeometryMatcher`): each proposal and each annotated object is described by its metric
+  size (height above the table, long and short side of its footprint on the table plane), its shape (the share of
+  its footprint rectangle it fills: a box ~1, a cylinder or a ball ~0.8) and its colour (Lab chroma). Every
+  one-to-one assignment of objects to proposals is scored by each object's change in size and shape, by how much
+  the objects' sizes *relative to each other* changed, and — weighted low, since a new instance is often another
+  colour — its change in colour. The best assignment wins; an object whose best different choice scores within
+  :data:`AMBIGUITY_MARGIN` is reported ambiguous with both candidates, never silently resolved.
+
+Learned backends (SAM proposals, DINOv2 matching) are not built: their packages need torchvision, which has no
+working CPU build for this project's torch (``../shared/notes/vision-models-offline.md`` §2).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Protocol, Sequence, Tuple
+
+import cv2
+import numpy as np
+
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.vos.tabletop import TableExtent, fit_plane
+
+ABOVE_TABLE_M = 0.004         # a segment's core stands at least this high over the fitted plane
+RIM_M = 0.0012                # ... and it may reach down to this height (the bottom edge of an object)
+MAX_HEIGHT_M = 0.5
+TABLE_BAND_M = 0.006          # plane inliers within this band make the table extent
+HUE_EDGE_RAD = np.radians(22)  # hue turn between saturated neighbours that separates two segments
+SATURATED = 10.0              # Lab chroma radius above which a pixel's hue is meaningful
+SATURATION_EDGE = 45.0        # chroma radius jump that separates a grey or white object from a coloured one
+DEPTH_EDGE_M = 0.01           # 3-D jump between neighbouring pixels that separates two segments
+MIN_CORE_PIXELS = 12
+MIN_SEGMENT_PIXELS = 20
+RESTING_BOTTOM_M = 0.035      # a segment whose lowest points are higher does not stand on the table (objects may
+#                               still be dropping the last centimetre onto it in a first frame)
+MAX_PROPOSALS = 16
+# Matching costs: one unit ≈ a 2.7× change of one side (|ln| of the ratio).
+W_SIZE = 1.0
+W_RELATIVE = 1.0
+W_SHAPE = 1.0
+FILL_SCALE = 0.15             # a fill difference of this much costs W_SHAPE
+W_COLOUR = 0.35
+COLOUR_SCALE = 60.0           # Lab chroma distance that costs W_COLOUR (capped there)
+AMBIGUITY_MARGIN = 0.08
+
+
+# --- geometry of one frame -------------------------------------------------------------------------------------
+
+@dataclass
+class SceneGeometry:
+    """A frame's points (camera frame), their height over the table plane and the table's extent."""
+    points: np.ndarray        # (H, W, 3)
+    valid: np.ndarray         # (H, W) bool: finite positive depth
+    height: np.ndarray        # (H, W) metres above the plane (NaN where invalid)
+    over_table: np.ndarray    # (H, W) bool: the point's foot on the plane lies on the table
+    table: TableExtent
+    normal: np.ndarray
+    offset: float
+
+
+def scene_geometry(depth_m: np.ndarray, intrinsics: CameraIntrinsics, *, exclude: Optional[np.ndarray] = None,
+                   T_base_camera: Optional[np.ndarray] = None, seed: int = 0) -> SceneGeometry:
+    """Fit the table plane to ``depth_m`` (pixels in ``exclude`` not used) and find the table's extent."""
+    depth_m = np.asarray(depth_m, np.float32)
+    if depth_m.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f"correspondence: depth {depth_m.shape} does not match the intrinsics "
+                         f"{intrinsics.width}x{intrinsics.height}")
+    h, w = depth_m.shape
+    v, u = np.indices((h, w))
+    rays = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones((h, w))], -1)
+    valid = np.isfinite(depth_m) & (depth_m > 0)
+    points = (rays * np.where(valid, depth_m, 0.0)[..., None]).astype(np.float32)
+    usable = valid if exclude is None else valid & ~exclude
+    candidates = points[usable]
+    if len(candidates) < 200:
+        raise ValueError(f"correspondence: only {len(candidates)} pixels of valid depth; expected a view of the table")
+    rng = np.random.default_rng(seed)
+    sample = candidates[rng.choice(len(candidates), min(6000, len(candidates)), replace=False)]
+    up = None
+    if T_base_camera is not None:
+        up = np.asarray(T_base_camera, float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    normal, offset = fit_plane(sample, rng, iterations=300, up=up)
+    height = np.where(valid, points @ normal + offset, np.nan).astype(np.float32)
+    in_band = usable & (np.abs(np.nan_to_num(height, nan=1.0)) < TABLE_BAND_M)
+    # The table is the largest connected patch of plane inliers (not a shelf or floor of the same height).
+    count, components, stats, _ = cv2.connectedComponentsWithStats(in_band.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        raise ValueError("correspondence: no table plane in the depth")
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    table = TableExtent.from_points(normal, points[components == largest])
+    over = np.zeros((h, w), bool)
+    over[valid] = table.contains(points[valid])
+    return SceneGeometry(points, valid, height, over, table, normal, float(offset))
+
+
+@dataclass
+class Segment:
+    """An object's region in one frame and what the matcher compares."""
+    mask: np.ndarray                  # (H, W) bool
+    pixels: int
+    height_m: float                   # top above the table
+    footprint_m: Tuple[float, float]  # long, short side of the footprint rectangle on the table plane
+    fill: float                       # footprint hull area / rectangle area
+    chroma: np.ndarray                # median Lab (a, b)
+    bottom_m: float                   # lowest points above the table
+    centroid: np.ndarray              # camera frame
+
+    @property
+    def dimensions(self) -> np.ndarray:
+        return np.array([self.height_m, *self.footprint_m])
+
+    def summary(self) -> Dict:
+        return {"pixels": self.pixels, "height_cm": round(100 * self.height_m, 2),
+                "footprint_cm": [round(100 * x, 2) for x in self.footprint_m], "fill": round(self.fill, 3),
+                "chroma_ab": [round(float(x), 1) for x in self.chroma]}
+
+
+def describe_segment(mask: np.ndarray, lab: np.ndarray, geometry: SceneGeometry) -> Optional[Segment]:
+    """Measure a region; ``None`` when it has too little valid depth above the table to measure."""
+    usable = mask & geometry.valid & (np.nan_to_num(geometry.height, nan=-1.0) > RIM_M)
+    if usable.sum() < MIN_SEGMENT_PIXELS:
+        return None
+    points = geometry.points[usable]
+    heights = geometry.height[usable]
+    uv = geometry.table.plane_coordinates(points).astype(np.float32)
+    # The footprint rectangle's axes from all points, its sides from the 2nd..98th percentiles along them (a few
+    # silhouette pixels carry depth from behind the object).
+    (_, _), _, angle = cv2.minAreaRect(uv)
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    along = uv @ np.array([[c, -s], [s, c]], np.float32)
+    low, high = np.percentile(along, 2, axis=0), np.percentile(along, 98, axis=0)
+    side_a, side_b = high - low
+    long_side, short_side = max(side_a, side_b, 1e-3), max(min(side_a, side_b), 1e-3)
+    inside = np.all((along >= low) & (along <= high), axis=1)
+    hull = cv2.convexHull(uv[inside])
+    fill = float(cv2.contourArea(hull) / (long_side * short_side))
+    return Segment(mask=mask.copy(), pixels=int(mask.sum()), height_m=float(np.percentile(heights, 97)),
+                   footprint_m=(float(long_side), float(short_side)), fill=min(fill, 1.0),
+                   chroma=np.median(lab[usable][:, 1:3].astype(np.float32), axis=0),
+                   bottom_m=float(np.percentile(heights, 3)), centroid=points.mean(0))
+
+
+# --- proposals ---------------------------------------------------------------------------------------------
+
+class ProposalSource(Protocol):
+    name: str
+
+    def propose(self, frame: np.ndarray, geometry: SceneGeometry) -> Tuple[List[Segment], np.ndarray]:
+        """(object proposals standing on the table, mask of the robot's parts over the table)."""
+
+
+class DepthProposals:
+    """Weight-free proposals: what stands on the table plane, split by colour and depth edges."""
+    name = "depth"
+
+    def propose(self, frame: np.ndarray, geometry: SceneGeometry) -> Tuple[List[Segment], np.ndarray]:
+        h = np.nan_to_num(geometry.height, nan=-1.0)
+        over = geometry.over_table
+        core = over & (h > ABOVE_TABLE_M) & (h < MAX_HEIGHT_M)
+        rim = over & (h > RIM_M) & (h < MAX_HEIGHT_M)
+        lab = cv2.cvtColor(frame, cv2.COLOR_RGB2LAB)
+        a, b = lab[..., 1].astype(np.float32) - 128, lab[..., 2].astype(np.float32) - 128
+        saturation, hue = np.hypot(a, b), np.arctan2(b, a)
+        edge = np.zeros(core.shape, bool)
+        for axis in (0, 1):
+            # Faces of one object differ in shading (lightness, saturation), two objects in hue — or, when one is
+            # grey or white, in saturation by much more than shading gives.
+            turn = np.abs(np.angle(np.exp(1j * np.diff(hue, axis=axis))))
+            both_saturated = np.minimum(saturation[1:] if axis == 0 else saturation[:, 1:],
+                                        saturation[:-1] if axis == 0 else saturation[:, :-1]) > SATURATED
+            colour_jump = (both_saturated & (turn > HUE_EDGE_RAD)) | (np.abs(np.diff(saturation, axis=axis))
+                                                                      > SATURATION_EDGE)
+            depth_jump = np.linalg.norm(np.diff(geometry.points, axis=axis), axis=-1) > DEPTH_EDGE_M
+            jump = colour_jump | depth_jump
+            if axis == 0:
+                edge[1:] |= jump
+                edge[:-1] |= jump
+            else:
+                edge[:, 1:] |= jump
+                edge[:, :-1] |= jump
+        count, components, stats, _ = cv2.connectedComponentsWithStats((core & ~edge).astype(np.uint8),
+                                                                         connectivity=4)
+        markers = np.zeros(core.shape, np.int32)
+        kept = [c for c in range(1, count) if stats[c, cv2.CC_STAT_AREA] >= MIN_CORE_PIXELS]
+        for index, c in enumerate(kept, start=1):
+            markers[components == c] = index
+        background = len(kept) + 1
+        markers[~rim] = background
+        if kept:
+            cv2.watershed(np.ascontiguousarray(frame[:, :, ::-1]), markers)
+        proposals, robot = [], np.zeros(core.shape, bool)
+        ridge = (markers == -1) & rim     # watershed's one-pixel lines between regions: the outline of each object
+        grow = np.ones((3, 3), np.uint8)
+        for index in range(1, len(kept) + 1):
+            region = markers == index
+            region = (region | (ridge & (cv2.dilate(region.astype(np.uint8), grow) > 0))) & rim
+            segment = describe_segment(region, lab, geometry)
+            if segment is None:
+                continue
+            if segment.bottom_m > RESTING_BOTTOM_M:
+                robot |= region
+            else:
+                proposals.append(segment)
+        proposals.sort(key=lambda s: -s.pixels)
+        return proposals[:MAX_PROPOSALS], robot
+
+
+# --- matching ---------------------------------------------------------------------------------------------
+
+@dataclass
+class Match:
+    object_id: int
+    name: str
+    proposal: int                 # index into the proposals
+    cost: float                   # this object's share of the assignment's cost
+    runner_up: Optional[int]      # the proposal of the best assignment that gives this object another one
+    margin: float                 # how much worse that assignment is (inf when there is none)
+    ambiguous: bool
+
+
+class Matcher(Protocol):
+    name: str
+
+    def match(self, references: Sequence[Segment], proposals: Sequence[Segment]) -> Tuple[List[int], List[float],
+                                                                                           List[Optional[int]],
+                                                                                           List[float]]:
+        """(proposal per reference, cost per reference, runner-up per reference, margin per reference)."""
+
+
+def _log_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.log(np.maximum(a, 1e-3) / np.maximum(b, 1e-3))
+
+
+class GeometryMatcher:
+    """Joint assignment on metric size, relative size, footprint shape and (weakly) colour."""
+    name = "geometry"
+
+    def unary_costs(self, references: Sequence[Segment], proposals: Sequence[Segment]) -> np.ndarray:
+        cost = np.zeros((len(references), len(proposals)))
+        for i, r in enumerate(references):
+            for j, p in enumerate(proposals):
+                size = np.abs(_log_ratio(p.dimensions, r.dimensions)).sum()
+                shape = abs(p.fill - r.fill) / FILL_SCALE
+                colour = min(float(np.linalg.norm(p.chroma - r.chroma)) / COLOUR_SCALE, 1.0)
+                cost[i, j] = W_SIZE * size + W_SHAPE * shape + W_COLOUR * colour
+        return cost
+
+    def match(self, references, proposals):
+        n, m = len(references), len(proposals)
+        if m < n:
+            raise ValueError(f"correspondence: {m} candidate object(s) stand on the table, the annotation has {n}")
+        unary = self.unary_costs(references, proposals)
+        ref_dims = np.log(np.maximum([r.dimensions for r in references], 1e-3))
+        prop_dims = np.log(np.maximum([p.dimensions for p in proposals], 1e-3))
+        assignments = np.array(list(itertools.permutations(range(m), n)), int)       # (A, n)
+        per_object = unary[np.arange(n), assignments]                                # (A, n)
+        for a, b in itertools.combinations(range(n), 2):
+            changed = (prop_dims[assignments[:, a]] - prop_dims[assignments[:, b]]) - (ref_dims[a] - ref_dims[b])
+            relative = W_RELATIVE * np.abs(changed).sum(-1)
+            per_object[:, a] += relative / 2
+            per_object[:, b] += relative / 2
+        total = per_object.sum(1)
+        best = int(np.argmin(total))
+        chosen = assignments[best]
+        runner_up, margin = [], []
+        for i in range(n):
+            other = assignments[:, i] != chosen[i]
+            if not other.any():
+                runner_up.append(None)
+                margin.append(float("inf"))
+                continue
+            k = int(np.flatnonzero(other)[np.argmin(total[other])])
+            runner_up.append(int(assignments[k, i]))
+            margin.append(float(total[k] - total[best]))
+        return [int(c) for c in chosen], [float(c) for c in per_object[best]], runner_up, margin
+
+
+# --- the whole call -----------------------------------------------------------------------------------------
+
+@dataclass
+class CorrespondenceResult:
+    labels: np.ndarray                      # (H, W) uint8 in the reference's ids (robot included when found)
+    names: List[str]
+    matches: List[Match]
+    proposals: List[Segment]
+    references: List[Segment]
+    robot_id: Optional[int]
+    timings_ms: Dict[str, float] = field(default_factory=dict)
+
+    @property
+    def ambiguous(self) -> List[str]:
+        return [m.name for m in self.matches if m.ambiguous]
+
+    def summary(self) -> Dict:
+        return {"proposals": len(self.proposals), "ambiguous": self.ambiguous,
+                "matches": [{"id": m.object_id, "name": m.name, "proposal": m.proposal, "cost": round(m.cost, 3),
+                             "runner_up": m.runner_up, "margin": None if not np.isfinite(m.margin)
+                             else round(m.margin, 3), "ambiguous": m.ambiguous,
+                             "segment": self.proposals[m.proposal].summary()} for m in self.matches],
+                "timings_ms": {k: round(v, 1) for k, v in self.timings_ms.items()}}
+
+    def describe(self) -> str:
+        lines = []
+        for m in self.matches:
+            line = f"{m.name}: proposal {m.proposal} (cost {m.cost:.2f}"
+            line += f", next best {m.runner_up} +{m.margin:.2f})" if m.runner_up is not None else ")"
+            if m.ambiguous:
+                line += " AMBIGUOUS"
+            lines.append(line)
+        return "; ".join(lines)
+
+
+def reference_segments(frame: np.ndarray, depth_m: np.ndarray, labels: np.ndarray, intrinsics: CameraIntrinsics,
+                       object_ids: Sequence[int], *, T_base_camera: Optional[np.ndarray] = None) -> List[Segment]:
+    """The annotated objects measured in their own frame (the plane fitted to the unannotated pixels)."""
+    geometry = scene_geometry(depth_m, intrinsics, exclude=labels > 0, T_base_camera=T_base_camera)
+    lab = cv2.cvtColor(frame, cv2.COLOR_RGB2LAB)
+    segments = []
+    for object_id in object_ids:
+        segment = describe_segment(labels == object_id, lab, geometry)
+        if segment is None:
+            raise ValueError(f"correspondence: annotated object {object_id} has too little depth above the table "
+                             f"to measure")
+        segments.append(segment)
+    return segments
+
+
+class Correspondence:
+    """The training annotation's objects found in new frames: ``find(frame, depth, intrinsics)``."""
+
+    def __init__(self, reference_frame: np.ndarray, reference_depth_m: np.ndarray, reference_labels: np.ndarray,
+                 reference_intrinsics: CameraIntrinsics, names: Sequence[str], robot_id: Optional[int], *,
+                 reference_T_base_camera: Optional[np.ndarray] = None, proposals: Optional[ProposalSource] = None,
+                 matcher: Optional[Matcher] = None, ambiguity_margin: float = AMBIGUITY_MARGIN) -> None:
+        ids = sorted(int(i) for i in np.unique(reference_labels) if i != 0)
+        self.names = list(names)
+        self.robot_id = robot_id
+        self.object_ids = [i for i in ids if i != robot_id]
+        if not self.object_ids:
+            raise ValueError("correspondence: the annotation has no object besides the robot")
+        self.references = reference_segments(reference_frame, reference_depth_m, reference_labels,
+                                             reference_intrinsics, self.object_ids,
+                                             T_base_camera=reference_T_base_camera)
+        self.proposals = proposals or DepthProposals()
+        self.matcher = matcher or GeometryMatcher()
+        self.ambiguity_margin = float(ambiguity_margin)
+
+    @classmethod
+    def from_annotation(cls, annotation, **kwargs) -> "Correspondence":
+        from groot_perception.messages import depth_to_metres
+        if annotation.depth_mm is None or annotation.camera_k is None:
+            raise ValueError("annotation: no depth.png / camera_k (re-run groot_annotate on the bag)")
+        frame = annotation.frame
+        return cls(frame, depth_to_metres(annotation.depth_mm, "16UC1"), annotation.labels,
+                   CameraIntrinsics(frame.shape[1], frame.shape[0], annotation.camera_k), annotation.names,
+                   annotation.robot_id, reference_T_base_camera=annotation.T_base_camera, **kwargs)
+
+    def find(self, frame: np.ndarray, depth_m: np.ndarray, intrinsics: CameraIntrinsics, *,
+             T_base_camera: Optional[np.ndarray] = None) -> CorrespondenceResult:
+        if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+            raise ValueError(f"correspondence frame: expected (H, W, 3) uint8 RGB, got {frame.shape} {frame.dtype}")
+        if depth_m.shape != frame.shape[:2]:
+            raise ValueError(f"correspondence: frame {frame.shape[:2]} and depth {depth_m.shape}: expected one size")
+        start = time.perf_counter()
+        geometry = scene_geometry(depth_m, intrinsics, T_base_camera=T_base_camera)
+        proposals, robot = self.proposals.propose(frame, geometry)
+        proposed = time.perf_counter()
+        chosen, costs, runner_up, margin = self.matcher.match(self.references, proposals)
+        labels = np.zeros(frame.shape[:2], np.uint8)
+        if self.robot_id is not None:
+            labels[robot] = self.robot_id
+        matches = []
+        for k, object_id in enumerate(self.object_ids):
+            labels[proposals[chosen[k]].mask] = object_id
+            matches.append(Match(object_id, self.names[object_id - 1], chosen[k], costs[k], runner_up[k], margin[k],
+                                 margin[k] < self.ambiguity_margin))
+        done = time.perf_counter()
+        return CorrespondenceResult(labels, self.names, matches, proposals, self.references,
+                                    self.robot_id if self.robot_id is not None and robot.any() else None,
+                                    {"proposals": 1e3 * (proposed - start), "matching": 1e3 * (done - proposed),
+                                     "total": 1e3 * (done - start)})
+
+
+# --- preview ------------------------------------------------------------------------------------------------
+
+def preview_image(reference_frame: np.ndarray, reference_labels: np.ndarray, result: CorrespondenceResult,
+                  frame: np.ndarray) -> np.ndarray:
+    """Reference annotation | new frame with every proposal outlined (grey) and the matches filled in the
+    reference's colours (an ambiguous match outlined in red, its runner-up dashed in yellow)."""
+    from groot_perception.annotation import palette_image
+    left = (0.5 * reference_frame + 0.5 * palette_image(reference_labels)).astype(np.uint8)
+    right = (0.5 * frame + 0.5 * palette_image(result.labels)).astype(np.uint8)
+    for index, segment in enumerate(result.proposals):
+        contours, _ = cv2.findContours(segment.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(right, contours, -1, (160, 160, 160), 1)
+    for match in result.matches:
+        if match.ambiguous:
+            for index, colour in ((match.proposal, (255, 0, 0)), (match.runner_up, (255, 230, 0))):
+                contours, _ = cv2.findContours(result.proposals[index].mask.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                               cv2.CHAIN_APPROX_NONE)
+                cv2.drawContours(right, contours, -1, colour, 1)
+    scale = max(1, 448 // max(frame.shape[:2]))
+    both = np.hstack([left, np.full((frame.shape[0], 4, 3), 255, np.uint8), right])
+    return cv2.resize(both, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+def write_correspondence(folder, reference_folder, reference, result: CorrespondenceResult, frame: np.ndarray,
+                         depth_m: np.ndarray, intrinsics: CameraIntrinsics, *, source_bag: str = "",
+                         stamp_ns: int = 0, T_base_camera: Optional[np.ndarray] = None):
+    """The new scene's annotation folder (``groot_annotate``'s layout, the reference's ids and names, the frame's
+    depth, camera matrix and extrinsics, so VOS primes on it as on any annotation) plus ``correspondence.png``."""
+    from pathlib import Path
+    from groot_perception.annotation import write_annotation
+    depth_mm = np.round(np.nan_to_num(depth_m, nan=0.0) * 1000).clip(0, 65535).astype(np.uint16)
+    extra = {"correspondence": {"reference": str(Path(reference_folder).resolve()), **result.summary()}}
+    if T_base_camera is not None:
+        extra["T_base_camera"] = np.round(np.asarray(T_base_camera, float), 9).reshape(-1).tolist()
+    written = write_annotation(Path(folder), frame, result.labels, result.names, source_bag=source_bag,
+                               stamp_ns=stamp_ns, backend=f"correspondence ({DepthProposals.name} proposals, "
+                               f"{GeometryMatcher.name} matching)", extra=extra, depth_mm=depth_mm,
+                               intrinsics_k=intrinsics.k)
+    cv2.imwrite(str(written / "correspondence.png"),
+                cv2.cvtColor(preview_image(reference.frame, reference.labels, result, frame), cv2.COLOR_RGB2BGR))
+    return written

@@ -1,0 +1,187 @@
+"""Segmentation correspondence: new object instances found from the training annotation, in the stand-in's
+scenes, through the core, groot_correspond and vos_node's ~/correspond; ambiguity reported; bad input refused."""
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image
+from std_srvs.srv import Trigger
+
+from groot_perception import topics
+from groot_perception.annotation import iou, load_annotation, write_annotation
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.correspondence import (Correspondence, GeometryMatcher, Segment, preview_image,
+                                             write_correspondence)
+from groot_perception.messages import array_to_image, intrinsics_to_camera_info, stamp_to_ns
+from groot_perception.runtime import resolve_executable
+from groot_perception.testing import spin_until
+
+REPO = Path(__file__).resolve().parents[1]
+NAMES = ["red cube", "green cube", "robot"]
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """A canonical stack frame annotated with the simulator's masks (the reference) and two new-object scenes:
+    groot_eval's new-object instances among cylinder and ball distractors, seen from the canonical camera and
+    from camera-hard."""
+    from groot_bridge.settings import CAMERA_HARD_YAW_DEG, perturbation_for
+    from groot_bridge.sim import SimTask
+    task = SimTask("stack", distractor_set="mixed")
+    reference = task.reset(seed=11)
+    intrinsics = CameraIntrinsics(task.width, task.height, task.intrinsics_matrix())
+    folder = write_annotation(tmp_path_factory.mktemp("ref") / "annotation", reference.rgb, reference.masks, NAMES,
+                              depth_mm=np.round(reference.depth_m * 1000).astype(np.uint16),
+                              intrinsics_k=intrinsics.k,
+                              extra={"T_base_camera": task.camera_pose_base().reshape(-1).tolist()})
+    new = {}
+    for name, camera in (("canonical", {}), ("camera-hard", dict(camera_yaw_deg=CAMERA_HARD_YAW_DEG,
+                                                                  camera_pitch_deg=10.0))):
+        task.set_perturbation(perturbation_for("new-object", distractors=3, **camera))
+        observation = task.reset(seed=21)
+        new[name] = (observation, task.camera_pose_base())
+    return folder, intrinsics, new
+
+
+@pytest.mark.parametrize("camera", ["canonical", "camera-hard"])
+def test_new_instances_are_found_among_distractors(scenes, camera):
+    folder, intrinsics, new = scenes
+    observation, extrinsics = new[camera]
+    result = Correspondence.from_annotation(load_annotation(folder)).find(
+        observation.rgb, observation.depth_m, intrinsics, T_base_camera=extrinsics)
+    assert len(result.proposals) >= 5, result.describe()          # two task objects and three distractors
+    for object_id in (1, 2):
+        assert iou(result.labels == object_id, observation.masks == object_id) >= 0.9, result.describe()
+    assert not result.ambiguous
+    assert result.robot_id == 3 and (result.labels == 3).any()   # the gripper, never a proposal
+    assert result.timings_ms["total"] < 5000
+
+
+def segment(height, long_side, short_side, fill=1.0, chroma=(150.0, 140.0)):
+    return Segment(np.zeros((4, 4), bool), 100, height, (long_side, short_side), fill, np.array(chroma), 0.0,
+                   np.zeros(3))
+
+
+def test_two_equally_good_candidates_are_reported_ambiguous():
+    references = [segment(0.04, 0.04, 0.04), segment(0.05, 0.05, 0.05, chroma=(110.0, 141.0))]
+    twins = [segment(0.05, 0.05, 0.05, chroma=(110.0, 141.0)), segment(0.04, 0.04, 0.04),
+             segment(0.04, 0.04, 0.04), segment(0.04, 0.04, 0.04, fill=0.78)]
+    chosen, _, runner_up, margin = GeometryMatcher().match(references, twins)
+    assert chosen[0] in (1, 2) and runner_up[0] in (1, 2) and runner_up[0] != chosen[0] and margin[0] < 0.01
+    assert chosen[1] == 0 and margin[1] > 1.0          # the other object is not in doubt
+    distinct = [twins[0], twins[1], twins[3]]          # the cylinder-like twin (fill 0.78) is not a box
+    _, _, _, margin = GeometryMatcher().match(references, distinct)
+    assert min(margin) > 0.5
+
+
+def test_fewer_candidates_than_objects_is_an_error():
+    with pytest.raises(ValueError, match="1 candidate object.*annotation has 2"):
+        GeometryMatcher().match([segment(0.04, 0.04, 0.04), segment(0.05, 0.05, 0.05)], [segment(0.04, 0.04, 0.04)])
+
+
+def test_bad_frames_are_refused(scenes):
+    folder, intrinsics, new = scenes
+    model = Correspondence.from_annotation(load_annotation(folder))
+    observation, _ = new["canonical"]
+    with pytest.raises(ValueError, match="uint8 RGB"):
+        model.find(observation.rgb.astype(np.float32), observation.depth_m, intrinsics)
+    with pytest.raises(ValueError, match="one size"):
+        model.find(observation.rgb, observation.depth_m[:100], intrinsics)
+    with pytest.raises(ValueError, match="valid depth"):
+        model.find(observation.rgb, np.full_like(observation.depth_m, np.nan), intrinsics)
+
+
+def test_written_annotation_round_trips_and_primes_like_any_other(scenes, tmp_path):
+    folder, intrinsics, new = scenes
+    reference = load_annotation(folder)
+    observation, extrinsics = new["canonical"]
+    result = Correspondence.from_annotation(reference).find(observation.rgb, observation.depth_m, intrinsics,
+                                                            T_base_camera=extrinsics)
+    out = write_correspondence(tmp_path / "new", folder, reference, result, observation.rgb, observation.depth_m,
+                               intrinsics, T_base_camera=extrinsics)
+    written = load_annotation(out)
+    assert written.names == NAMES and written.robot_id == 3
+    assert np.array_equal(written.labels, result.labels)
+    assert np.allclose(written.camera_k, intrinsics.k) and np.allclose(written.T_base_camera, extrinsics, atol=1e-8)
+    assert written.info["correspondence"]["reference"] == str(folder.resolve())
+    assert (out / "correspondence.png").is_file()
+    assert preview_image(reference.frame, reference.labels, result, observation.rgb).shape[1] > 2 * 224
+    with pytest.raises(FileExistsError):
+        write_correspondence(out, folder, reference, result, observation.rgb, observation.depth_m, intrinsics)
+    # A tracker primed on it follows the new instances from the next frame on.
+    from groot_perception.vos.tabletop import tabletop_from_annotation
+    tracker = tabletop_from_annotation(written, extrinsics, new_scene=False)
+    mask = tracker.step(observation.rgb, observation.depth_m)
+    assert iou(mask == 1, observation.masks == 1) > 0.9 and iou(mask == 2, observation.masks == 2) > 0.9
+
+
+def test_groot_correspond_annotates_another_recorded_scene(tmp_path):
+    """The sample lift bags: seed 8 annotated from scribbles, seed 7's first frame found from that annotation."""
+    from groot_perception.annotate_tool import first_visible_frame
+    tool = resolve_executable("groot_perception", "groot_correspond")
+    annotate = resolve_executable("groot_perception", "groot_annotate")
+    bags = REPO / "bags" / "sample"
+    made = subprocess.run([annotate, str(bags / "lift-canonical-seed8"), "--scribbles-from-sim-masks", "--names",
+                           "cube,robot", "--out", str(tmp_path / "lift")], capture_output=True, text=True, timeout=120)
+    assert made.returncode == 0, made.stderr
+    run = subprocess.run([tool, str(bags / "lift-canonical-seed7"), "--annotation", str(tmp_path / "lift")],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    out = next(tmp_path.glob("lift_correspond_*"))
+    written = load_annotation(out)
+    _, _, masks = first_visible_frame(bags / "lift-canonical-seed7", 1)
+    assert iou(written.labels == 1, masks == 1) >= 0.9
+    again = subprocess.run([tool, str(bags / "lift-canonical-seed7"), "--annotation", str(tmp_path / "lift"),
+                            "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and "already exists" in again.stderr
+    missing = subprocess.run([tool, str(bags / "lift-canonical-seed7"), "--annotation", str(tmp_path / "none")],
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 2 and "not found" in missing.stderr
+
+
+def test_vos_node_correspond_service_reprimes_on_the_new_scene(scenes, ros_context, spawn_node):
+    folder, intrinsics, new = scenes
+    observation, extrinsics = new["canonical"]
+    vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(folder)})
+    node = Node("probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    masks = {}
+    node.create_subscription(Image, topics.MASKS.name, lambda m: masks.__setitem__(stamp_to_ns(m.header.stamp), m),
+                             topics.MASKS.qos)
+    color = node.create_publisher(Image, topics.RGBD_COLOR.name, topics.PIPELINE)
+    depth = node.create_publisher(Image, topics.RGBD_DEPTH.name, topics.PIPELINE)
+    info = node.create_publisher(CameraInfo, topics.RGBD_CAMERA_INFO.name, topics.PIPELINE)
+    client = node.create_client(Trigger, "/vos_node/correspond")
+    assert spin_until(executor, lambda: color.get_subscription_count() and client.service_is_ready(), timeout=30), \
+        vos.output()
+
+    def send(stamp_ns):
+        from builtin_interfaces.msg import Time
+        stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+        for publisher, msg in ((color, array_to_image(observation.rgb, "rgb8")),
+                               (depth, array_to_image(observation.depth_m.astype(np.float32), "32FC1")),
+                               (info, intrinsics_to_camera_info(intrinsics))):
+            msg.header.stamp, msg.header.frame_id = stamp, "camera"
+            publisher.publish(msg)
+        assert spin_until(executor, lambda: stamp_ns in masks, timeout=15), vos.output()
+        from groot_perception.messages import image_to_array
+        return image_to_array(masks[stamp_ns])
+
+    send(10**9)
+    future = client.call_async(Trigger.Request())
+    assert spin_until(executor, future.done, timeout=30), vos.output()
+    assert future.result().success, future.result().message
+    saved = Path(future.result().message.rsplit("saved to ", 1)[1])
+    assert saved.parent == folder.parent and saved.name.startswith("annotation_correspond_")
+    assert (saved / "correspondence.png").is_file()
+    mask = send(2 * 10**9)
+    for object_id in (1, 2):
+        assert iou(mask == object_id, observation.masks == object_id) > 0.9, vos.output()
+    assert "correspondence (" in vos.output()
+    executor.shutdown()
+    node.destroy_node()
