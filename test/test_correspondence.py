@@ -24,26 +24,41 @@ REPO = Path(__file__).resolve().parents[1]
 NAMES = ["red cube", "green cube", "robot"]
 
 
+SCENES = """
+import sys, numpy as np
+from groot_bridge.settings import CAMERA_HARD_YAW_DEG, perturbation_for
+from groot_bridge.sim import SimTask
+task = SimTask("stack", distractor_set="mixed")
+reference = task.reset(seed=11)
+out = {"ref_rgb": reference.rgb, "ref_depth": reference.depth_m, "ref_masks": reference.masks,
+       "k": task.intrinsics_matrix(), "ref_T": task.camera_pose_base()}
+for name, camera in (("canonical", {}), ("camera-hard", dict(camera_yaw_deg=CAMERA_HARD_YAW_DEG, camera_pitch_deg=10.0))):
+    task.set_perturbation(perturbation_for("new-object", distractors=3, **camera))
+    o = task.reset(seed=21)
+    out.update({f"{name}_rgb": o.rgb, f"{name}_depth": o.depth_m, f"{name}_masks": o.masks,
+                f"{name}_T": task.camera_pose_base()})
+np.savez(sys.argv[1], **out)
+"""
+
+
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
     """A canonical stack frame annotated with the simulator's masks (the reference) and two new-object scenes:
     groot_eval's new-object instances among cylinder and ball distractors, seen from the canonical camera and
-    from camera-hard."""
-    from groot_bridge.settings import CAMERA_HARD_YAW_DEG, perturbation_for
-    from groot_bridge.sim import SimTask
-    task = SimTask("stack", distractor_set="mixed")
-    reference = task.reset(seed=11)
-    intrinsics = CameraIntrinsics(task.width, task.height, task.intrinsics_matrix())
-    folder = write_annotation(tmp_path_factory.mktemp("ref") / "annotation", reference.rgb, reference.masks, NAMES,
-                              depth_mm=np.round(reference.depth_m * 1000).astype(np.uint16),
-                              intrinsics_k=intrinsics.k,
-                              extra={"T_base_camera": task.camera_pose_base().reshape(-1).tolist()})
-    new = {}
-    for name, camera in (("canonical", {}), ("camera-hard", dict(camera_yaw_deg=CAMERA_HARD_YAW_DEG,
-                                                                  camera_pitch_deg=10.0))):
-        task.set_perturbation(perturbation_for("new-object", distractors=3, **camera))
-        observation = task.reset(seed=21)
-        new[name] = (observation, task.camera_pose_base())
+    from camera-hard. Rendered in a child process: a second MuJoCo GL context alive in a test worker breaks the
+    renders of the other sim tests there."""
+    import sys
+    from types import SimpleNamespace
+    path = tmp_path_factory.mktemp("scenes") / "scenes.npz"
+    made = subprocess.run([sys.executable, "-c", SCENES, str(path)], capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr[-3000:]
+    data = np.load(path)
+    intrinsics = CameraIntrinsics(data["ref_rgb"].shape[1], data["ref_rgb"].shape[0], data["k"])
+    folder = write_annotation(tmp_path_factory.mktemp("ref") / "annotation", data["ref_rgb"], data["ref_masks"],
+                              NAMES, depth_mm=np.round(data["ref_depth"] * 1000).astype(np.uint16),
+                              intrinsics_k=intrinsics.k, extra={"T_base_camera": data["ref_T"].reshape(-1).tolist()})
+    new = {name: (SimpleNamespace(rgb=data[f"{name}_rgb"], depth_m=data[f"{name}_depth"], masks=data[f"{name}_masks"]),
+                  data[f"{name}_T"]) for name in ("canonical", "camera-hard")}
     return folder, intrinsics, new
 
 

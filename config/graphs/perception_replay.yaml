@@ -27,7 +27,8 @@ nodes:
     executable: bag_player
     parameters:
       lockstep_topic: "/groot/object_points"
-      # the recorder subscribes each result topic only once its node publishes it: wait for those too
+      # the recorder subscribes each result topic only once its node publishes it: wait for those too, and for
+      # vos_node / pointcloud_node on rgbd_node's output (the first frame is lost to a subscriber not yet matched)
       wait_for_topics: ["/camera/color/image_raw", "/groot/episode", "/groot/rgbd/color", "/groot/masks",
-                        "/groot/object_points"]
+                        "/groot/object_points", "/groot/rgbd/camera_info"]
     required: true

@@ -62,8 +62,9 @@ class VosNode(Node):
         if self.correspond_on_episode and self.backend_name != "tabletop":
             raise ValueError(f"vos_node: correspond_on_episode needs the tabletop backend, not {self.backend_name!r}")
         self.folder = folder
-        self.correspondence = Correspondence.from_annotation(self.annotation) if self.backend_name == "tabletop" \
-            else None
+        # Built when first needed (an annotation it cannot measure must not stop plain tracking), at start when
+        # every episode needs it.
+        self._correspondence = Correspondence.from_annotation(self.annotation) if self.correspond_on_episode else None
         self.latest = None   # (color, depth m, intrinsics, stamp ns) of the last segmented frame, for ~/correspond
         self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
         self.primed = False
@@ -104,12 +105,14 @@ class VosNode(Node):
         self.backend, self.primed = backend, True
 
     def correspond(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics):
-        result = self.correspondence.find(color, depth, intrinsics, T_base_camera=self.T_base_camera)
+        if self._correspondence is None:
+            self._correspondence = Correspondence.from_annotation(self.annotation)
+        result = self._correspondence.find(color, depth, intrinsics, T_base_camera=self.T_base_camera)
         self.get_logger().info(f"correspondence ({result.timings_ms['total']:.0f} ms): {result.describe()}")
         return result
 
     def on_correspond(self, request, response):
-        if self.correspondence is None:
+        if self.backend_name != "tabletop":
             response.success, response.message = False, f"correspondence needs the tabletop backend, not " \
                                                          f"{self.backend_name!r}"
             return response
