@@ -6,8 +6,8 @@ canonical demonstration). Each scene is a fresh stack episode's first frame with
 the variants below, drawn per scene — 2 to 4 distractors and a camera pose drawn from canonical, camera-easy and
 camera-hard; every scene is built twice, once per distractor set (``boxes``: boxes, the cubes' own category;
 ``mixed``: cylinders and balls). An object is **correct** when the proposal it was given overlaps its simulator
-mask best of all the task objects' masks with IoU ≥ 0.5; a scene is correct when every task object is; IoU is
-that of the match against the simulator mask. Ambiguity reported by the matcher is counted on its own (whether
+mask best of all the task objects' masks with IoU ≥ 0.5; a scene is correct when every task object is, and
+**correct at IoU ≥ 0.8** (the issue's bar) when, besides, every match has IoU ≥ 0.8 with its simulator mask. Ambiguity reported by the matcher is counted on its own (whether
 the reported match was right or not).
 
     .venv/bin/python bench/correspond_bench.py [--scenes 60] [--seed 0] [--sets boxes mixed]
@@ -120,7 +120,7 @@ def main() -> None:
                                  preview_image(annotation.frame, annotation.labels, result, observation.rgb)))
         task.close() if hasattr(task, "close") else None
 
-    lines = ["| distractors | scenes | scenes correct | objects correct | IoU ≥ 0.8 (correct objects) | "
+    lines = ["| distractors | scenes | scenes correct at IoU ≥ 0.8 | scenes correct | objects correct | "
              "mean IoU (correct) | ambiguous reported (of them wrong) | wrong, not reported | ms per call "
              "(median / p95 / max) |", "|---|---|---|---|---|---|---|---|---|"]
     summary = {}
@@ -132,6 +132,8 @@ def main() -> None:
         ambiguous = [r for r in group if r["ambiguous"]]
         silent_wrong = [r for r in group if not r["correct"] and not r["ambiguous"]]
         entry = {"scenes": len(group), "scene_rate": float(np.mean([r["correct"] for r in group])),
+                 "scene_rate_iou_0.8": float(np.mean([r["correct"] and all(o["iou"] >= 0.8 for o in r["objects"])
+                                                      for r in group])),
                  "object_rate": float(np.mean([o["correct"] for o in objects])),
                  "iou_at_least_0.8": float(np.mean([o["iou"] >= 0.8 for o in correct])) if correct else 0.0,
                  "mean_iou_correct": float(np.mean([o["iou"] for o in correct])) if correct else 0.0,
@@ -139,8 +141,8 @@ def main() -> None:
                  "wrong_not_reported": len(silent_wrong),
                  "ms_median": float(np.median(ms)), "ms_p95": float(np.percentile(ms, 95)), "ms_max": float(ms.max())}
         summary[distractor_set] = entry
-        lines.append(f"| {distractor_set} | {entry['scenes']} | {100 * entry['scene_rate']:.1f} % | "
-                     f"{100 * entry['object_rate']:.1f} % | {100 * entry['iou_at_least_0.8']:.1f} % | "
+        lines.append(f"| {distractor_set} | {entry['scenes']} | {100 * entry['scene_rate_iou_0.8']:.1f} % | "
+                     f"{100 * entry['scene_rate']:.1f} % | {100 * entry['object_rate']:.1f} % | "
                      f"{entry['mean_iou_correct']:.3f} | {entry['ambiguous']} ({entry['ambiguous_wrong']}) | "
                      f"{entry['wrong_not_reported']} | {entry['ms_median']:.0f} / {entry['ms_p95']:.0f} / "
                      f"{entry['ms_max']:.0f} |")

@@ -76,9 +76,11 @@ def test_new_instances_are_found_among_distractors(scenes, camera):
     assert result.timings_ms["total"] < 5000
 
 
-def segment(height, long_side, short_side, fill=1.0, chroma=(150.0, 140.0)):
-    return Segment(np.zeros((4, 4), bool), 100, height, (long_side, short_side), fill, np.array(chroma), 0.0,
-                   np.zeros(3))
+def segment(height, long_side, short_side, fill=1.0, chroma=(150.0, 140.0), _count=[0]):
+    _count[0] += 1
+    mask = np.zeros((8, 8), bool)
+    mask.flat[_count[0] % 64] = True      # one pixel of its own: no two test segments overlap
+    return Segment(mask, 100, height, (long_side, short_side), fill, np.array(chroma), 0.0, np.zeros(3))
 
 
 def test_two_equally_good_candidates_are_reported_ambiguous():
@@ -200,3 +202,19 @@ def test_vos_node_correspond_service_reprimes_on_the_new_scene(scenes, ros_conte
     assert "correspondence (" in vos.output()
     executor.shutdown()
     node.destroy_node()
+
+
+def test_no_pixel_goes_to_two_objects():
+    """A merged reading of two segments is never matched together with one of them, whatever it costs."""
+    def region(start, stop, **kwargs):
+        s = segment(**kwargs)
+        s.mask = np.zeros((8, 8), bool)
+        s.mask.flat[start:stop] = True
+        return s
+    references = [segment(0.04, 0.04, 0.04), segment(0.05, 0.05, 0.05)]
+    first, second = region(0, 10, height=0.04, long_side=0.06, short_side=0.02), region(10, 20, height=0.05,
+                                                                                         long_side=0.06, short_side=0.02)
+    merged = region(0, 20, height=0.04, long_side=0.04, short_side=0.04)   # fits the first reference exactly
+    merged.origin = "merge 0+1"
+    chosen, _, _, _ = GeometryMatcher().match(references, [first, second, merged])
+    assert sorted(chosen) == [0, 1]     # the only assignment that gives each object pixels of its own

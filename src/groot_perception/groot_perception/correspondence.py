@@ -43,6 +43,8 @@ SATURATED = 10.0              # Lab chroma radius above which a pixel's hue is m
 SATURATION_EDGE = 45.0        # chroma radius jump that separates a grey or white object from a coloured one
 DEPTH_EDGE_M = 0.01           # 3-D jump between neighbouring pixels that separates two segments
 MIN_CORE_PIXELS = 12
+MERGE_HUE_RAD = np.radians(30)  # two touching regions of one 3-D cluster within this hue are one object's faces
+SHADOW_LIGHTNESS = 70.0       # an unsaturated region this dark (Lab L, 0..255) may be a coloured face in shadow
 MIN_SEGMENT_PIXELS = 20
 RESTING_BOTTOM_M = 0.035      # a segment whose lowest points are higher does not stand on the table (objects may
 #                               still be dropping the last centimetre onto it in a first frame)
@@ -54,6 +56,7 @@ W_SHAPE = 1.0
 FILL_SCALE = 0.15             # a fill difference of this much costs W_SHAPE
 W_COLOUR = 0.35
 COLOUR_SCALE = 60.0           # Lab chroma distance that costs W_COLOUR (capped there)
+W_ALTERNATIVE = 0.8           # taking a merge or a part instead of a segment as it was found
 AMBIGUITY_MARGIN = 0.08
 
 
@@ -117,6 +120,7 @@ class Segment:
     chroma: np.ndarray                # median Lab (a, b)
     bottom_m: float                   # lowest points above the table
     centroid: np.ndarray              # camera frame
+    origin: str = "segment"           # "segment", or an alternative reading: "merge a+b", "part of a"
 
     @property
     def dimensions(self) -> np.ndarray:
@@ -136,8 +140,10 @@ def describe_segment(mask: np.ndarray, lab: np.ndarray, geometry: SceneGeometry)
     points = geometry.points[usable]
     heights = geometry.height[usable]
     uv = geometry.table.plane_coordinates(points).astype(np.float32)
-    # The footprint rectangle's axes from all points, its sides from the 2nd..98th percentiles along them (a few
-    # silhouette pixels carry depth from behind the object).
+    # The footprint rectangle's axes from the points near the segment (a stray edge pixel far off would turn the
+    # rectangle), its sides from the 2nd..98th percentiles along them.
+    distance = np.linalg.norm(uv - np.median(uv, axis=0), axis=1)
+    uv = uv[distance <= 1.5 * np.percentile(distance, 90) + 1e-3]
     (_, _), _, angle = cv2.minAreaRect(uv)
     c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
     along = uv @ np.array([[c, -s], [s, c]], np.float32)
@@ -175,6 +181,7 @@ class DepthProposals:
         a, b = lab[..., 1].astype(np.float32) - 128, lab[..., 2].astype(np.float32) - 128
         saturation, hue = np.hypot(a, b), np.arctan2(b, a)
         edge = np.zeros(core.shape, bool)
+        depth_edge = np.zeros(core.shape, bool)
         for axis in (0, 1):
             # Faces of one object differ in shading (lightness, saturation), two objects in hue — or, when one is
             # grey or white, in saturation by much more than shading gives.
@@ -184,13 +191,13 @@ class DepthProposals:
             colour_jump = (both_saturated & (turn > HUE_EDGE_RAD)) | (np.abs(np.diff(saturation, axis=axis))
                                                                       > SATURATION_EDGE)
             depth_jump = np.linalg.norm(np.diff(geometry.points, axis=axis), axis=-1) > DEPTH_EDGE_M
-            jump = colour_jump | depth_jump
-            if axis == 0:
-                edge[1:] |= jump
-                edge[:-1] |= jump
-            else:
-                edge[:, 1:] |= jump
-                edge[:, :-1] |= jump
+            for mask, jump in ((edge, colour_jump | depth_jump), (depth_edge, depth_jump)):
+                if axis == 0:
+                    mask[1:] |= jump
+                    mask[:-1] |= jump
+                else:
+                    mask[:, 1:] |= jump
+                    mask[:, :-1] |= jump
         count, components, stats, _ = cv2.connectedComponentsWithStats((core & ~edge).astype(np.uint8),
                                                                          connectivity=4)
         markers = np.zeros(core.shape, np.int32)
@@ -201,21 +208,123 @@ class DepthProposals:
         markers[~rim] = background
         if kept:
             cv2.watershed(np.ascontiguousarray(frame[:, :, ::-1]), markers)
-        proposals, robot = [], np.zeros(core.shape, bool)
         ridge = (markers == -1) & rim     # watershed's one-pixel lines between regions: the outline of each object
         grow = np.ones((3, 3), np.uint8)
+        claimed = np.zeros(core.shape, bool)
+        regions = []
         for index in range(1, len(kept) + 1):
             region = markers == index
-            region = (region | (ridge & (cv2.dilate(region.astype(np.uint8), grow) > 0))) & rim
+            region = (region | (ridge & ~claimed & (cv2.dilate(region.astype(np.uint8), grow) > 0))) & rim
+            claimed |= region
+            if region.any():
+                regions.append(region)
+        # What hangs together in 3-D whatever its colours: a region stands on the table when its cluster does (an
+        # object's top face, cut from its sides by shading, is not the robot), and faces of one object — one
+        # cluster, one hue in different light — are joined again.
+        _, clusters = cv2.connectedComponents((rim & ~depth_edge).astype(np.uint8), connectivity=4)
+        cluster_of = []
+        for region in regions:
+            labels = clusters[region & (clusters > 0)]
+            cluster_of.append(int(np.bincount(labels).argmax()) if labels.size else -1)
+        colour = [_region_colour(lab, region) for region in regions]
+        parent = list(range(len(regions)))
+
+        def root(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        grown = [cv2.dilate(region.astype(np.uint8), grow) > 0 for region in regions]
+        for i, j in itertools.combinations(range(len(regions)), 2):
+            if cluster_of[i] == cluster_of[j] != -1 and _same_surface_colour(colour[i], colour[j]) and \
+                    (grown[i] & regions[j]).any():
+                parent[root(i)] = root(j)
+        joined: Dict[int, np.ndarray] = {}
+        for i, region in enumerate(regions):
+            joined[root(i)] = joined.get(root(i), np.zeros(core.shape, bool)) | region
+        resting_cluster = {}
+        for c in set(cluster_of):
+            heights = h[(clusters == c) & rim] if c > 0 else np.array([])
+            resting_cluster[c] = heights.size > 0 and np.percentile(heights, 3) <= RESTING_BOTTOM_M
+        proposals, robot = [], np.zeros(core.shape, bool)
+        for i, region in joined.items():
             segment = describe_segment(region, lab, geometry)
             if segment is None:
                 continue
-            if segment.bottom_m > RESTING_BOTTOM_M:
+            if not resting_cluster.get(cluster_of[i], False):
                 robot |= region
             else:
                 proposals.append(segment)
         proposals.sort(key=lambda s: -s.pixels)
-        return proposals[:MAX_PROPOSALS], robot
+        proposals = proposals[:MAX_PROPOSALS]
+        return proposals + alternative_readings(proposals, lab, geometry), robot
+
+
+def _region_colour(lab: np.ndarray, region: np.ndarray) -> Tuple[float, float, float]:
+    """(lightness, saturation, hue) of a region's median Lab colour."""
+    lightness, a, b = np.median(lab[region].astype(np.float32), axis=0)
+    return float(lightness), float(np.hypot(a - 128, b - 128)), float(np.arctan2(b - 128, a - 128))
+
+
+def _same_surface_colour(first, second) -> bool:
+    """Two faces of one object in different light: the same hue (or both grey), or one of them is in shadow."""
+    (l1, s1, h1), (l2, s2, h2) = first, second
+    if s1 > SATURATED and s2 > SATURATED:
+        return abs(np.angle(np.exp(1j * (h1 - h2)))) < MERGE_HUE_RAD
+    if s1 <= SATURATED and s2 <= SATURATED:
+        return True
+    return min(l1 if s1 <= SATURATED else 255.0, l2 if s2 <= SATURATED else 255.0) < SHADOW_LIGHTNESS
+
+
+def alternative_readings(segments: Sequence[Segment], lab: np.ndarray, geometry: SceneGeometry) -> List[Segment]:
+    """Other readings of the segments, for the matcher to weigh (it never gives one pixel to two objects):
+    each pair of touching segments as one object (an object cut in two at a shading or texture edge), and each
+    segment as two (two touching objects of similar colour taken as one), split by 2-means on where its points
+    stand on the table, their height and their hue."""
+    out = []
+    grown = [cv2.dilate(s.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0 for s in segments]
+    for i, j in itertools.combinations(range(len(segments)), 2):
+        if (grown[i] & segments[j].mask).any():
+            merged = describe_segment(segments[i].mask | segments[j].mask, lab, geometry)
+            if merged is not None:
+                merged.origin = f"merge {i}+{j}"
+                out.append(merged)
+    for i, segment in enumerate(segments):
+        for k, part in enumerate(split_in_two(segment.mask, lab, geometry)):
+            described = describe_segment(part, lab, geometry)
+            if described is not None:
+                described.origin = f"part {k} of {i}"
+                out.append(described)
+    return out
+
+
+def split_in_two(mask: np.ndarray, lab: np.ndarray, geometry: SceneGeometry) -> List[np.ndarray]:
+    """The two halves of a segment by 2-means (table-plane position and height in 2 cm units, hue weighted by
+    saturation), each its largest connected part; none when a half would be too small to be an object."""
+    usable = mask & geometry.valid
+    if usable.sum() < 4 * MIN_SEGMENT_PIXELS:
+        return []
+    points = geometry.points[usable]
+    a = lab[..., 1][usable].astype(np.float32) - 128
+    b = lab[..., 2][usable].astype(np.float32) - 128
+    features = np.column_stack([geometry.table.plane_coordinates(points) / 0.02, geometry.height[usable] / 0.02,
+                                a / 25.0, b / 25.0]).astype(np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 1e-3)
+    cv2.setRNGSeed(0)
+    _, assignment, _ = cv2.kmeans(features, 2, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+    parts = []
+    for k in range(2):
+        part = np.zeros(mask.shape, np.uint8)
+        part[usable] = (assignment[:, 0] == k)
+        count, components, stats, _ = cv2.connectedComponentsWithStats(part, connectivity=4)
+        if count <= 1:
+            return []
+        largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        if stats[largest, cv2.CC_STAT_AREA] < 2 * MIN_SEGMENT_PIXELS:
+            return []
+        parts.append(components == largest)
+    return parts
 
 
 # --- matching ---------------------------------------------------------------------------------------------
@@ -255,7 +364,8 @@ class GeometryMatcher:
                 size = np.abs(_log_ratio(p.dimensions, r.dimensions)).sum()
                 shape = abs(p.fill - r.fill) / FILL_SCALE
                 colour = min(float(np.linalg.norm(p.chroma - r.chroma)) / COLOUR_SCALE, 1.0)
-                cost[i, j] = W_SIZE * size + W_SHAPE * shape + W_COLOUR * colour
+                cost[i, j] = W_SIZE * size + W_SHAPE * shape + W_COLOUR * colour + (
+                    0.0 if p.origin == "segment" else W_ALTERNATIVE)
         return cost
 
     def match(self, references, proposals):
@@ -265,7 +375,18 @@ class GeometryMatcher:
         unary = self.unary_costs(references, proposals)
         ref_dims = np.log(np.maximum([r.dimensions for r in references], 1e-3))
         prop_dims = np.log(np.maximum([p.dimensions for p in proposals], 1e-3))
+        flat = np.array([p.mask.reshape(-1) for p in proposals], np.float32)
+        sizes = flat.sum(1)
+        shared = flat @ flat.T
+        # Readings of the same pixels (more than a sliver: alternative readings share edges with the segments).
+        overlapping = shared > 0.1 * np.minimum(sizes[:, None], sizes[None, :])
+        similar = shared / np.maximum(sizes[:, None] + sizes[None, :] - shared, 1) > 0.5   # IoU > 0.5
+        np.fill_diagonal(similar, True)
         assignments = np.array(list(itertools.permutations(range(m), n)), int)       # (A, n)
+        for a, b in itertools.combinations(range(n), 2):   # no pixel goes to two objects
+            assignments = assignments[~overlapping[assignments[:, a], assignments[:, b]]]
+        if not len(assignments):
+            raise ValueError(f"correspondence: no {n} separate candidate objects stand on the table")
         per_object = unary[np.arange(n), assignments]                                # (A, n)
         for a, b in itertools.combinations(range(n), 2):
             changed = (prop_dims[assignments[:, a]] - prop_dims[assignments[:, b]]) - (ref_dims[a] - ref_dims[b])
@@ -277,7 +398,7 @@ class GeometryMatcher:
         chosen = assignments[best]
         runner_up, margin = [], []
         for i in range(n):
-            other = assignments[:, i] != chosen[i]
+            other = ~similar[chosen[i], assignments[:, i]]     # another object, not another reading of this one
             if not other.any():
                 runner_up.append(None)
                 margin.append(float("inf"))
@@ -305,11 +426,14 @@ class CorrespondenceResult:
         return [m.name for m in self.matches if m.ambiguous]
 
     def summary(self) -> Dict:
-        return {"proposals": len(self.proposals), "ambiguous": self.ambiguous,
+        return {"proposals": sum(p.origin == "segment" for p in self.proposals),
+                "alternative_readings": sum(p.origin != "segment" for p in self.proposals),
+                "ambiguous": self.ambiguous,
                 "matches": [{"id": m.object_id, "name": m.name, "proposal": m.proposal, "cost": round(m.cost, 3),
                              "runner_up": m.runner_up, "margin": None if not np.isfinite(m.margin)
                              else round(m.margin, 3), "ambiguous": m.ambiguous,
-                             "segment": self.proposals[m.proposal].summary()} for m in self.matches],
+                             "segment": {**self.proposals[m.proposal].summary(),
+                                         "origin": self.proposals[m.proposal].origin}} for m in self.matches],
                 "timings_ms": {k: round(v, 1) for k, v in self.timings_ms.items()}}
 
     def describe(self) -> str:
@@ -403,7 +527,9 @@ def preview_image(reference_frame: np.ndarray, reference_labels: np.ndarray, res
     from groot_perception.annotation import palette_image
     left = (0.5 * reference_frame + 0.5 * palette_image(reference_labels)).astype(np.uint8)
     right = (0.5 * frame + 0.5 * palette_image(result.labels)).astype(np.uint8)
-    for index, segment in enumerate(result.proposals):
+    for segment in result.proposals:
+        if segment.origin != "segment":   # alternative readings would hide the segments
+            continue
         contours, _ = cv2.findContours(segment.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(right, contours, -1, (160, 160, 160), 1)
     for match in result.matches:

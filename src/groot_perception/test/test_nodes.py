@@ -66,6 +66,8 @@ def test_rgbd_node_publishes_synchronized_model_resolution_frames(ros_context, s
     assert image_to_array(c).shape == (224, 224, 3) and image_to_array(d).dtype == np.uint16
     intrinsics = camera_info_to_intrinsics(i)
     assert intrinsics.width == 224 and np.isclose(intrinsics.fx, 615.0 * 224 / 480)
+    # The latched extrinsics are a fourth stream: under load they may come after the first frame.
+    assert spin_until(executor, lambda: got.get("extrinsics"), timeout=15), rgbd.output()
     assert np.allclose(transform_to_matrix(got["extrinsics"][-1])[0], T_BASE_CAMERA)
     # A frame with the wrong depth encoding is refused by name, and nothing is published for it.
     bad_stamps = set()
