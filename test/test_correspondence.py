@@ -218,3 +218,31 @@ def test_no_pixel_goes_to_two_objects():
     merged.origin = "merge 0+1"
     chosen, _, _, _ = GeometryMatcher().match(references, [first, second, merged])
     assert sorted(chosen) == [0, 1]     # the only assignment that gives each object pixels of its own
+
+
+def test_dinov2_matcher_loads_an_upstream_format_checkpoint_and_matches(scenes, tmp_path):
+    """Plumbing with a randomly initialised DINOv2 ViT-S/14 (2 blocks) saved in facebookresearch/dinov2's key names:
+    loaded with weights_only, features attached to every segment, a one-to-one result; bad checkpoints refused."""
+    import torch
+    from groot_perception.correspondence import make_matcher
+    from groot_perception.dinov2 import save_random_checkpoint
+    path = save_random_checkpoint(tmp_path / "dinov2_vits14_pretrain.pth", embed_dim=384, depth=2)
+    keys = set(torch.load(path, weights_only=True))
+    assert {"cls_token", "pos_embed", "mask_token", "patch_embed.proj.weight", "blocks.1.attn.qkv.weight",
+            "blocks.0.ls1.gamma", "blocks.1.mlp.fc2.bias", "norm.weight"} <= keys
+    assert torch.load(path, weights_only=True)["pos_embed"].shape == (1, 37 * 37 + 1, 384)
+    folder, intrinsics, new = scenes
+    observation, extrinsics = new["canonical"]
+    model = Correspondence.from_annotation(load_annotation(folder), matcher=make_matcher("dinov2", str(path)))
+    result = model.find(observation.rgb, observation.depth_m, intrinsics, T_base_camera=extrinsics)
+    assert result.matcher == "dinov2" and all(p.feature is not None and p.feature.shape == (384,)
+                                              for p in result.proposals)
+    assert len({m.proposal for m in result.matches}) == 2
+    with pytest.raises(ValueError, match="not found"):
+        make_matcher("dinov2", str(tmp_path / "none.pth"))
+    with pytest.raises(ValueError, match="needs a local checkpoint"):
+        make_matcher("dinov2", "")
+    broken = tmp_path / "broken.pth"
+    torch.save({"cls_token": torch.zeros(1, 1, 384)}, broken)
+    with pytest.raises(ValueError, match="facebookresearch/dinov2 state dict"):
+        make_matcher("dinov2", str(broken))

@@ -3,6 +3,7 @@
     groot_correspond BAG --annotation annotations/stack             # the new scene's first frame
     groot_correspond BAG --annotation annotations/stack --out annotations/stack_mug2
     groot_correspond BAG --annotation annotations/stack --accept-ambiguous
+    groot_correspond BAG --annotation annotations/stack --matcher dinov2 --dinov2-checkpoint dinov2_vitb14_pretrain.pth
 
 The bag's first color frame (with its depth, camera matrix and extrinsics, cropped and resized to the
 annotation's size as ``rgbd_node`` does) goes through the weight-free correspondence model
@@ -28,7 +29,7 @@ from groot_perception.annotate_tool import bag_extrinsics, first_visible_frame, 
 from groot_perception.annotation import load_annotation
 from groot_perception.bags import BagError
 from groot_perception.camera import CameraIntrinsics
-from groot_perception.correspondence import Correspondence, write_correspondence
+from groot_perception.correspondence import MATCHERS, Correspondence, make_matcher, write_correspondence
 from groot_perception.rgbd import RgbdFrame, prepare_frame
 
 LOG = logging.getLogger("groot.correspond")
@@ -43,11 +44,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--out", type=Path, help="folder to create (default: beside the annotation)")
     parser.add_argument("--accept-ambiguous", action="store_true",
                         help="write the best guess even when an object has two equally good candidates")
+    parser.add_argument("--matcher", default="geometry", choices=MATCHERS,
+                        help="geometry (weight-free) or dinov2 (adds DINOv2 features from --dinov2-checkpoint)")
+    parser.add_argument("--dinov2-checkpoint", default="", help="local facebookresearch/dinov2 state dict")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     try:
         reference = load_annotation(args.annotation)
-        model = Correspondence.from_annotation(reference)
+        model = Correspondence.from_annotation(reference, matcher=make_matcher(args.matcher, args.dinov2_checkpoint))
         frame, stamp, _ = first_visible_frame(args.bag, None)
         depth_mm, k = frame_depth_and_k(args.bag, stamp)
         if depth_mm is None or k is None:

@@ -17,8 +17,9 @@ VOS can be primed on it. Two stages behind protocols (:class:`ProposalSource`, :
   colour — its change in colour. The best assignment wins; an object whose best different choice scores within
   :data:`AMBIGUITY_MARGIN` is reported ambiguous with both candidates, never silently resolved.
 
-Learned backends (SAM proposals, DINOv2 matching) are not built: their packages need torchvision, which has no
-working CPU build for this project's torch (``../shared/notes/vision-models-offline.md`` §2).
+A learned matcher, ``dinov2`` (:mod:`groot_perception.dinov2`), adds the authors' DINOv2 patch features from a
+local checkpoint. Learned proposals (SAM / MobileSAM) are not built: their packages need torchvision, which has
+no working CPU build for this project's torch (``../shared/notes/vision-models-offline.md`` §2).
 """
 
 from __future__ import annotations
@@ -121,6 +122,7 @@ class Segment:
     bottom_m: float                   # lowest points above the table
     centroid: np.ndarray              # camera frame
     origin: str = "segment"           # "segment", or an alternative reading: "merge a+b", "part of a"
+    feature: Optional[np.ndarray] = None  # an appearance descriptor, when the matcher uses one (unit vector)
 
     @property
     def dimensions(self) -> np.ndarray:
@@ -343,6 +345,9 @@ class Match:
 class Matcher(Protocol):
     name: str
 
+    def attach_features(self, frame: np.ndarray, segments: Sequence[Segment]) -> None:
+        """Give each segment of ``frame`` whatever the matcher compares beyond geometry (nothing for geometry)."""
+
     def match(self, references: Sequence[Segment], proposals: Sequence[Segment]) -> Tuple[List[int], List[float],
                                                                                            List[Optional[int]],
                                                                                            List[float]]:
@@ -356,6 +361,9 @@ def _log_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class GeometryMatcher:
     """Joint assignment on metric size, relative size, footprint shape and (weakly) colour."""
     name = "geometry"
+
+    def attach_features(self, frame: np.ndarray, segments: Sequence[Segment]) -> None:
+        """Geometry and colour are measured with the segments; nothing to add."""
 
     def unary_costs(self, references: Sequence[Segment], proposals: Sequence[Segment]) -> np.ndarray:
         cost = np.zeros((len(references), len(proposals)))
@@ -420,13 +428,16 @@ class CorrespondenceResult:
     references: List[Segment]
     robot_id: Optional[int]
     timings_ms: Dict[str, float] = field(default_factory=dict)
+    proposal_source: str = DepthProposals.name
+    matcher: str = GeometryMatcher.name
 
     @property
     def ambiguous(self) -> List[str]:
         return [m.name for m in self.matches if m.ambiguous]
 
     def summary(self) -> Dict:
-        return {"proposals": sum(p.origin == "segment" for p in self.proposals),
+        return {"proposal_source": self.proposal_source, "matcher": self.matcher,
+                "proposals": sum(p.origin == "segment" for p in self.proposals),
                 "alternative_readings": sum(p.origin != "segment" for p in self.proposals),
                 "ambiguous": self.ambiguous,
                 "matches": [{"id": m.object_id, "name": m.name, "proposal": m.proposal, "cost": round(m.cost, 3),
@@ -480,6 +491,7 @@ class Correspondence:
                                              T_base_camera=reference_T_base_camera)
         self.proposals = proposals or DepthProposals()
         self.matcher = matcher or GeometryMatcher()
+        self.matcher.attach_features(reference_frame, self.references)
         self.ambiguity_margin = float(ambiguity_margin)
 
     @classmethod
@@ -502,6 +514,7 @@ class Correspondence:
         geometry = scene_geometry(depth_m, intrinsics, T_base_camera=T_base_camera)
         proposals, robot = self.proposals.propose(frame, geometry)
         proposed = time.perf_counter()
+        self.matcher.attach_features(frame, proposals)
         chosen, costs, runner_up, margin = self.matcher.match(self.references, proposals)
         labels = np.zeros(frame.shape[:2], np.uint8)
         if self.robot_id is not None:
@@ -515,7 +528,23 @@ class Correspondence:
         return CorrespondenceResult(labels, self.names, matches, proposals, self.references,
                                     self.robot_id if self.robot_id is not None and robot.any() else None,
                                     {"proposals": 1e3 * (proposed - start), "matching": 1e3 * (done - proposed),
-                                     "total": 1e3 * (done - start)})
+                                     "total": 1e3 * (done - start)}, self.proposals.name, self.matcher.name)
+
+
+MATCHERS = ("geometry", "dinov2")
+
+
+def make_matcher(name: str, checkpoint: str = "") -> Matcher:
+    """``geometry`` (weight-free) or ``dinov2`` (geometry + DINOv2 features from a local checkpoint)."""
+    if name == "geometry":
+        return GeometryMatcher()
+    if name == "dinov2":
+        if not checkpoint:
+            raise ValueError("correspondence matcher 'dinov2': needs a local checkpoint path "
+                             "(dinov2_vit*14_pretrain.pth)")
+        from groot_perception.dinov2 import Dinov2Matcher
+        return Dinov2Matcher(checkpoint)
+    raise ValueError(f"correspondence matcher {name!r}: expected one of {', '.join(MATCHERS)}")
 
 
 # --- preview ------------------------------------------------------------------------------------------------
@@ -555,8 +584,8 @@ def write_correspondence(folder, reference_folder, reference, result: Correspond
     if T_base_camera is not None:
         extra["T_base_camera"] = np.round(np.asarray(T_base_camera, float), 9).reshape(-1).tolist()
     written = write_annotation(Path(folder), frame, result.labels, result.names, source_bag=source_bag,
-                               stamp_ns=stamp_ns, backend=f"correspondence ({DepthProposals.name} proposals, "
-                               f"{GeometryMatcher.name} matching)", extra=extra, depth_mm=depth_mm,
+                               stamp_ns=stamp_ns, backend=f"correspondence ({result.proposal_source} proposals, "
+                               f"{result.matcher} matching)", extra=extra, depth_mm=depth_mm,
                                intrinsics_k=intrinsics.k)
     cv2.imwrite(str(written / "correspondence.png"),
                 cv2.cvtColor(preview_image(reference.frame, reference.labels, result, frame), cv2.COLOR_RGB2BGR))

@@ -28,7 +28,7 @@ from std_srvs.srv import Trigger
 from groot_perception import topics
 from groot_perception.annotation import load_annotation
 from groot_perception.camera import CameraIntrinsics
-from groot_perception.correspondence import Correspondence, write_correspondence
+from groot_perception.correspondence import MATCHERS, Correspondence, make_matcher, write_correspondence
 from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
                                        new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_perception.rgbd import crop_resize
@@ -61,10 +61,18 @@ class VosNode(Node):
             "instead of on the annotation frame", read_only=True)).value
         if self.correspond_on_episode and self.backend_name != "tabletop":
             raise ValueError(f"vos_node: correspond_on_episode needs the tabletop backend, not {self.backend_name!r}")
+        self.matcher_name = p("correspondence_matcher", "geometry", describe(
+            f"correspondence matching: {' | '.join(MATCHERS)} (dinov2 needs dinov2_checkpoint)", read_only=True)).value
+        self.dinov2_checkpoint = p("dinov2_checkpoint", "", describe(
+            "local DINOv2 checkpoint (facebookresearch/dinov2 state dict) for correspondence_matcher dinov2",
+            read_only=True)).value
+        if self.matcher_name not in MATCHERS:
+            raise ValueError(f"vos_node correspondence_matcher {self.matcher_name!r}: expected one of "
+                             f"{', '.join(MATCHERS)}")
         self.folder = folder
         # Built when first needed (an annotation it cannot measure must not stop plain tracking), at start when
         # every episode needs it.
-        self._correspondence = Correspondence.from_annotation(self.annotation) if self.correspond_on_episode else None
+        self._correspondence = self.correspondence_model() if self.correspond_on_episode else None
         self.latest = None   # (color, depth m, intrinsics, stamp ns) of the last segmented frame, for ~/correspond
         self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
         self.primed = False
@@ -104,9 +112,13 @@ class VosNode(Node):
         backend.reset(color, depth, labels, intrinsics=intrinsics)
         self.backend, self.primed = backend, True
 
+    def correspondence_model(self) -> Correspondence:
+        return Correspondence.from_annotation(self.annotation,
+                                              matcher=make_matcher(self.matcher_name, self.dinov2_checkpoint))
+
     def correspond(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics):
         if self._correspondence is None:
-            self._correspondence = Correspondence.from_annotation(self.annotation)
+            self._correspondence = self.correspondence_model()
         result = self._correspondence.find(color, depth, intrinsics, T_base_camera=self.T_base_camera)
         self.get_logger().info(f"correspondence ({result.timings_ms['total']:.0f} ms): {result.describe()}")
         return result
