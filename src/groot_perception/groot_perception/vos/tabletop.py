@@ -88,7 +88,7 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 20
     normal, offset = best
     inliers = points[np.abs(points @ normal + offset) < tolerance]
     centre = inliers.mean(0)
-    normal = np.linalg.svd(inliers - centre)[2][-1]       # least-squares refit on the inliers
+    normal = np.linalg.svd(inliers - centre, full_matrices=False)[2][-1]   # least-squares refit on the inliers
     offset = -normal @ centre
     if offset < 0:  # the camera (origin) must be on the positive side: heights above the table are positive
         normal, offset = -normal, -offset
