@@ -29,6 +29,6 @@ nodes:
       lockstep_topic: "/groot/object_points"
       # the recorder subscribes each result topic only once its node publishes it: wait for those too, and for
       # vos_node / pointcloud_node on rgbd_node's output (the first frame is lost to a subscriber not yet matched)
-      wait_for_topics: ["/camera/color/image_raw", "/groot/episode", "/groot/rgbd/color", "/groot/masks",
-                        "/groot/object_points", "/groot/rgbd/camera_info"]
+      wait_for_topics: ["/camera/color/image_raw", "/groot/episode", "/sim/masks", "/groot/rgbd/color",
+                        "/groot/masks", "/groot/object_points", "/groot/rgbd/camera_info"]
     required: true

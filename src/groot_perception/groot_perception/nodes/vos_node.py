@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import TransformStamped
@@ -139,7 +140,12 @@ class VosNode(Node):
                 response.message = (f"ambiguous: {', '.join(result.ambiguous)} each have two equally good candidates "
                                     f"({result.describe()}); VOS not re-primed")
                 return response
-            folder = write_correspondence(f"{self.folder.rstrip('/')}_correspond_{stamp}", self.folder,
+            folder = Path(f"{self.folder.rstrip('/')}_correspond_{stamp}")
+            for n in range(1, 1000):   # asked again on the same frame (a simulator restarts its clock): keep both
+                if not folder.exists():
+                    break
+                folder = Path(f"{self.folder.rstrip('/')}_correspond_{stamp}_{n}")
+            folder = write_correspondence(folder, self.folder,
                                           self.annotation, result, color, depth, intrinsics, stamp_ns=stamp,
                                           T_base_camera=self.T_base_camera)
         except (ValueError, FileExistsError) as error:
