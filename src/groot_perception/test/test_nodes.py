@@ -172,3 +172,38 @@ def test_vos_node_refuses_a_missing_annotation(spawn_node, tmp_path):
     vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(tmp_path / "none")})
     assert vos.process.wait(timeout=60) != 0
     assert "annotation" in vos.output() and "not found" in vos.output()
+
+
+def test_vos_node_runs_the_cutie_backend_from_a_local_checkpoint(ros_context, spawn_node, tmp_path):
+    from groot_perception.annotation import write_annotation
+    from groot_perception.vos.cutie import save_random_checkpoint
+    size = 96
+    rgb = np.full((size, size, 3), 150, np.uint8)
+    rgb[30:50, 30:50] = (200, 30, 30)
+    depth = np.full((size, size), 1.0, np.float32)
+    depth[30:50, 30:50] = 0.95
+    labels = np.zeros((size, size), np.uint8)
+    labels[30:50, 30:50] = 1
+    intrinsics = CameraIntrinsics(size, size, np.array([[100.0, 0, 47.5], [0, 100.0, 47.5], [0, 0, 1]]))
+    annotation = write_annotation(tmp_path / "annotation", rgb, labels, ["cube"], intrinsics_k=intrinsics.k,
+                                  depth_mm=np.round(depth * 1000).astype(np.uint16))
+    checkpoint = save_random_checkpoint(tmp_path / "cutie-small-mega.pth", "small")
+    vos = spawn_node("groot_perception", "vos_node", parameters={
+        "annotation": str(annotation), "backend": "cutie", "cutie_checkpoint": str(checkpoint), "cutie_model": "small"})
+    node, executor = probe(ros_context)
+    masks = []
+    node.create_subscription(Image, topics.MASKS.name, masks.append, topics.MASKS.qos)
+    pubs = [(node.create_publisher(Image, topics.RGBD_COLOR.name, topics.PIPELINE), array_to_image(rgb, "rgb8")),
+            (node.create_publisher(Image, topics.RGBD_DEPTH.name, topics.PIPELINE), array_to_image(depth, "32FC1")),
+            (node.create_publisher(CameraInfo, topics.RGBD_CAMERA_INFO.name, topics.PIPELINE),
+             intrinsics_to_camera_info(intrinsics))]
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p, _ in pubs), timeout=60), vos.output()
+    for publisher, msg in pubs:
+        msg.header.stamp.sec = 1
+        publisher.publish(msg)
+    assert spin_until(executor, lambda: masks, timeout=60), vos.output()
+    mask = image_to_array(masks[0])
+    assert mask.shape == (size, size) and set(np.unique(mask)) <= {0, 1}
+    assert "VOS backend 'cutie'" in vos.output()
+    executor.shutdown()
+    node.destroy_node()

@@ -149,3 +149,43 @@ def test_a_moved_camera_keeps_the_table_and_the_objects():
     assert np.allclose(new_points @ rotated.normal + rotated.offset, 0, atol=2e-3)
     with pytest.raises(ValueError, match="4x4"):
         rotated.move_camera(np.eye(3))
+
+
+# --- cutie: the learned backend, plumbing with a random checkpoint in the upstream format ------------------------
+
+@pytest.fixture(scope="module")
+def cutie_checkpoint(tmp_path_factory):
+    from groot_perception.vos.cutie import save_random_checkpoint
+    return save_random_checkpoint(tmp_path_factory.mktemp("cutie") / "cutie-small-mega.pth", "small")
+
+
+def test_cutie_backend_follows_the_protocol(cutie_checkpoint, monkeypatch):
+    import socket
+
+    from groot_perception.vos.cutie import CutieVos
+
+    def no_network(*args, **kwargs):
+        raise AssertionError("the cutie backend tried to reach the network")
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    vos = CutieVos(cutie_checkpoint, model="small", device="cpu")
+    rgb, depth, truth = scene((40, 40))
+    with pytest.raises(VosNotPrimedError):
+        vos.step(rgb, depth)
+    vos.reset(rgb, depth, truth, intrinsics=K)
+    for x in (42, 44):
+        frame, frame_depth, _ = scene((x, 40))
+        mask = vos.step(frame, frame_depth)
+        assert mask.shape == truth.shape and mask.dtype == np.uint8
+        assert set(np.unique(mask)) <= {0, 1, 2}          # the annotation's ids (random weights: any of them)
+    with pytest.raises(ValueError, match="expected"):
+        vos.step(rgb[:50], depth[:50])
+
+
+def test_cutie_backend_refuses_a_missing_or_mismatched_checkpoint(cutie_checkpoint, tmp_path):
+    from groot_perception.vos.cutie import CutieVos
+    with pytest.raises(ValueError, match="not found"):
+        CutieVos(tmp_path / "none.pth")
+    with pytest.raises(ValueError, match="does not load into Cutie-base"):
+        CutieVos(cutie_checkpoint, model="base")          # a small checkpoint is not a base one
+    with pytest.raises(ValueError, match="expected one of"):
+        CutieVos(cutie_checkpoint, model="large")

@@ -3,8 +3,9 @@
 Primed, as the authors do, with the annotation folder's frame, depth and mask at start, on ``~/reset`` and on every
 ``/groot/episode`` start (carried into the live camera pose from ``/groot/camera_extrinsics``); then
 each synchronized color + depth frame is segmented by the configured backend: ``tabletop`` (weight-free
-default) or ``oracle`` (the simulator's ``/sim/masks``, for ablations and measurement only). The backend in use
-and the per-frame time are logged.
+default), ``cutie`` (learned, from ``cutie_checkpoint``; :mod:`groot_perception.vos.cutie`) or ``oracle`` (the
+simulator's ``/sim/masks``, for ablations and measurement only). The backend in use and the per-frame time are
+logged.
 
 New object instances (:mod:`groot_perception.correspondence`): ``~/correspond`` (``std_srvs/Trigger``) finds the
 annotation's objects in the latest frame, re-primes the tracker on that frame and saves the result as an annotation
@@ -36,10 +37,11 @@ from groot_perception.rgbd import crop_resize
 from groot_perception.runtime import describe, node_main
 from groot_perception.sync import StampSynchronizer
 from groot_perception.vos.oracle import OracleVos
+from groot_perception.vos.cutie import MODELS as CUTIE_MODELS
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
 
 SIM_MASKS = topics.SIM_MASKS
-BACKENDS = ("tabletop", "oracle")
+BACKENDS = ("tabletop", "oracle", "cutie")
 THROTTLE_S = 2.0
 
 
@@ -60,8 +62,8 @@ class VosNode(Node):
         self.correspond_on_episode = p("correspond_on_episode", False, describe(
             "prime each episode on its first frame through the correspondence model (new object instances) "
             "instead of on the annotation frame", read_only=True)).value
-        if self.correspond_on_episode and self.backend_name != "tabletop":
-            raise ValueError(f"vos_node: correspond_on_episode needs the tabletop backend, not {self.backend_name!r}")
+        if self.correspond_on_episode and self.backend_name == "oracle":
+            raise ValueError("vos_node: correspond_on_episode needs a tracking backend (tabletop or cutie), not oracle")
         self.matcher_name = p("correspondence_matcher", "geometry", describe(
             f"correspondence matching: {' | '.join(MATCHERS)} (dinov2 needs dinov2_checkpoint)", read_only=True)).value
         self.dinov2_checkpoint = p("dinov2_checkpoint", "", describe(
@@ -75,7 +77,17 @@ class VosNode(Node):
         # every episode needs it.
         self._correspondence = self.correspondence_model() if self.correspond_on_episode else None
         self.latest = None   # (color, depth m, intrinsics, stamp ns) of the last segmented frame, for ~/correspond
-        self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
+        cutie_checkpoint = p("cutie_checkpoint", "", describe(
+            "backend cutie: local Cutie checkpoint (cutie-base-mega.pth / cutie-small-mega.pth)", read_only=True)).value
+        cutie_model = p("cutie_model", "base", describe(f"backend cutie: {' | '.join(CUTIE_MODELS)}",
+                                                        read_only=True)).value
+        if self.backend_name == "cutie":
+            from groot_perception.vos.cutie import CutieVos
+            if not cutie_checkpoint:
+                raise ValueError("vos_node backend cutie: parameter 'cutie_checkpoint' is required (a local file)")
+            self.backend = CutieVos(cutie_checkpoint, model=cutie_model)
+        else:
+            self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
         self.primed = False
         self.frame_ms = deque(maxlen=1000)
         self.publisher = self.create_publisher(Image, topics.MASKS.name, topics.MASKS.qos)
@@ -108,10 +120,11 @@ class VosNode(Node):
         self.primed = True
 
     def prime_on(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics, labels: np.ndarray) -> None:
-        """Prime the tabletop tracker on a live frame and its correspondence mask (objects where they stand)."""
-        backend = TabletopVos(robot_id=self.annotation.robot_id)
-        backend.reset(color, depth, labels, intrinsics=intrinsics)
-        self.backend, self.primed = backend, True
+        """Prime the tracker on a live frame and its correspondence mask (objects where they stand)."""
+        if self.backend_name == "tabletop":
+            self.backend = TabletopVos(robot_id=self.annotation.robot_id)
+        self.backend.reset(color, depth, labels, intrinsics=intrinsics)
+        self.primed = True
 
     def correspondence_model(self) -> Correspondence:
         return Correspondence.from_annotation(self.annotation,
@@ -125,9 +138,9 @@ class VosNode(Node):
         return result
 
     def on_correspond(self, request, response):
-        if self.backend_name != "tabletop":
-            response.success, response.message = False, f"correspondence needs the tabletop backend, not " \
-                                                         f"{self.backend_name!r}"
+        if self.backend_name == "oracle":
+            response.success, response.message = False, "correspondence needs a tracking backend (tabletop or " \
+                                                        "cutie), not oracle"
             return response
         if self.latest is None:
             response.success, response.message = False, "no frame segmented yet; call again once frames arrive"
