@@ -167,6 +167,29 @@ def test_lockstep_answers_each_observation_once_with_its_stamp(ros_context, spaw
     assert probe.twists[3][1].twist == probe.twists[2][1].twist
 
 
+def test_lockstep_waits_for_the_state_stamped_with_the_frame(ros_context, spawn_node, checkpoint):
+    """Points that overtake their step's joint state are answered only once that state arrives, never with the
+    previous step's state (which would make a run depend on message order)."""
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "lockstep", "enabled": True, "warmup_observations": 0})
+    probe = Probe(ros_context)
+    assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
+    probe.publish(stamp_ns=50_000_000)
+    assert spin_until(probe.executor, lambda: len(probe.twists) >= 1, timeout=10), node.output()
+    xyz = probe.rng.normal([0.55, 0.0, 0.84], 0.02, (128, 3)).astype(np.float32)
+    ids = np.repeat(np.array([1, 2], np.uint8), 64)
+    probe.points_pub.publish(object_points_to_cloud(xyz, ids, stamp_ns=100_000_000, frame_id="panda_link0"))
+    probe.spin(1.0)
+    assert len(probe.twists) == 1, "answered with the previous step's joint state"
+    probe.joints_pub.publish(make_joint_state(ARM_JOINT_NAMES + FINGER_JOINT_NAMES, [0.0] * 7 + [0.02, -0.02],
+                                              stamp_ns=100_000_000))
+    ee = PoseStamped(header=make_header(100_000_000, "panda_link0"))
+    ee.pose.position.x, ee.pose.position.z, ee.pose.orientation.w = 0.5, 1.0, 1.0
+    probe.ee_pub.publish(ee)
+    assert spin_until(probe.executor, lambda: len(probe.twists) >= 2, timeout=10), node.output()
+    assert stamp_to_ns(probe.twists[1][1].header.stamp) == 100_000_000
+
+
 def test_frame_trigger_answers_each_frame_as_it_arrives_and_still_stops_when_frames_stop(ros_context, spawn_node,
                                                                                         checkpoint):
     node = spawn_node("groot_policy", "policy_node", parameters={
