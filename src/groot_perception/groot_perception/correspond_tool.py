@@ -22,17 +22,15 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-import cv2
-import numpy as np
-
 from groot_perception.annotate_tool import bag_extrinsics, first_visible_frame, frame_depth_and_k
 from groot_perception.annotation import load_annotation
 from groot_perception.bags import BagError
 from groot_perception.camera import CameraIntrinsics
-from groot_perception.correspondence import MATCHERS, Correspondence, make_matcher, write_correspondence
+from groot_perception.correspondence import (MATCHERS, Correspondence, correspondence_folder, make_matcher,
+                                             save_preview, write_correspondence)
+from groot_perception.messages import depth_to_metres
 from groot_perception.rgbd import RgbdFrame, prepare_frame
 
-LOG = logging.getLogger("groot.correspond")
 EXIT_AMBIGUOUS = 3
 
 
@@ -59,17 +57,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         width, height = reference.frame.shape[1], reference.frame.shape[0]
         prepared = prepare_frame(RgbdFrame(frame, depth_mm, CameraIntrinsics(frame.shape[1], frame.shape[0], k)),
                                  width, height)
-        from groot_perception.messages import depth_to_metres
-        depth_m = depth_to_metres(prepared.depth, "16UC1" if prepared.depth.dtype == np.uint16 else "32FC1")
+        depth_m = depth_to_metres(prepared.depth, "16UC1")   # frame_depth_and_k gives millimetres
         extrinsics = bag_extrinsics(args.bag)
         result = model.find(prepared.color, depth_m, prepared.intrinsics, T_base_camera=extrinsics)
-        out = args.out or args.annotation.parent / f"{args.annotation.name}_correspond_{stamp}"
+        out = args.out or correspondence_folder(args.annotation, stamp)
         print(result.describe())
         if result.ambiguous and not args.accept_ambiguous:
             preview = out.parent / f"{out.name}_ambiguous.png"
-            from groot_perception.correspondence import preview_image
-            cv2.imwrite(str(preview), cv2.cvtColor(preview_image(reference.frame, reference.labels, result,
-                                                                 prepared.color), cv2.COLOR_RGB2BGR))
+            save_preview(preview, reference, result, prepared.color)
             print(f"groot_correspond: ambiguous: {', '.join(result.ambiguous)} each have two equally good "
                   f"candidates (outlined red and yellow in {preview}); nothing written. Move a distractor away "
                   f"and record again, annotate this scene with groot_annotate, or pass --accept-ambiguous",

@@ -572,6 +572,18 @@ def preview_image(reference_frame: np.ndarray, reference_labels: np.ndarray, res
     return cv2.resize(both, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
 
+def correspondence_folder(reference_folder, stamp_ns: int):
+    """Where a correspondence result for the frame ``stamp_ns`` goes: beside the reference annotation."""
+    from pathlib import Path
+    reference_folder = Path(reference_folder)
+    return reference_folder.parent / f"{reference_folder.name}_correspond_{stamp_ns}"
+
+
+def save_preview(path, reference, result: CorrespondenceResult, frame: np.ndarray) -> None:
+    cv2.imwrite(str(path), cv2.cvtColor(preview_image(reference.frame, reference.labels, result, frame),
+                                        cv2.COLOR_RGB2BGR))
+
+
 def write_correspondence(folder, reference_folder, reference, result: CorrespondenceResult, frame: np.ndarray,
                          depth_m: np.ndarray, intrinsics: CameraIntrinsics, *, source_bag: str = "",
                          stamp_ns: int = 0, T_base_camera: Optional[np.ndarray] = None):
@@ -587,6 +599,5 @@ def write_correspondence(folder, reference_folder, reference, result: Correspond
                                stamp_ns=stamp_ns, backend=f"correspondence ({result.proposal_source} proposals, "
                                f"{result.matcher} matching)", extra=extra, depth_mm=depth_mm,
                                intrinsics_k=intrinsics.k)
-    cv2.imwrite(str(written / "correspondence.png"),
-                cv2.cvtColor(preview_image(reference.frame, reference.labels, result, frame), cv2.COLOR_RGB2BGR))
+    save_preview(written / "correspondence.png", reference, result, frame)
     return written

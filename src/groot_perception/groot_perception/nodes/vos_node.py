@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import TransformStamped
@@ -30,7 +29,8 @@ from std_srvs.srv import Trigger
 from groot_perception import topics
 from groot_perception.annotation import load_annotation
 from groot_perception.camera import CameraIntrinsics
-from groot_perception.correspondence import MATCHERS, Correspondence, make_matcher, write_correspondence
+from groot_perception.correspondence import (MATCHERS, Correspondence, correspondence_folder, make_matcher,
+                                             write_correspondence)
 from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
                                        new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_perception.rgbd import crop_resize
@@ -153,11 +153,11 @@ class VosNode(Node):
                 response.message = (f"ambiguous: {', '.join(result.ambiguous)} each have two equally good candidates "
                                     f"({result.describe()}); VOS not re-primed")
                 return response
-            folder = Path(f"{self.folder.rstrip('/')}_correspond_{stamp}")
+            base = folder = correspondence_folder(self.folder, stamp)
             for n in range(1, 1000):   # asked again on the same frame (a simulator restarts its clock): keep both
                 if not folder.exists():
                     break
-                folder = Path(f"{self.folder.rstrip('/')}_correspond_{stamp}_{n}")
+                folder = base.with_name(f"{base.name}_{n}")
             folder = write_correspondence(folder, self.folder,
                                           self.annotation, result, color, depth, intrinsics, stamp_ns=stamp,
                                           T_base_camera=self.T_base_camera)

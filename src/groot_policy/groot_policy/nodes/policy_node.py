@@ -168,11 +168,16 @@ class PolicyNode(Node):
             self.joints.popitem(last=False)
         self.retry_waiting_frame()
 
+    def missing_states(self, stamp_ns: int) -> list:
+        """The state topics a frame stamped ``stamp_ns`` still waits for. Lockstep: the state with that very
+        stamp (the stand-in publishes both for every step); acting on the previous step's instead would make a
+        run depend on which message the executor took first."""
+        return [t.name for t, b in ((topics.JOINT_STATES_TOPIC, self.joints), (topics.EE_POSE, self.ee_positions))
+                if (not b or (self.clock_mode == "lockstep" and stamp_ns not in b))
+                and (t is topics.JOINT_STATES_TOPIC or self.needs_ee)]
+
     def retry_waiting_frame(self) -> None:
-        if self.waiting_frame is not None and self.joints and (self.ee_positions or not self.needs_ee):
-            if self.clock_mode == "lockstep" and (self.waiting_frame[0] not in self.joints or (
-                    self.needs_ee and self.waiting_frame[0] not in self.ee_positions)):
-                return
+        if self.waiting_frame is not None and not self.missing_states(self.waiting_frame[0]):
             stamp_ns, points, rgb, depth = self.waiting_frame
             self.observe(stamp_ns, points=points, rgb=rgb, depth=depth)
 
@@ -216,11 +221,7 @@ class PolicyNode(Node):
         self.observe(stamp_to_ns(color_msg.header.stamp), rgb=rgb, depth=depth)
 
     def observe(self, stamp_ns: int, points=None, rgb=None, depth=None) -> None:
-        # Lockstep: the state stamped with this frame is coming (the stand-in publishes both for every step); acting
-        # on the previous step's instead would make a run depend on which message the executor took first.
-        missing = [t.name for t, b in ((topics.JOINT_STATES_TOPIC, self.joints), (topics.EE_POSE, self.ee_positions))
-                   if (not b or (self.clock_mode == "lockstep" and stamp_ns not in b))
-                   and (t is topics.JOINT_STATES_TOPIC or self.needs_ee)]
+        missing = self.missing_states(stamp_ns)
         if missing:
             # Kept until the state arrives: a lockstep source re-sends its state with the frame's stamp, but the
             # re-sent frame itself stops at the first synchronizer, so this copy is the one that can be answered.
