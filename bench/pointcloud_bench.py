@@ -5,7 +5,8 @@ Uses recorded stack episodes (``bench/data/vos/stack/<setting>``, made by bench/
 simulator's masks, so only the back-projection is measured. Reports the step time (median, p99) and the
 distance between each object's point centroid and the simulator's object position (``/sim/object_poses``), in
 the canonical and camera-hard views. The point centroid is that of the *visible surface*, so it sits towards
-the camera from the true centre by up to about half the object's size.
+the camera from the true centre by up to about half the object's size; the extent centre (``extent_centre``: the
+midpoint of the points' trimmed extent along each base axis) is reported beside it.
 
     .venv/bin/python bench/pointcloud_bench.py
 """
@@ -22,7 +23,7 @@ from groot_perception import topics
 from groot_perception.bags import deserialize, iter_messages
 from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, pose_to_matrix,
                                        stamp_to_ns, transform_to_matrix)
-from groot_perception.pointcloud import ObjectCloudState, group_points, load_workspace, object_points
+from groot_perception.pointcloud import ObjectCloudState, extent_centre, group_points, load_workspace, object_points
 
 DATA = Path(__file__).resolve().parent / "data" / "vos" / "stack"
 
@@ -55,7 +56,7 @@ def main() -> None:
         folder = DATA / setting
         if not folder.is_dir():
             raise SystemExit(f"{folder}: missing; run bench/vos_bench.py first (it records the episodes)")
-        times, errors = [], {1: [], 2: []}
+        times, errors, extent_errors = [], {1: [], 2: []}, {1: [], 2: []}
         for bag in sorted(p for p in folder.iterdir() if (p / "metadata.yaml").is_file()):
             frames, T = frames_of(bag)
             state, rng = ObjectCloudState(), np.random.default_rng(0)
@@ -67,16 +68,21 @@ def main() -> None:
                 times.append(time.perf_counter() - start)
                 for k in (1, 2):
                     if (frame["masks"] == k).sum() >= 100:  # well visible: the centroid is meaningful
-                        errors[k].append(np.linalg.norm(clouds[k - 1].mean(0) - frame["poses"][k - 1][:3, 3]))
+                        truth = frame["poses"][k - 1][:3, 3]
+                        errors[k].append(np.linalg.norm(clouds[k - 1].mean(0) - truth))
+                        extent_errors[k].append(np.linalg.norm(extent_centre(clouds[k - 1]) - truth))
         rows.append({"setting": setting, "frames": len(times), "median_ms": float(np.median(times) * 1e3),
                      "p99_ms": float(np.percentile(times, 99) * 1e3),
                      "centroid_error_mm": {k: float(np.median(v) * 1e3) for k, v in errors.items()},
-                     "centroid_error_p90_mm": {k: float(np.percentile(v, 90) * 1e3) for k, v in errors.items()}})
-    table = ("| view | frames | step median / p99 ms | centroid error median (p90) mm, red / green cube |\n"
-             "|---|---|---|---|\n" + "\n".join(
+                     "centroid_error_p90_mm": {k: float(np.percentile(v, 90) * 1e3) for k, v in errors.items()},
+                     "extent_centre_error_mm": {k: float(np.median(v) * 1e3) for k, v in extent_errors.items()},
+                     "extent_centre_error_p90_mm": {k: float(np.percentile(v, 90) * 1e3)
+                                                    for k, v in extent_errors.items()}})
+    cell = lambda r, key: " / ".join(f"{r[key][k]:.1f} ({r[key.replace('_mm', '_p90_mm')][k]:.1f})" for k in (1, 2))
+    table = ("| view | frames | step median / p99 ms | mean of the points: error median (p90) mm, red / green cube "
+             "| extent centre: error median (p90) mm |\n|---|---|---|---|---|\n" + "\n".join(
                  f"| {r['setting']} | {r['frames']} | {r['median_ms']:.2f} / {r['p99_ms']:.2f} | "
-                 + " / ".join(f"{r['centroid_error_mm'][k]:.1f} ({r['centroid_error_p90_mm'][k]:.1f})" for k in (1, 2))
-                 + " |" for r in rows))
+                 f"{cell(r, 'centroid_error_mm')} | {cell(r, 'extent_centre_error_mm')} |" for r in rows))
     save_results("pointcloud", "Point-cloud step (2 objects x 512 points + FPS/kNN grouping) and visible-surface "
                  "centroid vs the simulator's object centre", table, rows=rows)
 

@@ -128,6 +128,23 @@ def object_points(depth_m: np.ndarray, masks: np.ndarray, intrinsics: CameraIntr
     return out
 
 
+def extent_centre(points: np.ndarray, trim_percent: float = 2.0) -> np.ndarray:
+    """An object's centre from its visible surface: the midpoint of its (trimmed) extent along each base axis.
+
+    The points' mean sits towards the camera (only the near faces are seen) by up to half the object's size; the
+    extent does not: an upright object's top face spans its footprint and its sides reach down to the table, so
+    the midpoint of the per-axis extent is the centre. ``trim_percent`` of the points at each end are ignored
+    (stray edge pixels). ``points`` (..., N, 3) → (..., 3).
+    """
+    p = np.asarray(points, np.float64)
+    if p.ndim < 2 or p.shape[-1] != 3 or p.shape[-2] == 0:
+        raise ValueError(f"extent centre: points of shape {p.shape}, expected (..., N, 3) with N ≥ 1")
+    if not 0.0 <= trim_percent < 50.0:
+        raise ValueError(f"extent centre: trim_percent {trim_percent}, expected 0 ≤ trim < 50")
+    low, high = np.percentile(p, [trim_percent, 100.0 - trim_percent], axis=-2)
+    return ((low + high) / 2).astype(np.float32)
+
+
 def farthest_point_sample(points: np.ndarray, count: int) -> np.ndarray:
     """Indices (B, count) of farthest-point samples of (B, N, 3) points, starting at index 0 (as pointnet2)."""
     batch, n, _ = points.shape

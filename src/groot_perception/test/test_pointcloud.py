@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from groot_perception.camera import CameraIntrinsics
-from groot_perception.pointcloud import (ObjectCloudState, Workspace, backproject, farthest_point_sample,
-                                         group_points, load_workspace, object_points)
+from groot_perception.pointcloud import (ObjectCloudState, Workspace, backproject, extent_centre,
+                                         farthest_point_sample, group_points, load_workspace, object_points)
 from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
 
 REPO = Path(__file__).resolve().parents[3]
@@ -113,3 +113,22 @@ def test_grouping_keeps_leading_dimensions():
     points = np.random.default_rng(1).standard_normal((3, 2, 512, 3)).astype(np.float32)
     centres, neighbourhoods = group_points(points)
     assert centres.shape == (3, 2, 10, 3) and neighbourhoods.shape == (3, 2, 10, 64, 3)
+
+
+def test_extent_centre_finds_the_centre_the_mean_of_a_visible_surface_misses():
+    rng = np.random.default_rng(0)
+    centre, half = np.array([0.55, -0.05, 0.84]), 0.025
+    # what a camera in front of and above a cube sees: its top face and the two faces turned towards it
+    top = np.column_stack([rng.uniform(-half, half, (400, 2)), np.full(400, half)])
+    front = np.column_stack([np.full(300, -half), rng.uniform(-half, half, (300, 2))])
+    side = np.column_stack([rng.uniform(-half, half, 300), np.full(300, -half), rng.uniform(-half, half, 300)])
+    visible = centre + np.concatenate([top, front, side])
+    assert np.linalg.norm(visible.mean(0) - centre) > 0.01
+    assert np.linalg.norm(extent_centre(visible) - centre) < 0.002
+    batch = np.stack([visible, visible + [0.1, 0.0, 0.0]])
+    assert np.allclose(extent_centre(batch), [extent_centre(visible), extent_centre(visible) + [0.1, 0, 0]],
+                       atol=1e-6)
+    with pytest.raises(ValueError, match=r"expected \(\.\.\., N, 3\)"):
+        extent_centre(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="trim_percent 60"):
+        extent_centre(visible, trim_percent=60)

@@ -21,6 +21,12 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+#: Point units of the network's inputs. Group centres are taken relative to the workspace centre in 10 cm units and
+#: neighbourhood offsets in 2 cm units, so both are of order one. (Scaling both by the workspace size, as an
+#: earlier version did, left the offsets at ~0.03 and the trained network ignored its observations.)
+CENTRE_UNIT_M = 0.1
+NEIGHBOURHOOD_UNIT_M = 0.02
+
 
 @dataclass(frozen=True)
 class PolicyConfig:
@@ -47,6 +53,7 @@ class PolicyConfig:
     joint_dim: int = 7
     gripper_dim: int = 1
     ee_dim: int = 0                      # end-effector position (/robot/ee_pose) joined to the joint token's input
+    ee_relative_centres: bool = False    # each group's centre embedding also reads the centre minus the end effector
     observation: str = "points"          # "points": GROOT; "rgbd": the end-to-end image baseline (baseline.py)
     image_size: int = 84                 # rgbd: square input resolution
     image_channels: Tuple[int, ...] = (32, 64, 64, 128)   # rgbd: conv trunk widths
@@ -72,6 +79,11 @@ CONFIGS = {
     # and rotation (≈ 0) let a 1e-4 floor sharpen without bound, which dominated the NLL; overfitting 16 lift
     # windows for 150 steps reached a mode MSE of 0.055 with the 0.05 floor against 0.08–0.27 with 1e-4.
     "cpu": PolicyConfig(name="cpu", encoder_widths=(32, 64, 128), ee_dim=3, gmm_min_std=0.05),
+    # ``cpu`` whose group tokens also carry their centre relative to the end effector: the stack policy closed
+    # 2-4 cm beside the cube with ``cpu`` (README), having to subtract the end-effector position (joint token)
+    # from the centres (group tokens) across attention; here the offset the expert acts on is an input.
+    "cpu-ee": PolicyConfig(name="cpu-ee", encoder_widths=(32, 64, 128), ee_dim=3, gmm_min_std=0.05,
+                           ee_relative_centres=True),
     # The end-to-end baseline a user would otherwise pick: RGB-D images through a conv trunk with spatial
     # softmax (robomimic's visual encoder, from scratch), the same tokens, temporal transformer and GMM head.
     "rgbd-cpu": PolicyConfig(name="rgbd-cpu", observation="rgbd", num_objects=0, ee_dim=3, gmm_min_std=0.05),
@@ -215,7 +227,11 @@ class GrootPolicyNet(nn.Module):
         self.config = config
         e = config.embed_dim
         self.group_encoder = GroupEncoder(config.encoder_widths, e)
-        self.centre_embedding = nn.Sequential(nn.Linear(3, config.centre_hidden), nn.GELU(),
+        if config.ee_relative_centres and config.ee_dim != 3:
+            raise ValueError(f"policy configuration {config.name!r}: ee_relative_centres needs the end-effector "
+                             f"position (ee_dim 3), ee_dim is {config.ee_dim}")
+        centre_inputs = 6 if config.ee_relative_centres else 3
+        self.centre_embedding = nn.Sequential(nn.Linear(centre_inputs, config.centre_hidden), nn.GELU(),
                                               nn.Linear(config.centre_hidden, e))
         self.action_token = nn.Parameter(torch.zeros(e))
         nn.init.normal_(self.action_token, std=0.02)
@@ -230,6 +246,13 @@ class GrootPolicyNet(nn.Module):
         # so a checkpoint carries them: joint angles vary by tenths of a radian around the home pose.
         self.register_buffer("proprio_mean", torch.zeros(self.arm_dim + config.gripper_dim))
         self.register_buffer("proprio_std", torch.ones(self.arm_dim + config.gripper_dim))
+        if config.ee_relative_centres:   # the workspace centre the group centres are taken from (metres), to put
+            # the end effector in the same units (set_centre_origin; saved with the weights)
+            self.register_buffer("centre_origin", torch.zeros(3))
+
+    def set_centre_origin(self, origin_m) -> None:
+        """The point normalize_groups subtracts from the group centres (the workspace centre), in metres."""
+        self.centre_origin.copy_(torch.as_tensor(origin_m, dtype=torch.float32).reshape(3))
 
     @property
     def arm_dim(self) -> int:
@@ -268,6 +291,9 @@ class GrootPolicyNet(nn.Module):
             neighbourhoods = torch.gather(neighbourhoods, 3, index[..., None, None].expand(-1, -1, -1, -1, k, 3))
             centres = torch.gather(centres, 3, index[..., None].expand(-1, -1, -1, -1, 3))
         groups = self.group_encoder(neighbourhoods.reshape(-1, k, 3)).view(b, t, o, kept, -1)
+        if c.ee_relative_centres:   # the raw arm input ends with the end-effector position in metres
+            ee = (joints[..., c.joint_dim:c.joint_dim + 3] - self.centre_origin) / CENTRE_UNIT_M       # (B, T, 3)
+            centres = torch.cat([centres, centres - ee[:, :, None, None, :]], dim=-1)
         groups = groups + self.centre_embedding(centres)
         action = self.action_token.expand(b, t, 1, -1)
         joints, gripper = self.normalized_proprio(joints, gripper)

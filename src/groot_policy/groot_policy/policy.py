@@ -17,21 +17,19 @@ import numpy as np
 import torch
 
 from groot_perception.pointcloud import Workspace, group_points
-from groot_policy.model import GrootPolicyNet, gmm_sample
+from groot_policy.model import CENTRE_UNIT_M, NEIGHBOURHOOD_UNIT_M, GrootPolicyNet, gmm_sample
 
 
-#: Point units of the network's inputs. Group centres are taken relative to the workspace centre in 10 cm units and
-#: neighbourhood offsets in 2 cm units, so both are of order one. (Scaling both by the workspace size, as an
-#: earlier version did, left the offsets at ~0.03 and the trained network ignored its observations.)
-CENTRE_UNIT_M = 0.1
-NEIGHBOURHOOD_UNIT_M = 0.02
+def workspace_centre(workspace: Workspace) -> np.ndarray:
+    """(3,) metres: the origin of the normalized group centres."""
+    return (np.asarray(workspace.minimum, np.float32) + np.asarray(workspace.maximum, np.float32)) / 2
 
 
 def normalize_groups(centres: np.ndarray, neighbourhoods: np.ndarray, workspace: Workspace
                      ) -> Tuple[np.ndarray, np.ndarray]:
     """Centres → (c − workspace centre) / 10 cm; neighbourhood offsets → / 2 cm (the same for every axis, so
     the geometry keeps its shape)."""
-    middle = (np.asarray(workspace.minimum, np.float32) + np.asarray(workspace.maximum, np.float32)) / 2
+    middle = workspace_centre(workspace)
     return (((np.asarray(centres, np.float32) - middle) / CENTRE_UNIT_M).astype(np.float32),
             (np.asarray(neighbourhoods, np.float32) / NEIGHBOURHOOD_UNIT_M).astype(np.float32))
 

@@ -31,7 +31,7 @@ from groot_perception.config_files import read_yaml
 from groot_perception.pointcloud import Workspace
 from groot_policy.checkpoint import save_checkpoint
 from groot_policy.model import build_network, config_named
-from groot_policy.policy import normalize_groups
+from groot_policy.policy import normalize_groups, workspace_centre
 from groot_policy.windows import Window, epoch_windows, gather, valid_mask
 
 LOG = logging.getLogger("groot.train")
@@ -117,6 +117,8 @@ def network_for(dataset_path: Path, model: str):
     net = build_network(model_config)
     net.set_proprio_statistics(np.concatenate([d["joints"] for d in data.demos]),
                                np.concatenate([d["gripper"] for d in data.demos]))
+    if model_config.ee_relative_centres:
+        net.set_centre_origin(workspace_centre(data.workspace))
     return data, model_config, net
 
 

@@ -139,3 +139,27 @@ def test_rgbd_baseline_shapes_and_refused_sizes():
     assert net.image_encoder.trunk[0].weight.grad.abs().sum() > 0      # the images reach the loss
     with pytest.raises(ValueError, match=r"expected \(84, 84, 3\)"):
         net({**batch, "rgb": batch["rgb"][:, :, :64, :64]})
+
+
+def test_ee_relative_centres_feed_the_offset_from_the_end_effector(tmp_path):
+    from groot_perception.pointcloud import load_workspace
+    from groot_policy.checkpoint import load_checkpoint, save_checkpoint
+    config = config_named("cpu-ee", group_size=16, gmm_hidden=(64, 64))
+    net = GrootPolicyNet(config).eval()
+    origin = torch.tensor([0.5, 0.0, 0.9])
+    net.set_centre_origin(origin)
+    data = batch(config)
+    seen = []
+    hook = net.centre_embedding[0].register_forward_hook(lambda module, inputs, output: seen.append(inputs[0]))
+    net(data)
+    hook.remove()
+    ee_units = (data["joints"][..., 7:10] - origin) / 0.1                     # metres → the centres' 10 cm units
+    assert torch.allclose(seen[0][..., :3], data["centres"])
+    assert torch.allclose(seen[0][..., 3:], data["centres"] - ee_units[:, :, None, None], atol=1e-5)
+    path = tmp_path / "policy.pt"
+    save_checkpoint(path, net, load_workspace())
+    loaded, _, _ = load_checkpoint(path, expected=config)
+    assert torch.equal(loaded.centre_origin, origin)
+    assert torch.equal(loaded(data)["means"], net(data)["means"])
+    with pytest.raises(ValueError, match="ee_relative_centres needs the end-effector position"):
+        GrootPolicyNet(config_named("cpu-ee", ee_dim=0))

@@ -33,9 +33,10 @@ def full_forward_mode(net, history):
     return gmm_sample({k: v[:, -1] for k, v in out.items()}, mode=True)[0].numpy()
 
 
-def test_cached_history_matches_the_full_forward_and_is_bounded():
+@pytest.mark.parametrize("name", ["cpu", "cpu-ee"])
+def test_cached_history_matches_the_full_forward_and_is_bounded(name):
     torch.manual_seed(0)
-    net = GrootPolicyNet(CONFIG).eval()
+    net = GrootPolicyNet(config_named(name, group_size=16, gmm_hidden=(64, 64), history=4)).eval()
     policy = Policy(net, WORKSPACE, sample=False)
     stream = observations(7)
     for t, obs in enumerate(stream):
