@@ -101,6 +101,35 @@ def test_memory_stays_bounded_over_5000_frames():
     assert growth < 1_000_000, f"{growth} bytes retained over 5000 frames"
 
 
+def rimmed_scene(x):
+    """``scene`` with the cube's 1 px rim dark brown (shaded edges, as a small can's at 224 px) and a brown block
+    beside it, 2 cm high (4 cm lower than the cube's top): clutter of the rim's colour."""
+    rgb, depth, truth = scene((x, 40))
+    rim = truth == 1
+    rim[41:51, x + 1:x + 11] = False
+    rgb[rim] = (90, 55, 30)
+    rgb[40:52, x + 12:x + 24] = (90, 55, 30)
+    depth[40:52, x + 12:x + 24] = 0.98
+    return rgb, depth, truth
+
+
+@pytest.mark.parametrize("grow", [True, False], ids=["grown", "not-grown"])
+def test_an_object_keeps_its_rim_of_clutter_colour_but_not_the_clutter(grow, monkeypatch):
+    import groot_perception.vos.tabletop as tabletop
+    if not grow:
+        monkeypatch.setattr(tabletop, "GROW_PIXELS", 0)
+        monkeypatch.setattr(tabletop, "FILL_HOLES", False)
+    vos = TabletopVos()
+    vos.reset(*rimmed_scene(30), intrinsics=K)
+    rgb, depth, truth = rimmed_scene(32)
+    out = vos.step(rgb, depth)
+    assert not np.any(out[40:52, 44:56] == 1)                      # the block beside it is not taken
+    if grow:
+        assert iou(out == 1, truth == 1) > 0.95
+    else:   # what the growth is for: the rim's colour votes for the clutter
+        assert iou(out == 1, truth == 1) < 0.7
+
+
 def test_oracle_returns_the_fed_mask_for_its_stamp():
     vos = OracleVos()
     rgb, depth, truth = scene((30, 40))
