@@ -1,6 +1,7 @@
-# groot_train defaults for this 2-core CPU: the `cpu` model (narrower PointNet) and lr 3e-4 (the authors use 1e-4;
-# 3e-4 converged within the CPU budget in the feasibility runs), otherwise the authors' recipe.
-model: cpu
+# groot_train defaults for this 2-core CPU: the `cpu-ee` model (narrower PointNet, group centres also relative to the
+# end effector: lift 90 % canonical against 73 % with `cpu`, README) and lr 3e-4 (the authors use 1e-4; 3e-4
+# converged within the CPU budget in the feasibility runs), otherwise the authors' recipe.
+model: cpu-ee
 epochs: 100
 batch_size: 16
 lr: 0.0003

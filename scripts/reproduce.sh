@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # make reproduce: the shipped demo checkpoint from nothing, by the project's own pipeline:
 #   collect (scripted expert through the graph) -> annotate (first frame, simulator masks as scribbles)
-#   -> bag2dataset (tabletop VOS) -> train (cpu configuration by default) -> checkpoints/<task>/ + provenance.json
+#   -> bag2dataset (tabletop VOS) -> train (config/train_cpu.yaml's model unless MODEL=) -> checkpoints/<task>/ + provenance.json
 # TASK, N, SEED, EPOCHS, MODEL, ACTION_NOISE, IMAGES and WORK override the defaults; stages whose output exists are skipped (resumable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -9,7 +9,8 @@ TASK=${TASK:-stack}
 N=${N:-50}
 SEED=${SEED:-0}
 EPOCHS=${EPOCHS:-200}   # lift: 200 epochs reached 60 % canonical against 45 % after 100 (README)
-MODEL=${MODEL:-cpu}     # a configuration in groot_policy.model.CONFIGS (cpu-ee: centres also relative to the gripper)
+MODEL=${MODEL:-}         # a configuration in groot_policy.model.CONFIGS; empty: config/train_cpu.yaml's
+MODEL_SET=(); [ -n "$MODEL" ] && MODEL_SET=(--set model="$MODEL")
 IMAGES=${IMAGES:-84}   # also keep 84x84 RGB-D frames in the training set, for the end-to-end baseline
 # DART-style actuation noise while collecting (sim_bridge action_noise): the expert's recorded commands stay clean
 # while the executed motion is perturbed, so the demonstrations show recoveries (README, "Demonstrations").
@@ -44,16 +45,16 @@ if [ ! -f "$WORK/dataset.hdf5" ]; then
   stage "bags -> training set"
   $BIN/groot_bag2dataset "$WORK"/bags/*/ --annotation "$WORK/annotation" --out "$WORK/dataset.hdf5" --images "$IMAGES"
 fi
-stage "train ($EPOCHS epochs, $MODEL configuration; resumes from $WORK/run/last.pt)"
+stage "train ($EPOCHS epochs, model ${MODEL:-of config/train_cpu.yaml}; resumes from $WORK/run/last.pt)"
 RESUME=""; [ -f "$WORK/run/last.pt" ] && RESUME="--resume"
 $BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" --out "$WORK/run" \
-  --set epochs="$EPOCHS" --set seed="$SEED" --set model="$MODEL" $RESUME
+  --set epochs="$EPOCHS" --set seed="$SEED" "${MODEL_SET[@]}" $RESUME
 # The final epoch's checkpoint (the end of a cosine cycle), not the lowest-loss one: the lowest training loss was
 # not the most robust closed-loop policy in the feasibility runs (notes/policy-feasibility.md).
 CHECKPOINT=$(printf "epoch_%03d.pt" "$EPOCHS")
 [ -f "$WORK/run/$CHECKPOINT" ] || CHECKPOINT=best.pt
 stage "ship $OUT ($CHECKPOINT)"
 $BIN/python -m groot_policy.provenance --run "$WORK/run" --checkpoint "$CHECKPOINT" --dataset "$WORK/dataset.hdf5" \
-  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS MODEL=$MODEL ACTION_NOISE=$ACTION_NOISE" \
+  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS${MODEL:+ MODEL=$MODEL} ACTION_NOISE=$ACTION_NOISE" \
   --seconds "$(( $(date +%s) - started ))"
 stage "done"

@@ -20,8 +20,8 @@ HORIZON = 6
 def tiny_lift_checkpoint(tmp_path):
     torch.manual_seed(0)
     path = tmp_path / "tiny.pt"
-    save_checkpoint(path, GrootPolicyNet(config_named("cpu", num_objects=1, gmm_hidden=(64, 64))), load_workspace(),
-                    {"epoch": 0})
+    net = GrootPolicyNet(config_named("cpu-ee", num_objects=1, gmm_hidden=(64, 64)))
+    save_checkpoint(path, net, load_workspace(), {"epoch": 0})
     return path
 
 
@@ -57,6 +57,33 @@ def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsy
     assert groot_eval(["--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(tmp_path), "--out",
                        str(tmp_path / "o")]) == 2
     assert "annotation.yaml: not found" in capsys.readouterr().err
+
+
+def test_a_cell_another_run_holds_is_not_run_twice(tmp_path, tiny_lift_checkpoint, capsys):
+    import os
+    import subprocess
+    import sys
+    out = tmp_path / "eval"
+    annotation = tmp_path / "annotation"
+    annotation.mkdir()
+    (annotation / "annotation.yaml").write_text("objects: []\n")
+    lock = out / "cells" / "groot" / "canonical" / "seed0.lock"
+    lock.parent.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        lock.write_text(str(holder.pid))
+        argv = ["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+                "--episodes", "1", "--settings", "canonical", "--out", str(out)]
+        assert groot_eval(argv) == 1
+        assert f"being run by groot_eval process {holder.pid}" in capsys.readouterr().err
+        assert lock.read_text() == str(holder.pid) and not (out / "logs").exists()   # its log left alone
+    finally:
+        holder.kill()
+        holder.wait()
+    from groot_policy.evaluation import cell_lock
+    with cell_lock(lock.with_suffix(".json")):   # the holder is gone: its lock is taken over, then released
+        assert lock.read_text() == str(os.getpid())
+    assert not lock.exists()
 
 
 def cell(method, setting, seed, successes, episodes=20):

@@ -39,7 +39,9 @@ def test_training_lowers_the_loss_keeps_the_best_and_resumes(dataset, tmp_path):
     log = json.loads((out / "log.json").read_text())
     losses = [e["loss"] for e in log["epochs"]]
     assert len(losses) == 6 and min(losses[-2:]) < losses[0] - 0.5, losses
-    net, workspace, metadata = load_checkpoint(out / "best.pt", expected=config_named("cpu", num_objects=1))
+    net, workspace, metadata = load_checkpoint(out / "best.pt", expected=config_named("cpu-ee", num_objects=1))
+    # the end effector is put in the centres' units with the training set's workspace centre
+    assert np.allclose(net.centre_origin.numpy(), (np.asarray(workspace.minimum) + workspace.maximum) / 2)
     assert metadata["loss"] == min(losses) and (out / "loss.png").stat().st_size > 1000
     again = subprocess.run(base + ["--set", "epochs=8", "--resume"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr

@@ -36,6 +36,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
@@ -137,6 +138,48 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
         if saved.get("spec") == asdict(spec) and len(saved.get("episodes", [])) == spec.episodes:
             return saved
         LOG.info("%s: saved with another definition; running again", path)
+    with cell_lock(path):
+        return _run_unlocked(spec, path, out, env, launcher, root, timeout_s)
+
+
+@contextmanager
+def cell_lock(path: Path):
+    """One process per cell: a second groot_eval on the same --out would overwrite the cell's log, from which the
+    first one reads its episodes. A lock whose process is gone (killed) is taken over."""
+    lock = path.with_suffix(".lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(2):
+        try:
+            handle = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            break
+        except FileExistsError:
+            owner = lock.read_text().strip()
+            if owner.isdigit() and _alive(int(owner)):
+                raise RuntimeError(f"{path.parent.name} seed {path.stem[4:]}: being run by groot_eval process {owner} "
+                                   f"({lock}); use another --out for a concurrent run") from None
+            lock.unlink(missing_ok=True)
+    else:
+        raise RuntimeError(f"{lock}: could not be taken")
+    try:
+        os.write(handle, str(os.getpid()).encode())
+        os.close(handle)
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], launcher: str, root: Path,
+                  timeout_s: float) -> Dict:
     command = spec.launch_command(launcher, root)
     log_path = out / "logs" / spec.method / spec.setting / f"seed{spec.seed}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
