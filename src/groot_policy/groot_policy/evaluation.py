@@ -148,21 +148,26 @@ def cell_lock(path: Path):
     first one reads its episodes. A lock whose process is gone (killed) is taken over."""
     lock = path.with_suffix(".lock")
     lock.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
-        try:
-            handle = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            break
-        except FileExistsError:
-            owner = lock.read_text().strip()
-            if owner.isdigit() and _alive(int(owner)):
-                raise RuntimeError(f"{path.parent.name} seed {path.stem[4:]}: being run by groot_eval process {owner} "
-                                   f"({lock}); use another --out for a concurrent run") from None
-            lock.unlink(missing_ok=True)
-    else:
-        raise RuntimeError(f"{lock}: could not be taken")
+    # The lock appears with its owner's pid already in it (written aside, then hard-linked, which fails when the
+    # lock exists), so no other process can read it empty and take it for a dead one's.
+    claim = lock.with_name(f".{lock.name}.{os.getpid()}")
+    claim.write_text(str(os.getpid()))
     try:
-        os.write(handle, str(os.getpid()).encode())
-        os.close(handle)
+        for _ in range(2):
+            try:
+                os.link(claim, lock)
+                break
+            except FileExistsError:
+                owner = lock.read_text().strip()
+                if owner.isdigit() and _alive(int(owner)):
+                    raise RuntimeError(f"{path.parent.name} seed {path.stem[4:]}: being run by groot_eval process "
+                                       f"{owner} ({lock}); use another --out for a concurrent run") from None
+                lock.unlink(missing_ok=True)
+        else:
+            raise RuntimeError(f"{lock}: could not be taken")
+    finally:
+        claim.unlink(missing_ok=True)
+    try:
         yield
     finally:
         lock.unlink(missing_ok=True)

@@ -146,6 +146,17 @@ class TableExtent:
         return TableExtent((R.T @ self.e1).astype(np.float32), (R.T @ self.e2).astype(np.float32), origin, self.grid)
 
 
+def depth_continuity(depth_m: np.ndarray):
+    """[((dy, dx), mask)] for the 8 neighbour offsets: where a pixel's depth is within GROW_DEPTH_M of its
+    neighbour's at (dy, dx) (invalid depth continues nothing valid). Computed once per frame, shared by every
+    object's rim step."""
+    h, w = depth_m.shape
+    depth = np.pad(np.where(np.isfinite(depth_m), depth_m, -1.0), 1, constant_values=-1.0)
+    centre = depth[1:-1, 1:-1]
+    return [((dy, dx), np.abs(centre - depth[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]) < GROW_DEPTH_M)
+            for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+
+
 @dataclass
 class TrackedObject:
     object_id: int
@@ -259,6 +270,7 @@ class TabletopVos:
         assigned = np.asarray(labels, np.uint8)[winner]
         out[rows, cols] = assigned
         kernel = np.ones((3, 3), np.uint8)
+        continuous = depth_continuity(depth_m)
         for obj in self.objects:
             region = (out == obj.object_id).astype(np.uint8)
             if region.sum() > OPEN_MIN_PIXELS:  # speckle removal; small regions are slivers of an occluded object
@@ -266,27 +278,22 @@ class TabletopVos:
             region = self._near_prediction(region, points, obj)
             out[(out == obj.object_id) & ~region] = 0
             out[region & (out == 0)] = obj.object_id
-            region = self._grow(out, obj.object_id, depth_m, foreground)
+            region = self._grow(out, obj.object_id, continuous, foreground)
             self._update(obj, region, points, valid)
         return out
 
-    def _grow(self, out: np.ndarray, object_id: int, depth_m: np.ndarray, foreground: np.ndarray) -> np.ndarray:
+    def _grow(self, out: np.ndarray, object_id: int, continuous, foreground: np.ndarray) -> np.ndarray:
         """Give the object the unclaimed foreground pixels next to it whose depth continues its surface: a small
         object's rim and its pale label lose the colour vote to the clutter or the arm, and at 224 px the rim is
-        a fifth of the object."""
+        a fifth of the object. ``continuous``: the frame's :func:`depth_continuity`."""
         region = out == object_id
         # Not into the arm's pixels: growing into them too cost 0.07 IoU on the can (fingers around it).
         claimable = foreground & (out == 0)
         h, w = region.shape
-        depth = np.pad(np.where(np.isfinite(depth_m), depth_m, -1.0), 1, constant_values=-1.0)
         for _ in range(GROW_PIXELS):
             padded, grown = np.pad(region, 1), np.zeros_like(region)
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    if dy or dx:   # the neighbour at (dy, dx) is an object pixel of continuous depth
-                        neighbour = padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-                        step = np.abs(depth[1:-1, 1:-1] - depth[1 + dy:1 + dy + h, 1 + dx:1 + dx + w])
-                        grown |= neighbour & (step < GROW_DEPTH_M)
+            for (dy, dx), same_surface in continuous:   # the neighbour at (dy, dx) is an object pixel
+                grown |= padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] & same_surface
             grown &= claimable & ~region
             if not grown.any():
                 break
