@@ -1,4 +1,5 @@
-"""groot_train end to end on a tiny dataset: loss falls, checkpoints load, resume continues, bad config refused."""
+"""groot_train end to end on a tiny dataset: loss falls, checkpoints load, resume continues, bad config refused;
+the object-scale augmentation."""
 
 import json
 import math
@@ -7,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from groot_policy.checkpoint import load_checkpoint
 from groot_policy.model import config_named
-from groot_policy.train import load_train_config
+from groot_policy.train import load_train_config, scale_objects
 from groot_perception.runtime import resolve_executable
 
 from annotate import SAMPLE_BAGS as BAGS, annotate_sample
@@ -62,3 +64,26 @@ def test_bad_training_config_is_refused(tmp_path):
     with pytest.raises(ValueError, match="expected KEY=VALUE"):
         load_train_config(None, ["epochs"])
     assert load_train_config(REPO / "config" / "train_paper.yaml", ["epochs=3"]).model == "paper"
+    assert load_train_config(None, ["object_scale=[0.8, 1.5]"]).object_scale == (0.8, 1.5)
+    for bad in ("[1.5, 0.8]", "[0, 1]", "[1.2]"):
+        with pytest.raises(ValueError, match="object_scale"):
+            load_train_config(None, [f"object_scale={bad}"])
+
+
+def test_object_scale_augmentation_stretches_each_object_about_its_centroid():
+    rng = np.random.default_rng(0)
+    centres = torch.from_numpy(rng.normal(0, 1, (4, 3, 2, 10, 3)).astype(np.float32))        # B, T, O, G, 3
+    neighbourhoods = torch.from_numpy(rng.normal(0, 1, (4, 3, 2, 10, 8, 3)).astype(np.float32))
+    batch = {"centres": centres.clone(), "neighbourhoods": neighbourhoods.clone(), "actions": torch.zeros(4, 3, 7)}
+    scale_objects(batch, 0.8, 1.5, torch.Generator().manual_seed(0))
+    # the centroid of every object at every step stays; the spread about it changes by one factor per axis,
+    # the same for the centres and the neighbourhood offsets, the same at every step of a window
+    assert torch.allclose(batch["centres"].mean(3), centres.mean(3), atol=1e-5)
+    factors = (batch["centres"] - batch["centres"].mean(3, keepdim=True)) / (centres - centres.mean(3, keepdim=True))
+    assert torch.allclose(factors, factors[:, :1, :, :1], atol=1e-3)
+    per_window = factors[:, 0, :, 0]                                                            # B, O, 3
+    assert per_window.min() >= 0.8 - 1e-4 and per_window.max() <= 1.5 + 1e-4 and per_window.std() > 0.05
+    assert torch.allclose(batch["neighbourhoods"], neighbourhoods * per_window[:, None, :, None, None], atol=1e-5)
+    again = {"centres": centres.clone(), "neighbourhoods": neighbourhoods.clone()}
+    scale_objects(again, 0.8, 1.5, torch.Generator().manual_seed(0))
+    assert torch.equal(again["centres"], batch["centres"])                                     # seeded

@@ -13,10 +13,13 @@ ROS graph:
 
 from __future__ import annotations
 
+import logging
+import threading
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Deque, Dict, Optional
+from typing import Deque, Dict, Iterator, Optional, Tuple
 
 import numpy as np
 
@@ -29,6 +32,8 @@ MAX_ANGULAR_SPEED = float(OSC_OUTPUT_MAX[3] * CONTROL_HZ)   # rad/s
 
 #: Why a command is what it is (also the diagnostics' vocabulary).
 POLICY, WARMUP, STALE, MISSING = "policy", "warmup", "stale", "missing"
+
+LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -90,13 +95,24 @@ class ControlLoop:
         history holds one entry per camera frame): its command is held while it is fresh. None when disabled."""
         if not self.enabled:
             return None
+        held = self.watchdog(observation, stamp_ns, age_s)
+        return held if held is not None else self.act(observation, stamp_ns)
+
+    def watchdog(self, observation: Optional[Observation], stamp_ns: int, age_s: float) -> Optional[Command]:
+        """A zero twist (gripper held) when there is no observation or the newest is stale; else None, and a
+        stale period ends."""
         if observation is None:
             return self._hold(MISSING, 0)
         if age_s > self.stale_after_s:
             return self._hold(STALE, stamp_ns)
         self.stalled = False
+        return None
+
+    def act(self, observation: Observation, stamp_ns: int) -> Optional[Command]:
+        """The policy's answer to a fresh observation (a zero twist during warm-up); None for one already
+        answered (the consumer holds the last command: zero-order hold)."""
         if stamp_ns == self.last_stamp_ns:
-            return None  # already answered; the consumer holds the last command (zero-order hold)
+            return None
         start = time.perf_counter()
         action = self.policy.act(observation, mode=self.mode)
         self.tick_ms.append((time.perf_counter() - start) * 1e3)
@@ -118,9 +134,120 @@ class ControlLoop:
 
     # --- reporting ----------------------------------------------------------------------------------------
     def statistics(self) -> Dict[str, float]:
-        ticks = np.asarray(self.tick_ms, np.float64)
+        ticks = np.asarray(list(self.tick_ms), np.float64)   # list(): one atomic copy (a worker may append)
         return {"enabled": float(self.enabled), "observations": float(self.seen),
                 **{f"{k}_commands": float(v) for k, v in self.counts.items()},
                 "tick_ms_median": float(np.median(ticks)) if ticks.size else float("nan"),
                 "tick_ms_p99": float(np.percentile(ticks, 99)) if ticks.size else float("nan"),
                 "tick_ms_max": float(ticks.max()) if ticks.size else float("nan")}
+
+
+class BackgroundActing:
+    """:meth:`ControlLoop.act` on a worker thread, so that a fixed-rate command publisher never waits for the
+    network: the publisher's tick only runs the watchdog and sends the newest finished command, and its period
+    stays as steady as its timer whatever one inference takes.
+
+    :meth:`submit` hands over the newest observation (an older one still waiting is dropped: acting on a frame
+    that a newer one has replaced would only add latency); :meth:`take` returns the newest command finished
+    since the last call with the monotonic time it was ready. :meth:`exclusive` runs a change of the loop's state
+    (reset, enable) between two inferences and discards what was queued or computed before it, so a reset can
+    never be followed by a command that the old history produced.
+    """
+
+    def __init__(self, loop: ControlLoop) -> None:
+        self.loop = loop
+        self._condition = threading.Condition()
+        self._act_lock = threading.Lock()     # held for one inference; the queue lock never is
+        self._pending: Optional[Tuple[int, int, Observation]] = None   # (generation, stamp, observation)
+        self._ready: Optional[Tuple[Command, float]] = None
+        self._generation = 0
+        self._closed = False
+        self.dropped = 0                      # observations replaced before the worker took them
+        self._thread = threading.Thread(target=self._run, name="policy-act", daemon=True)
+        self._thread.start()
+
+    def submit(self, observation: Observation, stamp_ns: int) -> None:
+        with self._condition:
+            if self._pending is not None:
+                self.dropped += 1
+            self._pending = (self._generation, stamp_ns, observation)
+            self._condition.notify()
+
+    def take(self) -> Optional[Tuple[Command, float]]:
+        with self._condition:
+            ready, self._ready = self._ready, None
+        return ready
+
+    @contextmanager
+    def exclusive(self) -> Iterator[ControlLoop]:
+        with self._condition:   # first, so the worker cannot start on a frame queued before this change
+            self._generation += 1
+            self._pending, self._ready = None, None
+        with self._act_lock:    # then wait for the inference in flight (its command is dropped: old generation)
+            yield self.loop
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        with self._condition:
+            self._closed = True
+            self._condition.notify()
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._condition:
+                while self._pending is None and not self._closed:
+                    self._condition.wait()
+                if self._closed:
+                    return
+                (generation, stamp_ns, observation), self._pending = self._pending, None
+            with self._act_lock:
+                if generation != self._generation or not self.loop.enabled:
+                    continue   # queued before a reset, or the gate closed meanwhile
+                try:
+                    command = self.loop.act(observation, stamp_ns)
+                except Exception as error:  # noqa: BLE001 - one bad observation must not end the worker
+                    LOG.error("policy: %s: %s; observation dropped", type(error).__name__, error)
+                    continue
+                if command is not None:
+                    with self._condition:
+                        if generation == self._generation:
+                            self._ready = (command, time.monotonic())
+
+
+class PhaseLock:
+    """Keeps a fixed-rate tick ``margin_s`` after the moment its command is typically ready, by slewing the
+    period by at most ``slew_s`` per tick: the phase follows the camera (latency) while no period ever differs
+    from nominal by more than the slew (jitter). A one-shot re-phase would do the first and break the second.
+
+    Per tick, :meth:`observe` takes how long the command it publishes waited (tick time − ready time; wrapped to
+    ±half a period, so a command that just missed a tick moves the tick later, not a period earlier), and
+    :meth:`next_period` returns the period to the next tick.
+    """
+
+    def __init__(self, period_s: float, margin_s: float, slew_s: float = 0.001, window: int = 10,
+                 gain: float = 0.5) -> None:
+        if not (period_s > 0 and 0 <= margin_s < period_s and 0 <= slew_s < period_s and window > 0 and 0 < gain <= 1):
+            raise ValueError(f"phase lock: period {period_s} s, margin {margin_s} s, slew {slew_s} s, window "
+                             f"{window}, gain {gain}: expected period > 0, margin and slew in [0, period), "
+                             f"window > 0, gain in (0, 1]")
+        self.period_s, self.margin_s, self.slew_s, self.gain = period_s, margin_s, slew_s, gain
+        self.errors: Deque[float] = deque(maxlen=window)   # s the tick came after (ready + margin); kept current
+
+    def observe(self, wait_s: float) -> None:
+        error = wait_s - self.margin_s
+        self.errors.append((error + self.period_s / 2) % self.period_s - self.period_s / 2)
+
+    @property
+    def error_s(self) -> float:
+        """The median phase error now (0 before any observation)."""
+        return float(np.median(self.errors)) if self.errors else 0.0
+
+    def next_period(self) -> float:
+        if len(self.errors) < max(1, self.errors.maxlen // 2):
+            return self.period_s
+        shift = float(np.clip(self.gain * self.error_s, -self.slew_s, self.slew_s))
+        # The next tick comes ``shift`` earlier: the errors already seen shrink by as much, so the median stays
+        # current instead of pushing the same error again (overshoot).
+        for i in range(len(self.errors)):
+            self.errors[i] -= shift
+        return self.period_s - shift

@@ -49,6 +49,8 @@ class TrainConfig:
     seed: int = 0
     save_every: int = 25            # also keep epoch_<n>.pt every this many epochs (0 = never): the ends of
                                     # cosine cycles, where the learning rate is lowest, are candidates to compare
+    object_scale: tuple = ()        # (low, high): each object of a window scaled about its centroid by a factor
+                                    # per axis drawn from U(low, high) (object-instance augmentation); () = off
 
 
 def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainConfig:
@@ -63,8 +65,24 @@ def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainCo
     unknown = set(values) - set(known)
     if unknown:
         raise ValueError(f"training config: unknown keys {sorted(unknown)}, expected some of {sorted(known)}")
-    config = TrainConfig()
-    return replace(config, **{k: type(getattr(config, k))(v) for k, v in values.items()})
+    config = replace(TrainConfig(), **{k: type(getattr(TrainConfig(), k))(v) for k, v in values.items()})
+    if config.object_scale and not (len(config.object_scale) == 2 and 0 < config.object_scale[0] <= config.object_scale[1]):
+        raise ValueError(f"training config object_scale {list(config.object_scale)}: expected [low, high] with "
+                         f"0 < low <= high, or [] for none")
+    return config
+
+
+def scale_objects(batch: Dict[str, torch.Tensor], low: float, high: float, generator: torch.Generator) -> None:
+    """Object-instance augmentation in place: every object of every window stretched per axis by a factor from
+    U(low, high) about its centroid at each step — centres move away from it, neighbourhood offsets grow — as if
+    the demonstration had handled a bigger, smaller or differently proportioned object. The action is kept: the
+    demonstrations grasp and place by the object's centre, which stays."""
+    centres, neighbourhoods = batch["centres"], batch["neighbourhoods"]          # (B, T, O, G, 3), (B, T, O, G, K, 3)
+    b, _, o = centres.shape[:3]
+    factors = low + (high - low) * torch.rand((b, 1, o, 1, 3), generator=generator).to(centres)
+    pivot = centres.mean(dim=3, keepdim=True)
+    batch["centres"] = pivot + factors * (centres - pivot)
+    batch["neighbourhoods"] = neighbourhoods * factors.unsqueeze(-2)
 
 
 class DemoSet:
@@ -125,8 +143,12 @@ def network_for(dataset_path: Path, model: str):
 def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = False) -> Dict:
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
+    augment = torch.Generator().manual_seed(config.seed + 1)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     data, model_config, net = network_for(dataset_path, config.model)
+    if config.object_scale and model_config.observation == "rgbd":
+        raise ValueError(f"training config object_scale: scales object point groups; model {config.model!r} reads "
+                         "images (set object_scale: [] for it)")
     net = net.to(device)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     # T_0 in epochs, stepped with the fractional epoch: each cycle ends exactly at a multiple of restart_epochs
@@ -147,6 +169,8 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         scheduler.load_state_dict(state["scheduler"])
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
+        if "augment_rng" in state:
+            augment.set_state(state["augment_rng"])
         start_epoch, best, log = state["epoch"] + 1, state["best"], state["log"]
         LOG.info("resumed at epoch %d (best loss %.4f)", start_epoch, best)
     for epoch in tqdm(range(start_epoch, config.epochs), desc="epochs", initial=start_epoch, total=config.epochs):
@@ -156,6 +180,8 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         batches = int(np.ceil(len(windows) / config.batch_size))
         for b, i in enumerate(range(0, len(windows), config.batch_size)):
             batch = data.batch(windows[i:i + config.batch_size], device, net.observation_keys)
+            if config.object_scale:
+                scale_objects(batch, *config.object_scale, augment)
             loss = net.loss(batch)
             optimizer.zero_grad()
             loss.backward()
@@ -177,6 +203,7 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
                             {"epoch": epoch, "loss": epoch_loss, "dataset": str(dataset_path)})
         torch.save({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
                     "scheduler": scheduler.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                    "augment_rng": augment.get_state(),
                     "epoch": epoch, "best": best, "log": log}, out / "last.pt")
         (out / "log.json").write_text(json.dumps(log, indent=2))
     plot_losses(log, out / "loss.png")

@@ -1,11 +1,15 @@
-"""ControlLoop: the enable gate, warm-up, stale/missing input → zero twist and resume, speed limits, reset."""
+"""ControlLoop: the enable gate, warm-up, stale/missing input → zero twist and resume, speed limits, reset;
+BackgroundActing: the network on a worker thread (never blocks the taker, newest observation wins, reset discards)."""
+
+import threading
 
 import numpy as np
 import pytest
 import torch
 
 from groot_perception.pointcloud import load_workspace
-from groot_policy.control import (MAX_LINEAR_SPEED, MISSING, POLICY, STALE, WARMUP, ControlLoop, SpeedLimits)
+from groot_policy.control import (MAX_LINEAR_SPEED, MISSING, POLICY, STALE, WARMUP, BackgroundActing, ControlLoop,
+                                  PhaseLock, SpeedLimits)
 from groot_policy.model import GrootPolicyNet, config_named
 from groot_policy.policy import Observation, Policy, points_by_object
 
@@ -92,3 +96,136 @@ def test_points_by_object_orders_by_id_and_checks_counts():
         points_by_object(xyz, np.ones(4, np.uint8), 2)
     with pytest.raises(ValueError, match="equal counts"):
         points_by_object(xyz, np.array([1, 1, 1, 2], np.uint8), 2)
+
+
+class GatedPolicy:
+    """A real policy whose ``act`` waits for ``gate``: lets a test hold an inference in flight."""
+
+    def __init__(self, policy):
+        self.policy, self.gate, self.acting, self.answered = policy, threading.Semaphore(0), threading.Event(), []
+
+    @property
+    def history(self):
+        return self.policy.history
+
+    def act(self, observation, mode=True):
+        self.acting.set()
+        assert self.gate.acquire(timeout=20), "test never released the inference"
+        self.answered.append(observation)
+        return self.policy.act(observation, mode=mode)
+
+    def reset(self):
+        self.policy.reset()
+
+
+def wait_for(predicate, timeout=20.0):
+    event = threading.Event()
+    for _ in range(int(timeout / 0.005)):
+        if predicate():
+            return True
+        event.wait(0.005)
+    return predicate()
+
+
+@pytest.fixture
+def gated():
+    loop = make_loop(enabled=True)
+    loop.policy = GatedPolicy(loop.policy)
+    acting = BackgroundActing(loop)
+    yield loop, acting
+    for _ in range(10):
+        loop.policy.gate.release()
+    acting.close()
+
+
+def test_background_acting_never_blocks_the_taker_and_the_newest_observation_wins(gated):
+    loop, acting = gated
+    acting.submit(observation(0), 1)
+    assert loop.policy.acting.wait(20)
+    assert acting.take() is None            # inference in flight: the taker gets nothing and goes on
+    acting.submit(observation(1), 2)
+    acting.submit(observation(2), 3)        # replaces 2 before the worker is free
+    loop.policy.gate.release()
+    assert wait_for(lambda: acting._ready is not None)
+    command, ready_at = acting.take()
+    assert command.kind == POLICY and command.stamp_ns == 1 and ready_at > 0
+    loop.policy.gate.release()
+    assert wait_for(lambda: acting._ready is not None)
+    assert acting.take()[0].stamp_ns == 3 and acting.dropped == 1
+    assert acting.take() is None and len(loop.policy.history) == 2
+
+
+def test_background_acting_discards_what_an_exclusive_change_overtakes(gated):
+    loop, acting = gated
+    acting.submit(observation(0), 1)
+    assert loop.policy.acting.wait(20)
+    acting.submit(observation(1), 2)        # queued behind the inference in flight
+    entered = threading.Event()
+
+    def reset():
+        with acting.exclusive() as held:    # waits for the inference in flight, then resets
+            held.reset()
+            entered.set()
+
+    resetter = threading.Thread(target=reset)
+    resetter.start()
+    loop.policy.gate.release()
+    resetter.join(20)
+    assert entered.is_set() and acting.take() is None    # the in-flight command and the queued frame are gone
+    assert len(loop.policy.history) == 0 and len(loop.policy.answered) == 1
+    with acting.exclusive() as held:
+        held.set_enabled(False)
+    acting.submit(observation(2), 3)        # disabled: the worker does not act
+    assert wait_for(lambda: acting._pending is None)
+    loop.policy.gate.release()
+    assert acting.take() is None and len(loop.policy.answered) == 1
+
+
+def test_background_acting_survives_a_bad_observation(gated):
+    loop, acting = gated
+    for _ in range(2):
+        loop.policy.gate.release()
+    bad = Observation(np.zeros((3, 64, 3), np.float32), np.zeros(7), np.array([0.04]), ee_position=np.zeros(3))
+    acting.submit(bad, 1)                   # three objects for a two-object policy: refused, logged
+    assert wait_for(lambda: len(loop.policy.answered) == 1)
+    acting.submit(observation(1), 2)
+    assert wait_for(lambda: acting._ready is not None)
+    assert acting.take()[0].stamp_ns == 2
+
+
+def simulate_phase_lock(lock, ready_offset_s, ticks, period_s=0.05, drift_s=0.0):
+    """Commands ready at ``ready_offset_s`` (+ ``drift_s`` per period) after t = 0, a tick driven by ``lock``:
+    the periods it chose and the waits it saw."""
+    tick, ready, periods, waits = 0.0, ready_offset_s, [], []
+    for _ in range(ticks):
+        while ready + period_s + drift_s <= tick:   # the newest command finished before this tick
+            ready += period_s + drift_s
+        wait = tick - ready
+        if wait >= 0:
+            lock.observe(wait)
+            waits.append(wait)
+        periods.append(lock.next_period())
+        tick += periods[-1]
+    return np.array(periods), np.array(waits)
+
+
+@pytest.mark.parametrize("ready_offset_s", [0.002, 0.02, 0.048])
+def test_phase_lock_brings_the_tick_to_the_margin_without_a_period_off_by_more_than_the_slew(ready_offset_s):
+    lock = PhaseLock(0.05, margin_s=0.003, slew_s=0.001)
+    periods, waits = simulate_phase_lock(lock, ready_offset_s, 200)
+    assert np.all(np.abs(periods - 0.05) <= 0.001 + 1e-12)
+    assert abs(waits[-20:].mean() - 0.003) < 0.0005      # locked: each command waits the margin
+    assert abs(lock.error_s) < 0.0005
+
+
+def test_phase_lock_follows_a_camera_slower_than_the_tick():
+    lock = PhaseLock(0.05, margin_s=0.003, slew_s=0.001)
+    periods, waits = simulate_phase_lock(lock, 0.01, 400, drift_s=0.0002)   # frames every 50.2 ms
+    assert np.all(np.abs(periods - 0.05) <= 0.001 + 1e-12)
+    assert np.all(np.abs(waits[-50:] - 0.003) < 0.002)
+
+
+def test_phase_lock_without_observations_keeps_the_nominal_period_and_refuses_bad_settings():
+    assert PhaseLock(0.05, 0.003).next_period() == 0.05
+    with pytest.raises(ValueError, match="phase lock"):
+        PhaseLock(0.05, margin_s=0.06)

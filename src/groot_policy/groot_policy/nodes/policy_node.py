@@ -4,8 +4,10 @@ the end-effector position) → ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
 (A checkpoint of the RGB-D baseline takes ``/groot/rgbd/color`` + ``/groot/rgbd/depth`` instead of the points.)
 
 A thin adapter around :class:`groot_policy.control.ControlLoop`. ``clock_mode: realtime`` runs a ``rate_hz``
-timer that acts on the newest observation (zero twist when it is stale or missing); ``lockstep`` acts once per
-observation as it arrives and stamps the twist with it, which is what the simulated stand-in steps on. The
+timer that publishes the command for the newest observation (zero twist when it is stale or missing); the
+network runs on a worker thread as each observation arrives (:class:`~groot_policy.control.BackgroundActing`),
+so the command period does not depend on how long one inference takes. ``lockstep`` acts once per observation
+as it arrives and stamps the twist with it, which is what the simulated stand-in steps on. The
 twist carries the stamp of the camera frame it answers in both modes. ``~/enable`` (std_srvs/SetBool) gates
 the output (off by default: outside simulation a person turns the policy on); ``~/reset`` and every
 ``/groot/episode`` start clear the history. Per-tick timing and command counts go out on ``/diagnostics``.
@@ -13,6 +15,7 @@ the output (off by default: outside simulation a person turns the policy on); ``
 
 from __future__ import annotations
 
+import sys
 import time
 from collections import OrderedDict, deque
 from typing import Optional, Tuple
@@ -33,13 +36,17 @@ from groot_perception.sync import StampSynchronizer
 from groot_perception.osc import ARM_JOINT_NAMES, CONTROL_HZ, FINGER_JOINT_NAMES
 from groot_perception.runtime import describe, node_main
 from groot_policy.checkpoint import load_checkpoint
-from groot_policy.control import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, MISSING, POLICY, STALE, ControlLoop, SpeedLimits
+from groot_policy.control import (MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, MISSING, POLICY, STALE, BackgroundActing,
+                                  ControlLoop, PhaseLock, SpeedLimits)
 from groot_policy.dataset import baseline_image
 from groot_policy.policy import Observation, Policy, gripper_opening, points_by_object
 
 THROTTLE_S = 2.0
 JOINT_BUFFER = 64   # joint states kept to match a frame's stamp (the arm publishes faster than the camera)
 DIAGNOSTICS_TOPIC = "/diagnostics"
+# The worker thread's inference holds the GIL between torch ops; at CPython's default 5 ms switch interval the
+# control timer could wait that long for it (command period jitter).
+SWITCH_INTERVAL_S = 0.0005
 
 
 class PolicyNode(Node):
@@ -61,14 +68,19 @@ class PolicyNode(Node):
             "an observation older than this (s) is stale: zero twist until fresh input arrives", min=0.01,
             max=5.0)).value
         self.trigger = p("trigger", "timer", describe(
-            "realtime: timer = act on the newest frame at rate_hz (a steady command stream); frame = act as each "
-            "frame arrives (less latency; the timer then only holds the command or stops the arm when frames stop)",
+            "realtime: timer = a steady rate_hz command stream, the network acting on a worker thread as frames "
+            "arrive; frame = act and publish as each frame arrives (the timer then only holds the command or stops "
+            "the arm when frames stop)",
             read_only=True)).value
         if self.trigger not in ("timer", "frame"):
             raise ValueError(f"parameter trigger {self.trigger!r}: expected 'timer' or 'frame'")
-        self.phase_margin = p("phase_margin", 0.008, describe(
-            "realtime: the control tick is kept this long (s) after observations arrive, so a frame waits for the "
-            "tick at most about this long; 0 = never re-phase the timer", min=0.0, max=0.05)).value
+        phase_margin = p("phase_margin", 0.003, describe(
+            "trigger timer: the tick is kept this long (s) after the moment frames' commands are typically ready, "
+            "so a command waits about this long for it (latency)", min=0.0, max=0.04, read_only=True)).value
+        phase_slew = p("phase_slew", 0.001, describe(
+            "trigger timer: the most (s) one period may differ from 1/rate_hz while the tick follows the frames' "
+            "phase (bounds the command period jitter); 0 = a fixed phase", min=0.0, max=0.005,
+            read_only=True)).value
         group_masking = p("group_masking", "checkpoint", describe(
             "random group masking at inference: checkpoint (its mask_at_inference), masked or unmasked",
             read_only=True)).value
@@ -109,12 +121,17 @@ class PolicyNode(Node):
                                 mode=sampling == "mode")
         self.checkpoint = checkpoint
         self.warm_up_network(workspace)
+        self.acting, self.phase = None, None
+        if self.clock_mode == "realtime" and self.trigger == "timer":
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+            self.acting = BackgroundActing(self.loop)
+            self.phase = PhaseLock(1.0 / rate_hz, phase_margin, phase_slew)
+        self.tick_times: "deque[float]" = deque(maxlen=2000)   # when the timer published (jitter, diagnostics)
         self.joints: "OrderedDict[int, Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
         self.latest: Optional[Tuple[int, Observation]] = None
         self.last_command = None
         self.episode_id = None
         self.waiting_frame = None
-        self.arrived_at, self.phase_pending, self.last_rephase, self.rephases = 0.0, False, 0.0, 0
         self.waits: "deque[float]" = deque(maxlen=20)
 
         self.twist_pub = self.create_publisher(TwistStamped, topics.CMD_TWIST.name, topics.CMD_TWIST.qos)
@@ -234,12 +251,12 @@ class PolicyNode(Node):
         ee = self.state_at(self.ee_positions, stamp_ns) if self.needs_ee else None
         self.latest = (stamp_ns, Observation(points, arm, gripper_opening(fingers), ee_position=ee, rgb=rgb,
                                              depth=depth))
-        self.arrived_at = time.monotonic()
-        if self.clock_mode == "realtime" and self.trigger == "frame":
+        if self.acting is not None:
+            self.acting.submit(self.latest[1], stamp_ns)
+            return
+        if self.clock_mode == "realtime":   # trigger: frame
             self.run_tick(age_s=max(0.0, (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9))
             return
-        if self.clock_mode == "realtime" and self.phase_pending:
-            self.rephase()
         if self.clock_mode == "lockstep":
             if self.last_command is not None and self.last_command.stamp_ns == stamp_ns:
                 self.publish(self.last_command)   # the stand-in re-sent a frame whose command it missed
@@ -254,7 +271,11 @@ class PolicyNode(Node):
             self.get_logger().info(f"episode {self.episode_id}: history cleared")
 
     def reset_history(self) -> None:
-        self.loop.reset()
+        if self.acting is not None:
+            with self.acting.exclusive() as loop:   # between two inferences; nothing queued before survives
+                loop.reset()
+        else:
+            self.loop.reset()
         self.latest, self.last_command = None, None
 
     def on_reset(self, request, response):
@@ -263,8 +284,13 @@ class PolicyNode(Node):
         return response
 
     def on_enable(self, request, response):
-        self.loop.set_enabled(request.data)
+        if self.acting is not None:
+            with self.acting.exclusive() as loop:
+                loop.set_enabled(request.data)
+        else:
+            self.loop.set_enabled(request.data)
         self.latest, self.last_command = None, None
+        self.tick_times.clear()   # the period jitter of the stream from here on, not across the gap
         response.success = True
         response.message = "enabled" if request.data else "disabled"
         self.get_logger().info(f"policy {response.message}")
@@ -272,37 +298,28 @@ class PolicyNode(Node):
 
     # --- control ------------------------------------------------------------------------------------------
     def on_timer(self) -> None:
-        if self.trigger == "frame" and time.monotonic() - self.published_at < self.period_s:
-            return   # a frame was answered within the period: nothing to hold or to stop
         age = (self.get_clock().now().nanoseconds - self.latest[0]) * 1e-9 if self.latest else float("inf")
-        fresh = self.latest is not None and self.latest[0] != self.loop.last_stamp_ns
-        self.run_tick(age_s=age)
-        if fresh and self.phase_margin > 0 and self.trigger == "timer":
-            self.note_wait(time.monotonic() - self.arrived_at)
-
-    # --- phase: a frame should not wait most of a period for the tick ------------------------------------
-    def note_wait(self, wait_s: float) -> None:
-        """Frames arriving at a steady phase just after a tick wait almost a period each (latency). When the
-        median wait of recent frames is well above ``phase_margin``, the timer is shifted once to tick
-        ``phase_margin`` after the next arrival; the period stays fixed in between (jitter)."""
-        self.waits.append(wait_s)
-        if (len(self.waits) == self.waits.maxlen and np.median(self.waits) > 2 * self.phase_margin
-                and time.monotonic() - self.last_rephase > 3.0):
-            self.phase_pending = True
-
-    def rephase(self) -> None:
-        self.phase_pending = False
-        self.control_timer.cancel()
-
-        def fire() -> None:
-            self.destroy_timer(self.rephase_timer)
-            self.control_timer.reset()          # the period counts from here on
-            self.on_timer()
-
-        self.rephase_timer = self.create_timer(self.phase_margin, fire)
-        self.last_rephase = time.monotonic()
-        self.waits.clear()
-        self.rephases += 1
+        if self.acting is None:   # trigger: frame
+            if time.monotonic() - self.published_at >= self.period_s:
+                self.run_tick(age_s=age)   # no frame answered within the period: hold the command, or stop
+            return
+        if not self.loop.enabled:
+            return
+        now = time.monotonic()
+        stamp_ns, observation = self.latest if self.latest else (0, None)
+        was_stalled = self.loop.stalled
+        held = self.loop.watchdog(observation, stamp_ns, age)
+        self.log_transition(held.kind if held is not None else POLICY, was_stalled, age)
+        ready = self.acting.take() if held is None else None
+        command = held or (ready[0] if ready else self.last_command)   # else hold the newest command: a steady stream
+        if command is not None:
+            self.tick_times.append(now)
+            self.publish(command)
+        if ready is not None:
+            self.phase.observe(now - ready[1])
+        period_ns = int(self.phase.next_period() * 1e9)
+        if period_ns != self.control_timer.timer_period_ns:
+            self.control_timer.timer_period_ns = period_ns   # applies from this tick on (rcl: last call + period)
 
     def run_tick(self, age_s: float) -> None:
         stamp_ns, observation = self.latest if self.latest else (0, None)
@@ -317,12 +334,16 @@ class PolicyNode(Node):
             if self.clock_mode == "realtime" and self.loop.enabled and self.last_command is not None:
                 self.publish(self.last_command)   # a steady 20 Hz stream: hold the newest frame's command
             return
-        if command.kind in (STALE, MISSING) and not was_stalled:
-            what = "no observation yet" if command.kind == MISSING else f"observation {age_s * 1e3:.0f} ms old"
-            self.get_logger().warning(f"{what} (limit {self.loop.stale_after_s * 1e3:.0f} ms): zero twist")
-        elif command.kind == POLICY and was_stalled:
-            self.get_logger().info("fresh observations again: policy resumed")
+        self.log_transition(command.kind, was_stalled, age_s)
         self.publish(command)
+
+    def log_transition(self, kind: str, was_stalled: bool, age_s: float) -> None:
+        if kind in (STALE, MISSING):
+            if not was_stalled:
+                what = "no observation yet" if kind == MISSING else f"observation {age_s * 1e3:.0f} ms old"
+                self.get_logger().warning(f"{what} (limit {self.loop.stale_after_s * 1e3:.0f} ms): zero twist")
+        elif was_stalled:
+            self.get_logger().info("fresh observations again: policy resumed")
 
     def publish(self, command) -> None:
         self.last_command = command
@@ -338,6 +359,10 @@ class PolicyNode(Node):
         twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = (float(v) for v in command.angular)
         self.twist_pub.publish(twist)
 
+    def close(self) -> None:
+        if self.acting is not None:
+            self.acting.close()
+
     def publish_diagnostics(self) -> None:
         stats = self.loop.statistics()
         status = DiagnosticStatus(name=f"{self.get_name()}: control loop", hardware_id=self.checkpoint)
@@ -350,7 +375,15 @@ class PolicyNode(Node):
         status.values = [KeyValue(key=k, value=f"{v:.3f}" if isinstance(v, float) else str(v))
                          for k, v in stats.items()]
         status.values.append(KeyValue(key="clock_mode", value=self.clock_mode))
-        status.values.append(KeyValue(key="timer_rephases", value=str(self.rephases)))
+        if self.phase is not None:
+            status.values.append(KeyValue(key="phase_error_ms", value=f"{self.phase.error_s * 1e3:.3f}"))
+        intervals_ms = np.diff(np.asarray(self.tick_times)) * 1e3
+        if intervals_ms.size:   # consecutive timer publishes, as this process saw them
+            jitter = np.abs(intervals_ms - self.period_s * 1e3)
+            status.values += [KeyValue(key="period_jitter_ms_median", value=f"{np.median(jitter):.3f}"),
+                              KeyValue(key="period_jitter_ms_p99", value=f"{np.percentile(jitter, 99):.3f}")]
+        if self.acting is not None:
+            status.values.append(KeyValue(key="observations_replaced", value=str(self.acting.dropped)))
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self.diagnostics_pub.publish(array)
