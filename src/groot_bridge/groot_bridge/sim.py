@@ -241,6 +241,12 @@ class SimTask:
         for name in self.spec.objects:
             obj = self.env.model.mujoco_objects[[o.name for o in self.env.model.mujoco_objects].index(name)]
             self._object_geoms.append([self.model.geom_name2id(g) for g in obj.contact_geoms + obj.visual_geoms])
+        # PickPlace draws a translucent copy of each object in its target bin (visual only). No real scene has
+        # them, and the instance masks label a can seen through its 30 %-alpha copy as that copy, i.e.
+        # background (43 of 192 can pixels once it is placed): hidden, with alpha 0 MuJoCo renders them nowhere.
+        for ghost in getattr(self.env, "visual_objects", []):
+            for geom in ghost.visual_geoms + ghost.contact_geoms:
+                self.model.geom_rgba[self.model.geom_name2id(geom), 3] = 0.0
 
     def _snapshot_canonical(self) -> dict:
         m = self.model

@@ -118,6 +118,32 @@ def test_scripted_expert_solves_the_task(task):
         sim.close()
 
 
+def test_a_placed_can_is_masked_wherever_it_is_seen():
+    """PickPlace's translucent target copies are hidden: the can at its target is labelled in every pixel it
+    changes (they labelled the can seen through its copy as background)."""
+    sim = SimTask("pick_place_can", seed=500)
+    try:
+        sim.reset(seed=500)
+        joint = sim.model.get_joint_qpos_addr(sim.env.model.mujoco_objects[
+            [o.name for o in sim.env.model.mujoco_objects].index("Can")].joints[0])[0]
+
+        def can_at(position, tilt_deg=60.0):
+            sim.sim.data.qpos[joint:joint + 3] = position
+            half = np.radians(tilt_deg) / 2
+            sim.sim.data.qpos[joint + 3:joint + 7] = [np.cos(half), np.sin(half), 0.0, 0.0]
+            sim.sim.forward()
+            return sim._observe(sim.env._get_observations(force_update=True))
+
+        target = sim.env.target_bin_placements[sim.env.object_to_id["can"]]
+        placed = can_at(target + np.array([0.02, 0.03, 0.04]))
+        away = can_at(target + np.array([0.0, 0.0, -2.0]))           # under the floor: out of view
+        changed = (np.abs(placed.depth_m - away.depth_m) > 0.005) & (placed.masks != 2)
+        assert changed.sum() > 100
+        assert np.array_equal(changed, placed.masks == 1)
+    finally:
+        sim.close()
+
+
 def test_success_is_relative_to_the_start_height():
     sim = SimTask("lift", render=False, perturbation=Perturbation(object_scale=2.0))
     try:

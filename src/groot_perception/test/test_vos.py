@@ -19,7 +19,7 @@ TABLE = (150, 150, 150)
 
 def scene(cube_xy, occluder=None, with_robot=True):
     """A camera 1 m above a grey table; a red 12 px cube 4 cm high at ``cube_xy``; a white arm block 30 cm
-    above the table; optionally an occluding block over ``occluder`` (x0, y0, x1, y1)."""
+    above the table; optionally an occluding gripper block over ``occluder`` (x0, y0, x1, y1), joined to the arm."""
     rgb = np.zeros((SIZE, SIZE, 3), np.uint8)
     rgb[:] = TABLE
     rgb += np.random.default_rng(int(cube_xy[0] * 7 + cube_xy[1])).integers(0, 6, rgb.shape, dtype=np.uint8)
@@ -33,11 +33,13 @@ def scene(cube_xy, occluder=None, with_robot=True):
         rgb[0:15, 30:60] = (235, 235, 235)
         depth[0:15, 30:60] = 0.7
         truth[0:15, 30:60] = 2
-    if occluder is not None:
+    if occluder is not None:   # the gripper, hanging from the arm block on a 4 px bar
         x0, y0, x1, y1 = occluder
         rgb[y0:y1, x0:x1] = (235, 235, 235)
         depth[y0:y1, x0:x1] = 0.85
         truth[y0:y1, x0:x1] = 2
+        bar = slice(15, y0), slice((x0 + x1) // 2 - 2, (x0 + x1) // 2 + 2)
+        rgb[bar], depth[bar], truth[bar] = (235, 235, 235), 0.75, 2
     return rgb, depth, truth
 
 
@@ -127,6 +129,31 @@ def test_an_object_keeps_its_rim_of_clutter_colour_but_not_the_clutter(grow, mon
     if grow:
         assert iou(out == 1, truth == 1) > 0.95
     else:   # what the growth is for: the rim's colour votes for the clutter
+        assert iou(out == 1, truth == 1) < 0.7
+
+
+def labelled_scene(x):
+    """``scene`` with the cube's top half white, the arm's colour (a can's silver rim or white label), 4 cm
+    from the arm in the image."""
+    rgb, depth, truth = scene((x, 60))
+    rgb[60:66, x:x + 12] = (235, 235, 235)
+    return rgb, depth, truth
+
+
+@pytest.mark.parametrize("gated", [True, False], ids=["arm-gated", "arm-anywhere"])
+def test_an_object_keeps_its_part_of_the_arms_colour_away_from_the_arm(gated, monkeypatch):
+    import groot_perception.vos.tabletop as tabletop
+    if not gated:
+        monkeypatch.setattr(tabletop, "ROBOT_GATE_PX", SIZE)
+    vos = TabletopVos()
+    vos.reset(*labelled_scene(30), intrinsics=K)
+    for x in (31, 32, 33):
+        rgb, depth, truth = labelled_scene(x)
+        out = vos.step(rgb, depth)
+        assert np.array_equal(out == 2, truth == 2) or not gated   # the arm itself is still found
+    if gated:
+        assert iou(out == 1, truth == 1) > 0.95
+    else:   # what the gate is for: far from the arm, the white half still votes for the arm
         assert iou(out == 1, truth == 1) < 0.7
 
 

@@ -10,6 +10,9 @@ the table (distractors) and one for the table itself. Each step:
    explains it best, weighted by
 3. **Motion**: a 3-D Gaussian around each object's predicted position (last centroid + damped velocity).
    Pixels of object k are kept only within a gate around the prediction, as connected parts near it.
+   The arm keeps what its colour wins only near where it was the frame before or joined to such a part (it
+   is one body): a can's silver rim or white label away from the gripper no longer goes to it (the can under
+   background-hard light, first eighth of each episode: IoU 0.83–0.86 → 0.90–0.97).
 4. **Rim**: each object's region grows 2 px into unclaimed foreground of continuous depth and takes what it
    encloses: the shaded rim and pale label of a small object lose the colour vote (the can: IoU 0.79 → 0.88).
 
@@ -47,6 +50,8 @@ OPEN_MIN_PIXELS = 150
 GROW_PIXELS = 2               # an object's region grows this far into unclaimed foreground of continuous depth
 GROW_DEPTH_M = 0.01           # ... whose depth is within this of the neighbouring object pixel
 FILL_HOLES = True             # ... and takes the unclaimed foreground it encloses (a can's pale label)
+ROBOT_GATE_PX = 15            # the arm claims pixels only this near (image) to where it was the frame before
+ROBOT_LOST_FRACTION = 0.1     # ... unless it shows less than this share of its reset size (found again anywhere)
 
 
 def lab_chroma_index(rgb: np.ndarray) -> np.ndarray:
@@ -215,6 +220,8 @@ class TabletopVos:
         self.clutter_histogram = histogram(chroma[above & (mask == 0)]) if np.any(above & (mask == 0)) else None
         self.table_histogram = histogram(chroma[table])
         self.robot_histogram = histogram(chroma[mask == self.robot_id]) if self.robot_id in ids else None
+        self.robot_region = (mask == self.robot_id) if self.robot_id in ids else None
+        self.robot_reset_pixels = int(self.robot_region.sum()) if self.robot_region is not None else 0
         self.objects = []
         for object_id in ids:
             if object_id == self.robot_id:
@@ -261,12 +268,19 @@ class TabletopVos:
             scores.append(np.where(d2 <= (3 * gate) ** 2 if obj.hidden_frames <= 3 else True, score, 0.0))
             labels.append(obj.object_id)
         table_prior = np.exp(-0.5 * (fg_height / TABLE_SIGMA_M) ** 2)
+        robot_row = len(scores) if self.robot_histogram is not None else None
         for hist, label, prior in ((self.robot_histogram, self.robot_id or 0, 0.5), (self.clutter_histogram, 0, 0.5),
                                    (self.table_histogram, 0, 0.5 * table_prior)):
             if hist is not None:
                 scores.append(hist[chroma] * prior)
                 labels.append(label)
-        winner = np.argmax(np.stack(scores), axis=0)
+        scores = np.stack(scores)
+        winner = np.argmax(scores, axis=0)
+        if robot_row is not None:
+            barred = self._robot_barred(winner == robot_row, rows, cols)
+            if barred.any():
+                scores[robot_row, barred] = 0.0
+                winner[barred] = np.argmax(scores[:, barred], axis=0)
         assigned = np.asarray(labels, np.uint8)[winner]
         out[rows, cols] = assigned
         kernel = np.ones((3, 3), np.uint8)
@@ -280,7 +294,27 @@ class TabletopVos:
             out[region & (out == 0)] = obj.object_id
             region = self._grow(out, obj.object_id, continuous, foreground)
             self._update(obj, region, points, valid)
+        if self.robot_region is not None:
+            self.robot_region = out == self.robot_id
         return out
+
+    def _robot_barred(self, robot_wins: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Of the foreground pixels the arm's colour wins (``robot_wins``, per pixel of ``rows, cols``), those it
+        may not have: parts that neither lie near its pixels of the previous frame (it moves a few pixels per
+        frame) nor connect to such a part — the arm is one body — so a can's silver rim or white label away
+        from the gripper keeps its colour vote. Nothing is barred while the arm is lost (fewer pixels than
+        ROBOT_LOST_FRACTION of its reset size)."""
+        if not robot_wins.any() or self.robot_region.sum() < ROBOT_LOST_FRACTION * self.robot_reset_pixels:
+            return np.zeros(robot_wins.shape, bool)
+        size = 2 * ROBOT_GATE_PX + 1
+        near = cv2.dilate(self.robot_region.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+        claimed = np.zeros(self.robot_region.shape, np.uint8)
+        claimed[rows[robot_wins], cols[robot_wins]] = 1
+        count, parts = cv2.connectedComponents(claimed, connectivity=8)
+        admitted = np.zeros(count, bool)
+        admitted[np.unique(parts[near & (claimed > 0)])] = True
+        admitted[0] = True   # not a robot pixel: nothing to bar
+        return ~admitted[parts[rows, cols]]
 
     def _grow(self, out: np.ndarray, object_id: int, continuous, foreground: np.ndarray) -> np.ndarray:
         """Give the object the unclaimed foreground pixels next to it whose depth continues its surface: a small
