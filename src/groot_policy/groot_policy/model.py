@@ -158,12 +158,16 @@ class TransformerBlock(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(dim, mlp_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(mlp_dim, dim),
                                  nn.Dropout(dropout))
 
-    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, allowed: Optional[torch.Tensor], query: Optional[int] = None) -> torch.Tensor:
+        """(B, N, E) → (B, N, E); with ``query``, only that token's output (B, 1, E), attending to all N
+        (``allowed`` is then ignored: the caller picks a token that may see every other)."""
         b, n, _ = x.shape
         q, k, v = self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        if query is not None:
+            x, q, allowed = x[:, query:query + 1], q[:, :, query:query + 1], None
         attended = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed,
                                                   dropout_p=self.attn_dropout if self.training else 0.0)
-        x = x + self.out(attended.transpose(1, 2).reshape(b, n, -1))
+        x = x + self.out(attended.transpose(1, 2).reshape(b, x.shape[1], -1))
         return x + self.mlp(self.norm2(x))
 
 
@@ -309,6 +313,16 @@ class GrootPolicyNet(nn.Module):
         for block in self.blocks:
             x = block(x, allowed)
         return self.norm(x).view(b, t, n, e)[:, :, 0]
+
+    def newest_action_token(self, step_tokens: torch.Tensor) -> torch.Tensor:
+        """``temporal_forward(step_tokens)[:, -1]`` for inference, cheaper: the last block computes only the
+        newest step's action token (which sees every step), not all T·N outputs — a quarter of the work."""
+        b, t, n, e = step_tokens.shape
+        x = (step_tokens + self.temporal(t)[None, :, None, :]).reshape(b, t * n, e)
+        allowed = block_causal_mask(t, n, device=x.device)
+        for block in self.blocks[:-1]:
+            x = block(x, allowed)
+        return self.norm(self.blocks[-1](x, None, query=(t - 1) * n))[:, 0]
 
     #: the batch keys a step's observation is made of, in encode_step_tokens' argument order
     observation_keys = ("neighbourhoods", "centres", "joints", "gripper")

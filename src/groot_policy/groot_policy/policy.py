@@ -124,7 +124,7 @@ class Policy:
         tokens = self.net.encode_step_tokens(*self.observation_tensors(observation), generator=self.generator)
         self.history.append(tokens[:, 0])
         history = torch.stack(list(self.history), dim=1)                       # (1, T, N, E)
-        params = self.net.head(self.net.temporal_forward(history)[:, -1])
+        params = self.net.head(self.net.newest_action_token(history))
         use_mode = (not self.sample) if mode is None else mode
         action = gmm_sample(params, generator=self.generator, mode=use_mode)[0]
         return action.cpu().numpy().astype(np.float64)

@@ -51,6 +51,17 @@ def test_block_causal_mask_hides_the_future():
     assert allowed[0, :2].all() and not allowed[0, 2:].any() and allowed[5].all()
 
 
+@pytest.mark.parametrize("steps", [1, 3, 10])
+def test_newest_action_token_equals_the_full_temporal_pass(steps):
+    net = GrootPolicyNet(SMALL).eval()
+    data = batch(SMALL, t=steps)
+    with torch.no_grad():
+        tokens = net.encode_step_tokens(*(data[k] for k in net.observation_keys))
+        full = net.temporal_forward(tokens)[:, -1]
+        newest = net.newest_action_token(tokens)
+    assert newest.shape == full.shape and torch.allclose(newest, full, atol=1e-5)
+
+
 def test_gmm_log_prob_equals_torch_distributions():
     g = torch.Generator().manual_seed(1)
     params = {"means": torch.rand(3, 4, 5, 7, generator=g) * 2 - 1, "stds": torch.rand(3, 4, 5, 7, generator=g) + 0.05,
