@@ -7,7 +7,8 @@ Runs ``config/graphs/closed_loop.yaml`` in realtime (the stand-in at 20 Hz wall 
 - stamp → points: arrival of ``/groot/object_points`` − its camera stamp (rgbd + vos + pointcloud + transport);
 - stamp → command: first arrival of ``/groot/cmd/twist`` carrying a camera stamp − that stamp (the frame it
   answers; between frames the node re-sends the newest frame's command each tick);
-- command period jitter: |interval between consecutive commands − 50 ms|;
+- command period jitter: |interval between consecutive commands − 50 ms|, as this listener receives them and (trigger
+  timer) as policy_node published them (its /diagnostics, over every tick since it was enabled);
 - policy tick: ``Policy.act`` time as policy_node reports it on ``/diagnostics``.
 
     .venv/bin/python bench/latency_bench.py --checkpoint checkpoints/stack/policy.pt \\
@@ -126,6 +127,10 @@ def main() -> None:
         {"quantity": "camera stamp → command", **percentiles(stamp_to_command)},
         {"quantity": "command period jitter |Δt − 50 ms|", **percentiles(jitter)},
     ]
+    if "period_jitter_ms_p99" in values:   # trigger timer: the node's own publish times (no DDS hop, no listener)
+        rows.append({"quantity": "command period jitter at policy_node (its /diagnostics)",
+                     "n": int(values["period_jitter_intervals"]),
+                     **{k: float(values[f"period_jitter_ms_{k}"]) for k in ("median", "p99", "max")}})
     tick = {"median": float(values.get("tick_ms_median", "nan")), "p99": float(values.get("tick_ms_p99", "nan")),
             "max": float(values.get("tick_ms_max", "nan"))}
     table = ("| quantity | samples | median ms | p99 ms | max ms |\n|---|---|---|---|---|\n" + "\n".join(

@@ -381,7 +381,9 @@ class PolicyNode(Node):
         if intervals_ms.size:   # consecutive timer publishes, as this process saw them
             jitter = np.abs(intervals_ms - self.period_s * 1e3)
             status.values += [KeyValue(key="period_jitter_ms_median", value=f"{np.median(jitter):.3f}"),
-                              KeyValue(key="period_jitter_ms_p99", value=f"{np.percentile(jitter, 99):.3f}")]
+                              KeyValue(key="period_jitter_ms_p99", value=f"{np.percentile(jitter, 99):.3f}"),
+                              KeyValue(key="period_jitter_ms_max", value=f"{jitter.max():.3f}"),
+                              KeyValue(key="period_jitter_intervals", value=str(intervals_ms.size))]
         if self.acting is not None:
             status.values.append(KeyValue(key="observations_replaced", value=str(self.acting.dropped)))
         array = DiagnosticArray(status=[status])
