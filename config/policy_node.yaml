@@ -12,3 +12,5 @@ policy_node:
     max_linear_speed: 1.0     # m/s per axis: the stand-in's OSC limit (0.05 m per 50 ms step)
     max_angular_speed: 10.0   # rad/s per axis
     seed: 0
+    realtime_priority: 0      # 1-99: SCHED_FIFO for the control timer's thread (CAP_SYS_NICE; README benchmarks:
+                              # command period jitter p99 11.7 -> 1.3 ms on the loaded 2-core machine)

@@ -214,3 +214,15 @@ def test_missing_checkpoint_is_refused_by_name(spawn_node, tmp_path):
     node = spawn_node("groot_policy", "policy_node", parameters={"checkpoint": str(tmp_path / "nope.pt")})
     assert node.process.wait(timeout=30) != 0
     assert "nope.pt: not found" in node.output()
+
+
+def test_realtime_priority_is_applied_or_refused_with_a_warning(ros_context, spawn_node, checkpoint):
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "enabled": True, "realtime_priority": 10})
+    assert node.wait_for_output("SCHED_FIFO", timeout=30), node.output()
+    applied = "at SCHED_FIFO priority 10" in node.output()
+    assert applied or "SCHED_FIFO refused" in node.output()
+    probe = Probe(ros_context)
+    assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
+    probe.stream(1.0)
+    assert any(not is_zero(m) for _, m in probe.twists), node.output()   # the stream goes on either way

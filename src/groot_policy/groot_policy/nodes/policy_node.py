@@ -102,6 +102,10 @@ class PolicyNode(Node):
             min=1, max=64, integer=True, read_only=True)).value
         self.base_frame = p("base_frame", "panda_link0", describe("frame of the commanded twist",
                                                                   read_only=True)).value
+        realtime_priority = p("realtime_priority", 0, describe(
+            "realtime: SCHED_FIFO priority (1-99) of the thread that runs the control timer, as a robot's control "
+            "loop gets on a PREEMPT_RT kernel (needs CAP_SYS_NICE; the inference worker stays a normal thread); "
+            "0 = the default scheduler", min=0, max=99, integer=True, read_only=True)).value
         if self.clock_mode not in ("realtime", "lockstep"):
             raise ValueError(f"parameter clock_mode {self.clock_mode!r}: expected 'realtime' or 'lockstep'")
         if sampling not in ("mode", "sample"):
@@ -126,6 +130,8 @@ class PolicyNode(Node):
             sys.setswitchinterval(SWITCH_INTERVAL_S)
             self.acting = BackgroundActing(self.loop)
             self.phase = PhaseLock(1.0 / rate_hz, phase_margin, phase_slew)
+        if realtime_priority and self.clock_mode == "realtime":
+            self.raise_priority(realtime_priority)   # after the worker started: it keeps the default scheduler
         self.tick_times: "deque[float]" = deque(maxlen=2000)   # when the timer published (jitter, diagnostics)
         self.joints: "OrderedDict[int, Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
         self.latest: Optional[Tuple[int, Observation]] = None
@@ -160,6 +166,16 @@ class PolicyNode(Node):
         self.get_logger().info(f"policy from {checkpoint} ({net.config.name}, {self.num_objects} objects, "
                                f"{metadata.get('epoch', '?')} epochs), {self.clock_mode}, {sampling}, "
                                f"{'enabled' if enabled else 'disabled: call ~/enable'}")
+
+    def raise_priority(self, priority: int) -> None:
+        import os
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))   # 0: this (the executor's) thread
+        except (OSError, AttributeError) as error:
+            self.get_logger().warning(f"realtime_priority {priority}: SCHED_FIFO refused ({error}); the control "
+                                      "timer runs on the default scheduler")
+            return
+        self.get_logger().info(f"control timer thread at SCHED_FIFO priority {priority}")
 
     def warm_up_network(self, workspace) -> None:
         """One forward pass on a synthetic observation, so the first real tick does not pay torch's lazy
