@@ -407,6 +407,7 @@ class SimTask:
             if sampler is not None:
                 sampler.rng = self.env.rng
                 stack.extend(getattr(sampler, "samplers", {}).values())
+        self._own_gl_context()
         self.env.reset()
         self.set_perturbation(self.perturbation)
         self._step, self._hold = 0, 0
@@ -422,10 +423,25 @@ class SimTask:
         if self.action_noise > 0:
             a = a.copy()
             a[:3] += self._noise_rng.normal(0.0, self.action_noise, 3)
+        self._own_gl_context()
         raw, _, _, _ = self.env.step(np.clip(a, -1.0, 1.0))
         self._step += 1
         self.last = self._observe(raw)
         return self.last
+
+    def observe(self) -> Observation:
+        """The observation of the current state, rendered now (after setting the state directly, e.g. qpos +
+        ``sim.forward()``); the step count is unchanged."""
+        self._own_gl_context()
+        self.last = self._observe(raw=self.env._get_observations(force_update=True))
+        return self.last
+
+    def _own_gl_context(self) -> None:
+        """robosuite renders (and frees its GL objects) in whichever GL context is current: with two SimTasks in
+        one process that would be the one created last, and the other would read garbage depth."""
+        context = getattr(self.sim, "_render_context_offscreen", None) if self.render else None
+        if context is not None:
+            context.gl_ctx.make_current()
 
     def set_camera_rendering(self, enabled: bool) -> None:
         """Stop rendering the camera (moving the arm many steps between pictures) or start again; the observation
@@ -514,4 +530,5 @@ class SimTask:
         return invert_transform(self.base_pose_world()) @ world
 
     def close(self) -> None:
+        self._own_gl_context()   # MuJoCo frees its GL objects in the current context: it must be this task's
         self.env.close()

@@ -132,7 +132,7 @@ def test_a_placed_can_is_masked_wherever_it_is_seen():
             half = np.radians(tilt_deg) / 2
             sim.sim.data.qpos[joint + 3:joint + 7] = [np.cos(half), np.sin(half), 0.0, 0.0]
             sim.sim.forward()
-            return sim._observe(sim.env._get_observations(force_update=True))
+            return sim.observe()
 
         target = sim.env.target_bin_placements[sim.env.object_to_id["can"]]
         placed = can_at(target + np.array([0.02, 0.03, 0.04]))
@@ -142,6 +142,20 @@ def test_a_placed_can_is_masked_wherever_it_is_seen():
         assert np.array_equal(changed, placed.masks == 1)
     finally:
         sim.close()
+
+
+def test_two_rendering_tasks_in_one_process_each_render_their_own_scene(stack):
+    """robosuite renders into the current GL context: a second task (created, then closed) must not leave the
+    first one rendering into a context that is not its own."""
+    before = stack.reset(seed=21)
+    other = SimTask("lift", seed=0)
+    lift = other.reset(seed=0)
+    again = stack.reset(seed=21)
+    assert np.array_equal(again.rgb, before.rgb) and np.allclose(again.depth_m, before.depth_m)
+    assert not np.array_equal(lift.rgb, before.rgb)
+    other.close()
+    after = stack.reset(seed=21)
+    assert np.array_equal(after.rgb, before.rgb) and np.allclose(after.depth_m, before.depth_m)
 
 
 def test_success_is_relative_to_the_start_height():
