@@ -9,6 +9,10 @@ ROS graph:
   and reported; the loop resumes by itself when fresh input arrives;
 - the first ``warmup_observations`` observations fill the history and answer with a zero twist;
 - otherwise the policy's action, clipped per axis to the configured speed limits.
+
+For a realtime command stream, :class:`BackgroundActing` runs the network on a worker thread and
+:class:`PhaseLock` keeps the publishing tick a margin after commands are ready without a period off by more
+than its slew.
 """
 
 from __future__ import annotations

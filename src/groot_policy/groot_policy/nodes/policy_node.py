@@ -15,6 +15,7 @@ the output (off by default: outside simulation a person turns the policy on); ``
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections import OrderedDict, deque
@@ -138,7 +139,6 @@ class PolicyNode(Node):
         self.last_command = None
         self.episode_id = None
         self.waiting_frame = None
-        self.waits: "deque[float]" = deque(maxlen=20)
 
         self.twist_pub = self.create_publisher(TwistStamped, topics.CMD_TWIST.name, topics.CMD_TWIST.qos)
         self.gripper_pub = self.create_publisher(Float32, topics.CMD_GRIPPER.name, topics.CMD_GRIPPER.qos)
@@ -168,7 +168,6 @@ class PolicyNode(Node):
                                f"{'enabled' if enabled else 'disabled: call ~/enable'}")
 
     def raise_priority(self, priority: int) -> None:
-        import os
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))   # 0: this (the executor's) thread
         except (OSError, AttributeError) as error:
