@@ -2,6 +2,7 @@
 a CI-sized run (one short lift episode, a tiny untrained checkpoint), resuming, and the report tables."""
 
 import json
+import re
 
 import pytest
 import torch
@@ -41,6 +42,7 @@ def test_one_short_episode_runs_end_to_end_and_resumes(tmp_path, tiny_lift_check
     log = (out / "logs" / "groot" / "camera-hard" / "seed0.log").read_text()
     assert "rejected" not in log and "no mask for this frame" not in log and "dropped" not in log, log[-3000:]
     assert cell["wall_s"] > 0 and cell["spec"]["vos"] == "tabletop"
+    assert re.fullmatch(r"[0-9a-f]{40}(\+dirty)?|unknown", cell["code"]) and "code" not in cell["spec"]
     for name in ("table.md", "summary.json", "episodes.csv", "success.png"):
         assert (out / name).is_file(), name
     assert "camera-hard" in (out / "table.md").read_text()

@@ -65,6 +65,21 @@ def repository_root() -> Path:
     raise ValueError("config/graphs/closed_loop.yaml not found: run groot_eval from the groot-ros checkout")
 
 
+def code_version(root: Path) -> str:
+    """The checkout's commit, with ``+dirty`` when tracked files differ from it ("unknown" outside git). Saved
+    with each cell, outside its definition: a code change does not invalidate saved cells, but shows."""
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10)
+        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    if commit.returncode != 0:
+        return "unknown"
+    return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
+
+
 @dataclass
 class CellSpec:
     """Everything that defines one (setting, seed) cell; a saved cell is reused only when this is unchanged."""
@@ -228,7 +243,8 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
     cell = {"spec": asdict(spec), "episodes": episodes, "successes": sum(e["success"] for e in episodes),
             "wall_s": round(wall, 1), "cpu_s": round((after.ru_utime - before.ru_utime) +
                                                     (after.ru_stime - before.ru_stime), 1),
-            "cpus": os.cpu_count(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command}
+            "cpus": os.cpu_count(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command,
+            "code": code_version(root)}
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_suffix(".tmp")
     temporary.write_text(json.dumps(cell, indent=2))

@@ -199,8 +199,10 @@ def test_frame_trigger_answers_each_frame_as_it_arrives_and_still_stops_when_fra
     assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
     probe.stream(1.0)
     answered = [stamp_to_ns(m.header.stamp) for _, m in probe.twists if not is_zero(m)]
-    # One command per frame (the timer adds nothing while frames keep coming), each carrying its frame's stamp.
-    assert len(answered) >= len(probe.stamps) // 2 and len(set(answered)) == len(answered), node.output()
+    # One command per frame, each carrying its frame's stamp; the timer adds one only when the next frame is more
+    # than a period late (it holds the command: on a loaded machine the probe's stream has such gaps).
+    assert len(set(answered)) >= len(probe.stamps) // 2, node.output()
+    assert len(answered) - len(set(answered)) <= len(answered) // 5, node.output()
     assert set(answered) <= set(probe.stamps)
     stopped = time.monotonic()
     probe.spin(STALE_AFTER + 0.4)
