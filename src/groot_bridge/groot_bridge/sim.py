@@ -235,18 +235,23 @@ class SimTask:
         self.base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0_base")
         instances = list(self.env.model.instances_to_ids.keys())
         self._instance_index = {name: i + 1 for i, name in enumerate(instances)}  # segmentation value
-        self._object_bodies = [self.sim.model.body_name2id(self.env.model.mujoco_objects[
-            [o.name for o in self.env.model.mujoco_objects].index(name)].root_body) for name in self.spec.objects]
-        self._object_geoms = []
-        for name in self.spec.objects:
-            obj = self.env.model.mujoco_objects[[o.name for o in self.env.model.mujoco_objects].index(name)]
-            self._object_geoms.append([self.model.geom_name2id(g) for g in obj.contact_geoms + obj.visual_geoms])
+        objects = [self.mujoco_object(name) for name in self.spec.objects]
+        self._object_bodies = [self.sim.model.body_name2id(obj.root_body) for obj in objects]
+        self._object_geoms = [[self.model.geom_name2id(g) for g in obj.contact_geoms + obj.visual_geoms]
+                              for obj in objects]
         # PickPlace draws a translucent copy of each object in its target bin (visual only). No real scene has
         # them, and the instance masks label a can seen through its 30 %-alpha copy as that copy, i.e.
         # background (43 of 192 can pixels once it is placed): hidden, with alpha 0 MuJoCo renders them nowhere.
         for ghost in getattr(self.env, "visual_objects", []):
             for geom in ghost.visual_geoms + ghost.contact_geoms:
                 self.model.geom_rgba[self.model.geom_name2id(geom), 3] = 0.0
+
+    def mujoco_object(self, name: str):
+        """The robosuite object (MujocoObject) of instance ``name``."""
+        for obj in self.env.model.mujoco_objects:
+            if obj.name == name:
+                return obj
+        raise ValueError(f"object {name!r}: not in the {self.spec.env_name} scene")
 
     def _snapshot_canonical(self) -> dict:
         m = self.model
@@ -412,8 +417,7 @@ class SimTask:
         self.set_perturbation(self.perturbation)
         self._step, self._hold = 0, 0
         self._start_heights = np.array([self.sim.data.xpos[b][2] for b in self._object_bodies])
-        self.last = self._observe(raw=self.env._get_observations(force_update=True))
-        return self.last
+        return self.observe()
 
     def step(self, action: np.ndarray) -> Observation:
         """One 20 Hz control step with a 7-D normalized OSC action (clipped to [-1, 1])."""

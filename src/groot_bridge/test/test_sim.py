@@ -124,8 +124,7 @@ def test_a_placed_can_is_masked_wherever_it_is_seen():
     sim = SimTask("pick_place_can", seed=500)
     try:
         sim.reset(seed=500)
-        joint = sim.model.get_joint_qpos_addr(sim.env.model.mujoco_objects[
-            [o.name for o in sim.env.model.mujoco_objects].index("Can")].joints[0])[0]
+        joint = sim.model.get_joint_qpos_addr(sim.mujoco_object("Can").joints[0])[0]
 
         def can_at(position, tilt_deg=60.0):
             sim.sim.data.qpos[joint:joint + 3] = position

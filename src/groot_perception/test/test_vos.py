@@ -150,7 +150,8 @@ def test_an_object_keeps_its_part_of_the_arms_colour_away_from_the_arm(gated, mo
     for x in (31, 32, 33):
         rgb, depth, truth = labelled_scene(x)
         out = vos.step(rgb, depth)
-        assert np.array_equal(out == 2, truth == 2) or not gated   # the arm itself is still found
+        if gated:
+            assert np.array_equal(out == 2, truth == 2)   # the arm itself is still found
     if gated:
         assert iou(out == 1, truth == 1) > 0.95
     else:   # what the gate is for: far from the arm, the white half still votes for the arm

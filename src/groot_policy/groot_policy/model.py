@@ -307,22 +307,22 @@ class GrootPolicyNet(nn.Module):
 
     def temporal_forward(self, step_tokens: torch.Tensor) -> torch.Tensor:
         """(B, T, N, E) step tokens → (B, T, E) action-token outputs, block-causal over T."""
-        b, t, n, e = step_tokens.shape
-        x = (step_tokens + self.temporal(t)[None, :, None, :]).reshape(b, t * n, e)
-        allowed = block_causal_mask(t, n, device=x.device)
-        for block in self.blocks:
-            x = block(x, allowed)
-        return self.norm(x).view(b, t, n, e)[:, :, 0]
+        return self._temporal_pass(step_tokens, newest_only=False)
 
     def newest_action_token(self, step_tokens: torch.Tensor) -> torch.Tensor:
         """``temporal_forward(step_tokens)[:, -1]`` for inference, cheaper: the last block computes only the
         newest step's action token (which sees every step), not all T·N outputs — a quarter of the work."""
+        return self._temporal_pass(step_tokens, newest_only=True)
+
+    def _temporal_pass(self, step_tokens: torch.Tensor, newest_only: bool) -> torch.Tensor:
         b, t, n, e = step_tokens.shape
         x = (step_tokens + self.temporal(t)[None, :, None, :]).reshape(b, t * n, e)
         allowed = block_causal_mask(t, n, device=x.device)
-        for block in self.blocks[:-1]:
+        for block in self.blocks[:-1] if newest_only else self.blocks:
             x = block(x, allowed)
-        return self.norm(self.blocks[-1](x, None, query=(t - 1) * n))[:, 0]
+        if newest_only:
+            return self.norm(self.blocks[-1](x, None, query=(t - 1) * n))[:, 0]
+        return self.norm(x).view(b, t, n, e)[:, :, 0]
 
     #: the batch keys a step's observation is made of, in encode_step_tokens' argument order
     observation_keys = ("neighbourhoods", "centres", "joints", "gripper")

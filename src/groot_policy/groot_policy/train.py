@@ -65,7 +65,8 @@ def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainCo
     unknown = set(values) - set(known)
     if unknown:
         raise ValueError(f"training config: unknown keys {sorted(unknown)}, expected some of {sorted(known)}")
-    config = replace(TrainConfig(), **{k: type(getattr(TrainConfig(), k))(v) for k, v in values.items()})
+    defaults = TrainConfig()
+    config = replace(defaults, **{k: type(getattr(defaults, k))(v) for k, v in values.items()})
     if config.object_scale and not (len(config.object_scale) == 2 and 0 < config.object_scale[0] <= config.object_scale[1]):
         raise ValueError(f"training config object_scale {list(config.object_scale)}: expected [low, high] with "
                          f"0 < low <= high, or [] for none")

@@ -285,12 +285,16 @@ class PolicyNode(Node):
             self.reset_history()
             self.get_logger().info(f"episode {self.episode_id}: history cleared")
 
+    def change_loop(self, change) -> None:
+        """``change(loop)``; with a worker acting, between two inferences, and nothing queued before survives."""
+        if self.acting is None:
+            change(self.loop)
+            return
+        with self.acting.exclusive() as loop:
+            change(loop)
+
     def reset_history(self) -> None:
-        if self.acting is not None:
-            with self.acting.exclusive() as loop:   # between two inferences; nothing queued before survives
-                loop.reset()
-        else:
-            self.loop.reset()
+        self.change_loop(ControlLoop.reset)
         self.latest, self.last_command = None, None
 
     def on_reset(self, request, response):
@@ -299,11 +303,7 @@ class PolicyNode(Node):
         return response
 
     def on_enable(self, request, response):
-        if self.acting is not None:
-            with self.acting.exclusive() as loop:
-                loop.set_enabled(request.data)
-        else:
-            self.loop.set_enabled(request.data)
+        self.change_loop(lambda loop: loop.set_enabled(request.data))
         self.latest, self.last_command = None, None
         self.tick_times.clear()   # the period jitter of the stream from here on, not across the gap
         response.success = True
