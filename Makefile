@@ -63,8 +63,13 @@ eval: setup
 	  --annotation checkpoints/$(TASK)/annotation --settings $(EVAL_SETTINGS) --episodes 20 \
 	  --out results/eval/$(TASK) $(EVAL_ARGS)
 
+# The realtime graph on a recorded stack episode played as a live 20 Hz camera (recorded once);
+# LATENCY_ARGS="--policy KEY=VALUE --name NAME ..." for variants (bench/latency_bench.py --help)
+LATENCY_BAG := bags/collected/latency/stack-canonical-seed0
+LATENCY_ARGS ?=
 bench-latency: setup
-	cd bench && ../$(PY) latency_bench.py
+	test -d $(LATENCY_BAG) || $(MAKE) collect TASK=stack N=1 SEED=0 OUT=bags/collected/latency
+	cd bench && ../$(PY) latency_bench.py --bag ../$(LATENCY_BAG) $(LATENCY_ARGS)
 
 clean:
 	rm -rf build install log .pytest_cache

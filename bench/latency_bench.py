@@ -2,7 +2,10 @@
 """Latency of the realtime closed loop: camera stamp → command, command period jitter, policy tick time.
 
 Runs ``config/graphs/closed_loop.yaml`` in realtime (the stand-in at 20 Hz wall clock, policy_node on its
-20 Hz timer) with the default VOS for ``--duration`` seconds, and listens beside it:
+20 Hz timer) with the default VOS for ``--duration`` seconds, and listens beside it. With ``--bag`` the camera is
+a recorded episode played as a live camera instead (``config/graphs/closed_loop_live.yaml``: frames at their
+recorded 20 Hz spacing, stamped with the wall time they go out, nothing acting on the commands) — how a robot's
+camera driver feeds the graph, without the simulator's physics and rendering on the same two cores.
 
 - stamp → points: arrival of ``/groot/object_points`` − its camera stamp (rgbd + vos + pointcloud + transport);
 - stamp → command: first arrival of ``/groot/cmd/twist`` carrying a camera stamp − that stamp (the frame it
@@ -12,7 +15,11 @@ Runs ``config/graphs/closed_loop.yaml`` in realtime (the stand-in at 20 Hz wall 
 - policy tick: ``Policy.act`` time as policy_node reports it on ``/diagnostics``.
 
     .venv/bin/python bench/latency_bench.py --checkpoint checkpoints/stack/policy.pt \\
-        --annotation checkpoints/stack/annotation [--duration 30]
+        --annotation checkpoints/stack/annotation [--duration 30] [--repeats 3] [--bag BAG]
+
+``make bench-latency`` records a stack bag at the model resolution once and runs this with ``--bag`` on it.
+``--repeats N`` starts the graph N times: the table pools the samples and gives each run's p99 beside (a shared
+machine's disturbances land in one run or another, so one run's p99 says little).
 
 Arrival times are taken by this listener (one more DDS hop, ~0.5 ms). Results: bench/results/latency.{json,md}.
 """
@@ -47,49 +54,103 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, default=REPO / "checkpoints/stack/policy.pt")
     parser.add_argument("--annotation", type=Path, default=REPO / "checkpoints/stack/annotation")
     parser.add_argument("--task", default="stack")
-    parser.add_argument("--duration", type=float, default=30.0, help="seconds measured after the warm-up")
+    parser.add_argument("--duration", type=float, default=30.0, help="seconds measured after the warm-up, per run")
     parser.add_argument("--warmup", type=float, default=3.0, help="seconds ignored after the first command")
+    parser.add_argument("--repeats", type=int, default=1, help="runs of the graph, one after the other")
     parser.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE",
                         help="a policy_node parameter, e.g. trigger=frame or group_masking=masked")
+    parser.add_argument("--bag", type=Path, default=None,
+                        help="play this recorded episode as the live camera (looped) instead of the simulator")
+    parser.add_argument("--stages", action="store_true",
+                        help="also time camera stamp → rgbd output and → masks (this listener then receives the "
+                             "images too, which loads the machine a little more)")
     parser.add_argument("--name", default="latency", help="results file name (bench/results/NAME.{json,md})")
     args = parser.parse_args()
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats {args.repeats}: expected at least 1")
+    if args.bag is not None and not (args.bag / "metadata.yaml").is_file():
+        raise SystemExit(f"--bag {args.bag}: not a rosbag2 folder (no metadata.yaml); record one with "
+                         f"`make collect TASK={args.task} N=1 OUT=bags/collected/latency`")
 
-    from groot_perception.runtime import configure_ros_environment, resolve_executable, ros_child_environment
-    from groot_policy.evaluation import TASK_OBJECT_IDS
+    from groot_perception.runtime import configure_ros_environment
     os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
     configure_ros_environment()
+    import rclpy
+    rclpy.init()
+    try:
+        runs = [measure(args, index) for index in range(args.repeats)]
+    finally:
+        rclpy.shutdown()
+    quantities = list(runs[0]["samples"])
+    rows = [{"quantity": q, **percentiles(np.concatenate([r["samples"][q] for r in runs])),
+             "p99_per_run": [percentiles(r["samples"][q])["p99"] for r in runs]} for q in quantities]
+    for key, label in (("node_jitter", "command period jitter at policy_node (its /diagnostics)"),
+                       ("tick", "policy tick (Policy.act, from /diagnostics)")):
+        if all(key in r for r in runs):   # node jitter: trigger timer only (the node's own publish times)
+            per_run = [r[key] for r in runs]
+            rows.append({"quantity": label, "n": sum(v["n"] for v in per_run),
+                         "median": float(np.median([v["median"] for v in per_run])),
+                         "p99": float(max(v["p99"] for v in per_run)), "max": float(max(v["max"] for v in per_run)),
+                         "p99_per_run": [v["p99"] for v in per_run]})
+    table = ("| quantity | samples | median ms | p99 ms | max ms | p99 per run |\n|---|---|---|---|---|---|\n" +
+             "\n".join(f"| {r['quantity']} | {r['n']} | {r['median']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | "
+                       + " / ".join(f"{v:.1f}" for v in r["p99_per_run"]) + " |" for r in rows) +
+             "\n\n(from /diagnostics, over each run: the median of the runs' medians, the largest p99 and max)\n" +
+             "\n".join(f"run {i + 1}: {r['summary']}" for i, r in enumerate(runs)))
+    camera = "simulated stand-in" if args.bag is None else f"recorded episode {args.bag.name} played live"
+    save_results(args.name, f"Realtime closed loop, {args.task}, {camera}, tabletop VOS, checkpoint "
+                 f"{args.checkpoint.name}{', policy ' + ', '.join(args.policy) if args.policy else ''}, "
+                 f"{args.repeats} x {args.duration:.0f} s",
+                 table, rows=rows, runs=[{k: v for k, v in r.items() if k != "samples"} for r in runs],
+                 duration_s=args.duration, repeats=args.repeats, policy_parameters=args.policy, camera=camera)
+
+
+def measure(args, index: int) -> dict:
+    """One run of the graph: the samples of each quantity (ms) and what policy_node's /diagnostics reported."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
 
     from groot_perception import topics
     from groot_perception.messages import stamp_to_ns
+    from groot_perception.runtime import resolve_executable, ros_child_environment
+    from groot_policy.evaluation import TASK_OBJECT_IDS
 
     steps = int((args.duration + args.warmup + 30) * 20)
     log_path = REPO / "bench/results/latency_graph.log"
     graph_log = open(log_path, "w")
+    if args.bag is None:
+        source = ["config/graphs/closed_loop.yaml", "-p", f"sim_bridge.task={args.task}",
+                  "-p", "sim_bridge.clock_mode=realtime", "-p", f"sim_bridge.horizon={steps}",
+                  "-p", "sim_bridge.episodes=0"]   # episodes follow one another for the whole measurement
+    else:
+        source = ["config/graphs/closed_loop_live.yaml", "-p", f"player.bag={args.bag.resolve()}"]
     graph = subprocess.Popen(
-        [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/closed_loop.yaml"),
-         "-p", f"sim_bridge.task={args.task}", "-p", "sim_bridge.clock_mode=realtime", "-p", f"sim_bridge.horizon={steps}",
-         "-p", "sim_bridge.episodes=0",   # episodes follow one another for the whole measurement
+        [resolve_executable("groot_bridge", "groot_launch"), str(REPO / source[0]), *source[1:],
          "-p", "policy_node.clock_mode=realtime", "-p", f"policy_node.checkpoint={args.checkpoint.resolve()}",
          "-p", f"vos_node.annotation={args.annotation.resolve()}",
          "-p", f"pointcloud_node.object_ids={json.dumps(TASK_OBJECT_IDS[args.task])}",
          *[a for kv in args.policy for a in ("-p", f"policy_node.{kv}")]],
         env=ros_child_environment(domain_id=DOMAIN_ID), stdout=graph_log, stderr=subprocess.STDOUT)
-    rclpy.init()
-    node = Node("latency_bench")
+    node = Node(f"latency_bench_{index}")
     clock = node.get_clock()
     points, commands, ticks = [], [], []
+    stages = ({topics.CAMERA_COLOR.name: [], topics.RGBD_COLOR.name: [], topics.MASKS.name: []} if args.stages
+              else {})   # per-stage arrivals
 
     def now_ns():
         return clock.now().nanoseconds
+
+    def on_stage(name):
+        return lambda m: stages[name].append((now_ns(), stamp_to_ns(m.header.stamp)))
 
     node.create_subscription(topics.OBJECT_POINTS.msg_type, topics.OBJECT_POINTS.name,
                              lambda m: points.append((now_ns(), stamp_to_ns(m.header.stamp))), topics.OBJECT_POINTS.qos)
     node.create_subscription(topics.CMD_TWIST.msg_type, topics.CMD_TWIST.name,
                              lambda m: commands.append((now_ns(), stamp_to_ns(m.header.stamp))), topics.CMD_TWIST.qos)
     node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: ticks.append(m), 10)
+    for name in stages:
+        node.create_subscription(topics.TOPICS[name].msg_type, name, on_stage(name), topics.TOPICS[name].qos)
     try:
         deadline = time.monotonic() + 180
         while not commands and time.monotonic() < deadline and graph.poll() is None:
@@ -97,7 +158,8 @@ def main() -> None:
         if not commands:
             raise SystemExit(f"no command within 180 s; graph output in {log_path}")
         start = time.monotonic()
-        print(f"commands flowing; measuring {args.duration:.0f} s after a {args.warmup:.0f} s warm-up ...", flush=True)
+        print(f"run {index + 1}/{args.repeats}: commands flowing; measuring {args.duration:.0f} s after a "
+              f"{args.warmup:.0f} s warm-up ...", flush=True)
         while time.monotonic() < start + args.warmup + args.duration and graph.poll() is None:
             rclpy.spin_once(node, timeout_sec=0.01)
     finally:
@@ -106,43 +168,33 @@ def main() -> None:
             graph.wait(timeout=30)
         except subprocess.TimeoutExpired:
             graph.kill()
+        node.destroy_node()
     cut = now_ns() - int(args.duration * 1e9)
     measured_cmd = [(a, s) for a, s in commands if a >= cut]
-    measured_pts = [(a, s) for a, s in points if a >= cut]
     first_answer = {}
     frames = {s for _, s in points}
-    for a, s in measured_cmd:
-        if s not in frames:
-            continue   # a zero command while no observation had arrived carries no camera stamp   # a frame's command is re-sent each tick until the next frame: count its first
-        first_answer.setdefault(s, a)
-    stamp_to_command = [(a - s) / 1e6 for s, a in first_answer.items()]
-    stamp_to_points = [(a - s) / 1e6 for a, s in measured_pts]
+    for a, s in measured_cmd:   # a frame's command is re-sent each tick until the next frame: count its first
+        if s in frames:         # (a zero command while no observation had arrived carries no camera stamp)
+            first_answer.setdefault(s, a)
     arrivals = np.array([a for a, _ in measured_cmd], np.float64) / 1e6
-    jitter = np.abs(np.diff(arrivals) - PERIOD_S * 1e3) if arrivals.size > 1 else np.array([])
-    answered = len(first_answer)
+    samples = {f"camera stamp → {name}": [(a - s) / 1e6 for a, s in got if a >= cut] for name, got in stages.items()}
+    samples["camera stamp → object points"] = [(a - s) / 1e6 for a, s in points if a >= cut]
+    samples["camera stamp → command"] = [(a - s) / 1e6 for s, a in first_answer.items()]
+    samples["command period jitter |Δt − 50 ms|"] = (np.abs(np.diff(arrivals) - PERIOD_S * 1e3).tolist()
+                                                     if arrivals.size > 1 else [])
     last = ticks[-1].status[0] if ticks else None
     values = {kv.key: kv.value for kv in last.values} if last else {}
-    rows = [
-        {"quantity": "camera stamp → object points", **percentiles(stamp_to_points)},
-        {"quantity": "camera stamp → command", **percentiles(stamp_to_command)},
-        {"quantity": "command period jitter |Δt − 50 ms|", **percentiles(jitter)},
-    ]
-    if "period_jitter_ms_p99" in values:   # trigger timer: the node's own publish times (no DDS hop, no listener)
-        rows.append({"quantity": "command period jitter at policy_node (its /diagnostics)",
-                     "n": int(values["period_jitter_intervals"]),
-                     **{k: float(values[f"period_jitter_ms_{k}"]) for k in ("median", "p99", "max")}})
-    tick = {"median": float(values.get("tick_ms_median", "nan")), "p99": float(values.get("tick_ms_p99", "nan")),
-            "max": float(values.get("tick_ms_max", "nan"))}
-    table = ("| quantity | samples | median ms | p99 ms | max ms |\n|---|---|---|---|---|\n" + "\n".join(
-        f"| {r['quantity']} | {r['n']} | {r['median']:.2f} | {r['p99']:.2f} | {r['max']:.2f} |" for r in rows) +
-        f"\n| policy tick (Policy.act, from /diagnostics) | {values.get('observations', '?')} | {tick['median']:.2f} | "
-        f"{tick['p99']:.2f} | {tick['max']:.2f} |\n\n"
-        f"{len(measured_cmd)} commands in {args.duration:.0f} s answering {answered} distinct frames; "
-        f"stale commands: {values.get('stale_commands', '?')}, missing: {values.get('missing_commands', '?')}.")
-    save_results(args.name, f"Realtime closed loop, {args.task}, tabletop VOS, checkpoint {args.checkpoint.name}"
-                 f"{', policy ' + ', '.join(args.policy) if args.policy else ''}",
-                 table, rows=rows, policy_tick=tick, diagnostics=values, duration_s=args.duration,
-                 policy_parameters=args.policy)
+    run = {"samples": {k: np.asarray(v, np.float64) for k, v in samples.items()}, "diagnostics": values,
+           "summary": f"{len(measured_cmd)} commands in {args.duration:.0f} s answering {len(first_answer)} distinct "
+                      f"frames; stale commands: {values.get('stale_commands', '?')}, missing: "
+                      f"{values.get('missing_commands', '?')}"}
+    if "tick_ms_p99" in values:
+        run["tick"] = {"n": int(float(values.get("observations", 0))),
+                       **{k: float(values[f"tick_ms_{k}"]) for k in ("median", "p99", "max")}}
+    if "period_jitter_ms_p99" in values:
+        run["node_jitter"] = {"n": int(values["period_jitter_intervals"]),
+                              **{k: float(values[f"period_jitter_ms_{k}"]) for k in ("median", "p99", "max")}}
+    return run
 
 
 if __name__ == "__main__":

@@ -12,5 +12,8 @@ policy_node:
     max_linear_speed: 1.0     # m/s per axis: the stand-in's OSC limit (0.05 m per 50 ms step)
     max_angular_speed: 10.0   # rad/s per axis
     seed: 0
-    realtime_priority: 0      # 1-99: SCHED_FIFO for the control timer's thread (CAP_SYS_NICE; README benchmarks:
-                              # command period jitter p99 11.7 -> 1.3 ms on the loaded 2-core machine)
+    realtime_priority: 50     # SCHED_FIFO for the control timer's thread, as ros2_control's controller manager
+                              # (CAP_SYS_NICE, else a warning; 0 = off). README benchmarks, 20 Hz camera: period
+                              # jitter p99 at the node 1.0-1.2 ms with it, 1.5-1.6 ms without
+    phase_quantile: 0.99      # trigger timer: the tick waits for this share of frames' commands (0.5 = the typical
+                              # frame; README benchmarks: camera stamp -> command p99 88 ms at 0.5, ~45-50 at 0.99)

@@ -234,6 +234,43 @@ def test_lockstep_player_waits_for_each_frame_and_relatches_on_offset(ros_contex
     node.destroy_node()
 
 
+def test_live_player_paces_frames_by_their_stamps_and_restamps_them_with_the_wall_clock(ros_context, spawn_node):
+    """``live``: a recorded camera at its own rate, each frame's group on one fresh stamp, the cadence kept across
+    a loop (what the latency benchmark's 20 Hz camera is)."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+    bag = REPO / "bags" / "sample" / "lift-canonical-seed7"
+    recorded = [header_stamp_ns(raw) for *_, raw in iter_messages(bag, [topics.CAMERA_COLOR.name])]
+    recorded_interval = np.median(np.diff(recorded)) / 1e9
+    node = Node("live_probe", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    colors, depths = [], []
+    clock = node.get_clock()
+    node.create_subscription(Image, topics.CAMERA_COLOR.name, lambda m: colors.append(
+        (clock.now().nanoseconds, m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)), qos_profile_sensor_data)
+    node.create_subscription(Image, topics.CAMERA_DEPTH.name, lambda m: depths.append(
+        m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec), qos_profile_sensor_data)
+    player = spawn_node("groot_bridge", "bag_player", parameters={
+        "bag": str(bag), "live": True, "loop": True, "topics": [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name]})
+    target = len(recorded) + 15   # into the second pass
+    assert spin_until(executor, lambda: len(colors) >= target, timeout=60), player.output()
+    arrivals, stamps = (np.array(v, np.int64) for v in zip(*colors))
+    assert not set(stamps.tolist()) & set(recorded), "frames kept their recorded stamps"
+    assert np.all(stamps <= arrivals) and np.median(arrivals - stamps) < 20e6   # stamped at capture, not later
+    intervals = np.diff(stamps) / 1e9
+    assert np.all(intervals > 0), "stamps went backwards (at the loop seam?)"
+    assert abs(np.median(intervals) - recorded_interval) < 0.1 * recorded_interval
+    seam = intervals[len(recorded) - 1]   # last frame of the first pass → first of the second
+    assert 0.5 * recorded_interval < seam < 2.0 * recorded_interval, seam
+    spin_until(executor, lambda: False, timeout=0.2)
+    depths = {d for d in depths if d <= stamps[-1]}   # (the spin above received later frames' depths)
+    assert depths <= set(stamps.tolist()), "a depth image not on its frame's new stamp"
+    assert len(depths) >= 0.9 * len(stamps)
+    executor.shutdown()
+    node.destroy_node()
+
+
 def test_lockstep_episode_without_commands_ends_as_a_failure(ros_context, spawn_node):
     """A perception or policy failure that never answers an observation must not stall a lockstep evaluation."""
     bridge = spawn_node("groot_bridge", "sim_bridge_node", parameters={

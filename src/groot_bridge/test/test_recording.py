@@ -12,7 +12,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
 
 from groot_bridge.recording import EpisodeRecorder
-from groot_perception.bags import BagError, bag_qos, bag_topics, header_stamp_ns, iter_messages
+from groot_perception.bags import BagError, bag_qos, bag_topics, header_stamp_ns, iter_messages, with_header_stamp
 from groot_perception.messages import array_to_image, matrix_to_transform
 
 MS = 1_000_000
@@ -42,6 +42,21 @@ def camera_stamps(bag):
 
 def test_header_stamp_is_read_from_the_cdr_bytes():
     assert header_stamp_ns(image(1_234_567_890_123)) == 1_234_567_890_123
+
+
+def test_header_stamp_is_replaced_in_the_cdr_bytes_and_nothing_else():
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+    raw = image(1_234_567_890_123)
+    restamped = with_header_stamp(raw, 1_797_000_000_999_999_999)
+    assert header_stamp_ns(restamped) == 1_797_000_000_999_999_999 and header_stamp_ns(raw) == 1_234_567_890_123
+    assert restamped[12:] == raw[12:]
+    message = deserialize_message(restamped, Image)
+    assert (message.header.stamp.sec, message.header.stamp.nanosec) == (1_797_000_000, 999_999_999)
+    with pytest.raises(BagError, match="negative"):
+        with_header_stamp(raw, -1)
+    with pytest.raises(BagError, match="too short"):
+        with_header_stamp(raw[:8], 0)
 
 
 def test_messages_reordered_around_boundaries_land_in_their_episode(tmp_path):

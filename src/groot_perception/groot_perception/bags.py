@@ -166,3 +166,18 @@ def header_stamp_ns(raw) -> int:
     sec = int.from_bytes(data[4:8], order, signed=True)
     nanosec = int.from_bytes(data[8:12], order)
     return sec * 1_000_000_000 + nanosec
+
+
+def with_header_stamp(raw, stamp_ns: int) -> bytes:
+    """A copy of a serialized message whose first field is a Header, with ``header.stamp`` set to ``stamp_ns``
+    (the same CDR layout as :func:`header_stamp_ns`; the rest of the bytes are untouched)."""
+    data = bytearray(raw)
+    if len(data) < 12:
+        raise BagError(f"serialized message of {len(data)} bytes: too short for a header stamp")
+    if stamp_ns < 0:
+        raise BagError(f"stamp {stamp_ns} ns: a header stamp must not be negative")
+    order = "little" if data[1] & 1 else "big"
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    data[4:8] = sec.to_bytes(4, order, signed=True)
+    data[8:12] = nanosec.to_bytes(4, order)
+    return bytes(data)

@@ -84,6 +84,14 @@ class ObjectCloudState:
     reused: Dict[int, int] = field(default_factory=dict)   # frames each object's points were reused
 
 
+def frame_rng(seed: int, stamp_ns: int) -> np.random.Generator:
+    """The subsampling generator of one frame: drawn from ``seed`` and the frame's stamp, so a frame gets the same
+    points whether or not another frame was processed before it (a re-sent or dropped frame shifts nothing)."""
+    if stamp_ns < 0:
+        raise ValueError(f"frame stamp {stamp_ns} ns: expected a non-negative stamp")
+    return np.random.default_rng([int(seed), int(stamp_ns)])
+
+
 def resample(points: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """Exactly ``count`` points: a random subset, or all points plus random duplicates when fewer."""
     n = len(points)

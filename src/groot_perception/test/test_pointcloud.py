@@ -132,3 +132,15 @@ def test_extent_centre_finds_the_centre_the_mean_of_a_visible_surface_misses():
         extent_centre(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="trim_percent 60"):
         extent_centre(visible, trim_percent=60)
+
+
+def test_a_frames_subsample_depends_on_its_stamp_not_on_the_frames_before_it():
+    from groot_perception.pointcloud import frame_rng, resample
+    points = np.random.default_rng(1).normal(size=(2000, 3)).astype(np.float32)
+    first = resample(points, 512, frame_rng(0, 1_050_000_000))
+    resample(points, 512, frame_rng(0, 1_000_000_000))                     # another frame processed in between
+    assert np.array_equal(resample(points, 512, frame_rng(0, 1_050_000_000)), first)
+    assert not np.array_equal(resample(points, 512, frame_rng(0, 1_100_000_000)), first)
+    assert not np.array_equal(resample(points, 512, frame_rng(1, 1_050_000_000)), first)
+    with pytest.raises(ValueError, match="stamp"):
+        frame_rng(0, -1)

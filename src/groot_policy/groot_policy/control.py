@@ -170,6 +170,11 @@ class BackgroundActing:
         self._thread = threading.Thread(target=self._run, name="policy-act", daemon=True)
         self._thread.start()
 
+    @property
+    def native_id(self) -> int:
+        """The worker thread's kernel id (for its scheduling policy)."""
+        return self._thread.native_id
+
     def submit(self, observation: Observation, stamp_ns: int) -> None:
         with self._condition:
             if self._pending is not None:
@@ -219,22 +224,31 @@ class BackgroundActing:
 
 
 class PhaseLock:
-    """Keeps a fixed-rate tick ``margin_s`` after the moment its command is typically ready, by slewing the
-    period by at most ``slew_s`` per tick: the phase follows the camera (latency) while no period ever differs
-    from nominal by more than the slew (jitter). A one-shot re-phase would do the first and break the second.
+    """Keeps a fixed-rate tick ``margin_s`` after the moment the ``quantile`` share of commands is ready, by
+    slewing the period by at most ``slew_s`` per tick: the phase follows the camera (latency) while no period ever
+    differs from nominal by more than the slew (jitter). A one-shot re-phase would do the first and break the second.
+    ``quantile`` 0.5 locks to the typical command (a slower one misses its tick and waits a whole period more);
+    0.99 to nearly the slowest (every command a near-constant delay after its frame).
 
     Per tick, :meth:`observe` takes how long the command it publishes waited (tick time − ready time; wrapped to
     ±half a period, so a command that just missed a tick moves the tick later, not a period earlier), and
-    :meth:`next_period` returns the period to the next tick.
+    :meth:`next_period` returns the period to the next tick. The window holds enough ticks to see the quantile
+    (``2 / (1 − quantile)``, at least 10); the lock moves from 10 observations on.
     """
 
-    def __init__(self, period_s: float, margin_s: float, slew_s: float = 0.001, window: int = 10,
-                 gain: float = 0.5) -> None:
-        if not (period_s > 0 and 0 <= margin_s < period_s and 0 <= slew_s < period_s and window > 0 and 0 < gain <= 1):
-            raise ValueError(f"phase lock: period {period_s} s, margin {margin_s} s, slew {slew_s} s, window "
-                             f"{window}, gain {gain}: expected period > 0, margin and slew in [0, period), "
-                             f"window > 0, gain in (0, 1]")
+    MIN_OBSERVATIONS = 10
+
+    def __init__(self, period_s: float, margin_s: float, slew_s: float = 0.001, quantile: float = 0.5,
+                 window: Optional[int] = None, gain: float = 0.5) -> None:
+        if window is None and 0 < quantile < 1:
+            window = max(self.MIN_OBSERVATIONS, int(np.ceil(2.0 / (1.0 - quantile))))
+        if not (window is not None and period_s > 0 and 0 <= margin_s < period_s and 0 <= slew_s < period_s and 0 < quantile < 1
+                and window > 0 and 0 < gain <= 1):
+            raise ValueError(f"phase lock: period {period_s} s, margin {margin_s} s, slew {slew_s} s, quantile "
+                             f"{quantile}, window {window}, gain {gain}: expected period > 0, margin and slew in "
+                             f"[0, period), quantile in (0, 1), window > 0, gain in (0, 1]")
         self.period_s, self.margin_s, self.slew_s, self.gain = period_s, margin_s, slew_s, gain
+        self.quantile = quantile
         self.errors: Deque[float] = deque(maxlen=window)   # s the tick came after (ready + margin); kept current
 
     def observe(self, wait_s: float) -> None:
@@ -243,11 +257,12 @@ class PhaseLock:
 
     @property
     def error_s(self) -> float:
-        """The median phase error now (0 before any observation)."""
-        return float(np.median(self.errors)) if self.errors else 0.0
+        """The phase error now: the ``1 − quantile`` quantile of the recent errors, so that ``quantile`` of the
+        commands come out at least the margin before the tick (0 before any observation)."""
+        return float(np.quantile(self.errors, 1.0 - self.quantile)) if self.errors else 0.0
 
     def next_period(self) -> float:
-        if len(self.errors) < max(1, self.errors.maxlen // 2):
+        if len(self.errors) < min(self.MIN_OBSERVATIONS, self.errors.maxlen):
             return self.period_s
         shift = float(np.clip(self.gain * self.error_s, -self.slew_s, self.slew_s))
         # The next tick comes ``shift`` earlier: the errors already seen shrink by as much, so the median stays

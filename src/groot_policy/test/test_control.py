@@ -225,7 +225,39 @@ def test_phase_lock_follows_a_camera_slower_than_the_tick():
     assert np.all(np.abs(waits[-50:] - 0.003) < 0.002)
 
 
+def simulate_jittered_frames(lock, frames, period_s=0.05, offset_s=0.02, spread_s=0.015, seed=0):
+    """Frame k captured at k·period, its command ready ``offset_s`` + U(0, ``spread_s``) later, a tick driven by
+    ``lock`` publishing the newest ready command: each frame's latency (capture → the tick that published it;
+    inf when a newer frame's command superseded it first) and the periods chosen."""
+    ready = np.arange(frames) * period_s + offset_s + np.random.default_rng(seed).uniform(0, spread_s, frames)
+    latency, periods = np.full(frames, np.inf), []
+    tick, published = 0.0, -1
+    while tick < ready[-1]:
+        newest = int(np.searchsorted(ready, tick, side="right")) - 1
+        if newest > published:
+            latency[newest], published = tick - newest * period_s, newest
+            lock.observe(tick - ready[newest])
+        periods.append(lock.next_period())
+        tick += periods[-1]
+    return latency, np.array(periods)
+
+
+def test_phase_lock_at_a_high_quantile_answers_nearly_every_frame_at_its_own_tick():
+    """Readiness spread over 15 ms: locked to the typical command, many commands just miss their tick and wait a
+    period (or are superseded); locked to the 0.99 quantile every frame is answered after a near-constant delay."""
+    typical, _ = simulate_jittered_frames(PhaseLock(0.05, 0.003, 0.001, quantile=0.5), 1000)
+    slowest, periods = simulate_jittered_frames(PhaseLock(0.05, 0.003, 0.001, quantile=0.99), 1000)
+    settled = slice(300, None)
+    assert np.mean(~np.isfinite(typical[settled])) > 0.1   # superseded before any tick published them
+    assert np.mean(np.isfinite(slowest[settled])) > 0.98
+    answered = slowest[settled][np.isfinite(slowest[settled])]
+    assert np.percentile(answered, 99) < 0.02 + 0.015 + 0.003 + 0.004   # the slowest ready + margin, about
+    assert np.all(np.abs(periods - 0.05) <= 0.001 + 1e-12)
+
+
 def test_phase_lock_without_observations_keeps_the_nominal_period_and_refuses_bad_settings():
     assert PhaseLock(0.05, 0.003).next_period() == 0.05
     with pytest.raises(ValueError, match="phase lock"):
         PhaseLock(0.05, margin_s=0.06)
+    with pytest.raises(ValueError, match="quantile"):
+        PhaseLock(0.05, 0.003, quantile=1.0)

@@ -212,6 +212,13 @@ def test_frame_trigger_answers_each_frame_as_it_arrives_and_still_stops_when_fra
     assert bad.process.wait(timeout=60) != 0 and "parameter trigger 'sometimes'" in bad.output()
 
 
+def test_inference_priority_at_or_above_the_timer_is_refused_by_name(spawn_node, checkpoint):
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "realtime_priority": 10, "inference_priority": 10})
+    assert node.process.wait(timeout=30) != 0
+    assert "inference_priority 10: expected below realtime_priority 10" in node.output()
+
+
 def test_missing_checkpoint_is_refused_by_name(spawn_node, tmp_path):
     node = spawn_node("groot_policy", "policy_node", parameters={"checkpoint": str(tmp_path / "nope.pt")})
     assert node.process.wait(timeout=30) != 0
@@ -220,10 +227,12 @@ def test_missing_checkpoint_is_refused_by_name(spawn_node, tmp_path):
 
 def test_realtime_priority_is_applied_or_refused_with_a_warning(ros_context, spawn_node, checkpoint):
     node = spawn_node("groot_policy", "policy_node", parameters={
-        "checkpoint": str(checkpoint), "clock_mode": "realtime", "enabled": True, "realtime_priority": 10})
-    assert node.wait_for_output("SCHED_FIFO", timeout=30), node.output()
-    applied = "at SCHED_FIFO priority 10" in node.output()
-    assert applied or "SCHED_FIFO refused" in node.output()
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "enabled": True, "realtime_priority": 10,
+        "inference_priority": 5})
+    assert node.wait_for_output("inference worker thread", timeout=30), node.output()
+    for what, priority in (("control timer", 10), ("inference worker", 5)):
+        applied = f"{what} thread at SCHED_FIFO priority {priority}" in node.output()
+        assert applied or f"{what} thread: SCHED_FIFO priority {priority} refused" in node.output()
     probe = Probe(ros_context)
     assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
     probe.stream(1.0)

@@ -8,6 +8,14 @@ Timing: recorded timing scaled by ``rate``; or, with ``lockstep_topic`` set, one
 player publishes one camera frame's group and waits until a message stamped with
 that frame's stamp appears on ``lockstep_topic`` (e.g. ``/groot/masks``), so a slow graph sees every frame.
 A frame's group is everything recorded from its color image up to the next one (its depth, camera_info, …).
+
+``live``: the bag stands in for a live camera — each stamped message goes out when its header stamp comes due
+(the camera's own capture rate, scaled by ``rate``, not the recorder's arrival times) and is restamped with that
+wall time, as a driver stamps at capture; a frame's color and depth keep one stamp whatever order they were
+recorded in, and a loop keeps the cadence across the seam. Latency measured from such stamps is the graph's own;
+this is how ``bench/latency_bench.py --bag`` feeds a steady 20 Hz camera. A stamp more than
+``LIVE_SLACK_S`` before the pass's first frame (a static calibration stamped 0) goes out at once, stamped now.
+``preload`` reads the bag into memory first, so neither reading nor reopening it at a loop delays a frame.
 """
 
 from __future__ import annotations
@@ -21,13 +29,17 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.task import Future
 
 from groot_perception import topics
-from groot_perception.bags import BagError, bag_topics, deserialize, iter_messages, qos_profile_from_bag
+from groot_perception.bags import (BagError, bag_topics, has_header, header_stamp_ns, iter_messages,
+                                   qos_profile_from_bag, with_header_stamp)
 from groot_perception.messages import stamp_to_ns
 from groot_perception.runtime import describe, node_main
 from groot_perception.topics import import_message_type
 
 
 SETTLE_S = 0.5
+ONE_FRAME_INTERVAL_S = 0.05   # live loop of a bag holding one frame: the seam's interval (20 Hz)
+LIVE_SLACK_S = 1.0
+TIMER_PERIOD_S = 0.002
 
 
 class BagPlayerNode(Node):
@@ -46,12 +58,21 @@ class BagPlayerNode(Node):
         self.lockstep_timeout = p("lockstep_timeout", 5.0, describe(
             "lockstep: give up waiting for a frame after this long (s) and continue", min=0.1, max=600.0)).value
         self.frame_topic = p("frame_topic", topics.CAMERA_COLOR.name, describe(
-            "lockstep: the topic whose messages are the frames")).value
+            "lockstep and live: the topic whose messages are the frames")).value
+        self.preload = p("preload", False, describe(
+            "read the bag into memory before playing (needs its size in RAM; reading never delays a message)",
+            read_only=True)).value
+        self.live = p("live", False, describe(
+            "play as a live camera: stamped messages paced by their header stamps (scaled by rate) and restamped "
+            "with the wall time they go out")).value
         wait_for = [t for t in p("wait_for_topics", [topics.CAMERA_COLOR.name], describe(
             "start only once each of these topics has a subscriber ('*' = every played topic); a topic the bag "
             "does not hold (a result a recorder keeps) counts subscribers other than this player")).value if t]
         self.wait_timeout = p("wait_timeout", 10.0, describe(
             "start anyway after waiting this long for subscribers (s)", min=0.0, max=600.0)).value
+        if self.live and self.lockstep_topic:
+            raise ValueError("bag_player: live paces frames by their stamps, lockstep by the graph's results; set "
+                             "one of 'live' and 'lockstep_topic', not both")
         if not str(self.bag) or str(self.bag) == ".":
             raise ValueError("bag_player: parameter 'bag' is required (a rosbag2 folder)")
         self.topics = [t for t in bag_topics(self.bag) if not only or t.name in only]
@@ -65,6 +86,11 @@ class BagPlayerNode(Node):
                 self.latched.add(t.name)
             self.publishers_by_topic[t.name] = self.create_publisher(import_message_type(t.type_name), t.name, qos)
         self.names = [t.name for t in self.topics]
+        self.preloaded = list(iter_messages(self.bag, self.names)) if self.preload else None
+        self.stamped = {t.name for t in self.topics if has_header(t.type_name)}
+        # live: a pass's timeline — its first frame's recorded stamp and the monotonic / ROS time it is due at
+        self.timeline: Optional[Tuple[int, float, int]] = None
+        self.last_frame_due: Optional[Tuple[float, float]] = None   # live: (due, interval to the one before)
         self.played = 0
         self.loops = 0
         self.finished = Future() if not self.loop else None
@@ -78,7 +104,7 @@ class BagPlayerNode(Node):
         self.wait_started = time.monotonic()
         self.started = False
         self.matched_at = None
-        self.timer = self.create_timer(0.002, self.tick)
+        self.timer = self.create_timer(TIMER_PERIOD_S, self.tick)
         self.get_logger().info(f"playing {self.bag} ({len(self.names)} topics, "
                                f"{'lockstep on ' + self.lockstep_topic if self.lockstep_topic else f'rate {self.rate:g}'})")
 
@@ -100,7 +126,8 @@ class BagPlayerNode(Node):
 
     # --- playback --------------------------------------------------------------------------------------
     def start_pass(self) -> None:
-        self.messages: Iterator[Tuple[str, str, int, bytes]] = iter_messages(self.bag, self.names)
+        self.messages: Iterator[Tuple[str, str, int, bytes]] = (
+            iter(self.preloaded) if self.preloaded is not None else iter_messages(self.bag, self.names))
         self.next_message = next(self.messages, None)
         if self.next_message is None:
             raise BagError(f"bag {self.bag}: no messages")
@@ -111,10 +138,39 @@ class BagPlayerNode(Node):
             if self.next_message[0] in self.latched:
                 newest_latched[self.next_message[0]] = self.next_message[3]
             self.next_message = next(self.messages, None)
-        for topic, raw in newest_latched.items():
-            self.publishers_by_topic[topic].publish(bytes(raw))
         self.wall_start = time.monotonic()
         self.pass_start = self.next_message[2] if self.next_message else self.bag_start
+        if self.live:
+            self.start_timeline()
+        for topic, raw in newest_latched.items():
+            self.publishers_by_topic[topic].publish(self.restamped(topic, raw) if self.live else bytes(raw))
+
+    def start_timeline(self) -> None:
+        """live: anchor this pass's first frame at now, or one frame interval after the last pass's last frame."""
+        frames = (self.preloaded if self.preloaded is not None else iter_messages(self.bag, [self.frame_topic]))
+        first = next((header_stamp_ns(raw) for topic, _, bag_time, raw in frames
+                      if topic == self.frame_topic and bag_time >= self.pass_start), None)
+        if first is None:
+            raise BagError(f"bag {self.bag}: live playback needs frames on {self.frame_topic}; it has none")
+        now = time.monotonic()
+        due = now if self.last_frame_due is None else sum(self.last_frame_due)
+        self.timeline = (first, due, self.get_clock().now().nanoseconds + int((due - now) * 1e9))
+
+    def live_offset_ns(self, topic: str, raw) -> Optional[int]:
+        """live: a message's place on the pass's timeline (recorded stamp − first frame's, ns, scaled by rate);
+        None for a message without a stamp or with one off the camera's timeline."""
+        if topic not in self.stamped:
+            return None
+        offset = header_stamp_ns(raw) - self.timeline[0]
+        return int(offset / self.rate) if offset >= -LIVE_SLACK_S * 1e9 else None
+
+    def restamped(self, topic: str, raw) -> bytes:
+        """live: ``raw`` stamped with the wall time its stamp comes due (off the timeline: now)."""
+        if topic not in self.stamped:
+            return bytes(raw)
+        offset = self.live_offset_ns(topic, raw)
+        stamp = self.get_clock().now().nanoseconds if offset is None else self.timeline[2] + offset
+        return with_header_stamp(raw, max(0, stamp))
 
     def ready(self) -> bool:
         waiting = [n for n in self.wait_for if self.publishers_by_topic[n].get_subscription_count() == 0]
@@ -160,19 +216,32 @@ class BagPlayerNode(Node):
             else:
                 return
         while self.next_message is not None:
-            topic, type_name, timestamp, raw = self.next_message
+            topic, _, timestamp, raw = self.next_message
             if self.lockstep_topic and topic == self.frame_topic and self.open_frame is not None:
                 self.wait_for_frame()  # the previous frame and its depth/info are out: wait for its result
                 return
             if not self.lockstep_topic:
-                due = self.wall_start + (timestamp - self.pass_start) / 1e9 / self.rate
-                if time.monotonic() < due:
-                    return
+                if self.live:
+                    offset = self.live_offset_ns(topic, raw)
+                    due = float("-inf") if offset is None else self.timeline[1] + offset / 1e9
+                else:
+                    due = self.wall_start + (timestamp - self.pass_start) / 1e9 / self.rate
+                wait = due - time.monotonic()
+                if wait > 0:
+                    if not (self.live and wait < TIMER_PERIOD_S):
+                        return
+                    time.sleep(wait)   # live: out on time, not at the next tick (the node has nothing else to do)
+                if self.live and topic == self.frame_topic:
+                    previous = self.last_frame_due
+                    self.last_frame_due = (due, due - previous[0] if previous and due > previous[0]
+                                           else ONE_FRAME_INTERVAL_S)
+            if self.live:
+                raw = self.restamped(topic, raw)
             self.publishers_by_topic[topic].publish(bytes(raw))
             self.played += 1
             self.next_message = next(self.messages, None)
             if self.lockstep_topic and topic == self.frame_topic:
-                self.open_frame = stamp_to_ns(deserialize(raw, type_name).header.stamp)
+                self.open_frame = header_stamp_ns(raw)
         if self.open_frame is not None:
             self.wait_for_frame()
             return

@@ -19,8 +19,9 @@ from std_msgs.msg import Header, String
 
 from groot_perception import topics
 from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, new_episode_id,
-                                       object_points_to_cloud, transform_to_matrix)
-from groot_perception.pointcloud import POINTS_PER_OBJECT, ObjectCloudState, load_workspace, object_points
+                                       object_points_to_cloud, stamp_to_ns, transform_to_matrix)
+from groot_perception.pointcloud import (POINTS_PER_OBJECT, ObjectCloudState, frame_rng, load_workspace,
+                                         object_points)
 from groot_perception.runtime import describe, node_main
 from groot_perception.sync import StampSynchronizer
 
@@ -37,9 +38,10 @@ class PointCloudNode(Node):
             "mask ids of the task objects, in annotation order (the robot, annotated last, is left out)")).value]
         workspace_file = p("workspace_file", "", describe(
             "workspace bounds YAML; empty = the project's config/workspace.yaml", read_only=True)).value
-        seed = p("seed", 0, describe("seed of the point subsampling", min=0, max=2**31 - 1, integer=True)).value
+        self.seed = p("seed", 0, describe(
+            "seed of the point subsampling (each frame's draw is seeded by it and the frame's stamp, so a frame "
+            "always gets the same points whichever frames came before)", min=0, max=2**31 - 1, integer=True)).value
         self.workspace = load_workspace(workspace_file or None)
-        self.rng = np.random.default_rng(seed)
         self.state = ObjectCloudState()
         self.T_base_camera = None
         self.base_frame = ""
@@ -79,7 +81,7 @@ class PointCloudNode(Node):
             intrinsics = camera_info_to_intrinsics(info_msg, source=topics.RGBD_CAMERA_INFO.name)
             clouds = object_points(depth, masks, intrinsics, self.T_base_camera, self.object_ids,
                                    points_per_object=self.points_per_object, workspace=self.workspace,
-                                   state=self.state, rng=self.rng)
+                                   state=self.state, rng=frame_rng(self.seed, stamp_to_ns(depth_msg.header.stamp)))
         except ValueError as error:
             self.get_logger().error(f"{error}; frame dropped", throttle_duration_sec=THROTTLE_S)
             return

@@ -82,6 +82,10 @@ class PolicyNode(Node):
             "trigger timer: the most (s) one period may differ from 1/rate_hz while the tick follows the frames' "
             "phase (bounds the command period jitter); 0 = a fixed phase", min=0.0, max=0.005,
             read_only=True)).value
+        phase_quantile = p("phase_quantile", 0.99, describe(
+            "trigger timer: the share of frames whose command the tick waits for (0.5 = the typical frame: a "
+            "slower one misses its tick and waits a period more; 0.99 = nearly all: a near-constant delay)",
+            min=0.5, max=0.999, read_only=True)).value
         group_masking = p("group_masking", "checkpoint", describe(
             "random group masking at inference: checkpoint (its mask_at_inference), masked or unmasked",
             read_only=True)).value
@@ -103,10 +107,16 @@ class PolicyNode(Node):
             min=1, max=64, integer=True, read_only=True)).value
         self.base_frame = p("base_frame", "panda_link0", describe("frame of the commanded twist",
                                                                   read_only=True)).value
-        realtime_priority = p("realtime_priority", 0, describe(
-            "realtime: SCHED_FIFO priority (1-99) of the thread that runs the control timer, as a robot's control "
-            "loop gets on a PREEMPT_RT kernel (needs CAP_SYS_NICE; the inference worker stays a normal thread); "
-            "0 = the default scheduler", min=0, max=99, integer=True, read_only=True)).value
+        realtime_priority = p("realtime_priority", 50, describe(
+            "realtime: SCHED_FIFO priority (1-99) of the thread that runs the control timer, as ros2_control's "
+            "controller manager runs its loop (50 there too; needs CAP_SYS_NICE, else a warning and the default "
+            "scheduler; the inference worker stays a normal thread); 0 = the default scheduler", min=0, max=99,
+            integer=True, read_only=True)).value
+        inference_priority = p("inference_priority", 0, describe(
+            "realtime, trigger timer: SCHED_FIFO priority (1-99) of the inference worker thread, below "
+            "realtime_priority so the timer still preempts it (Policy.act then keeps its CPU while the rest of "
+            "the graph waits; needs CAP_SYS_NICE); 0 = the default scheduler", min=0, max=98, integer=True,
+            read_only=True)).value
         if self.clock_mode not in ("realtime", "lockstep"):
             raise ValueError(f"parameter clock_mode {self.clock_mode!r}: expected 'realtime' or 'lockstep'")
         if sampling not in ("mode", "sample"):
@@ -130,9 +140,14 @@ class PolicyNode(Node):
         if self.clock_mode == "realtime" and self.trigger == "timer":
             sys.setswitchinterval(SWITCH_INTERVAL_S)
             self.acting = BackgroundActing(self.loop)
-            self.phase = PhaseLock(1.0 / rate_hz, phase_margin, phase_slew)
+            self.phase = PhaseLock(1.0 / rate_hz, phase_margin, phase_slew, quantile=phase_quantile)
         if realtime_priority and self.clock_mode == "realtime":
-            self.raise_priority(realtime_priority)   # after the worker started: it keeps the default scheduler
+            self.raise_priority(realtime_priority, 0, "control timer")   # 0: this (the executor's) thread
+        if inference_priority and self.acting is not None:
+            if realtime_priority and inference_priority >= realtime_priority:
+                raise ValueError(f"parameter inference_priority {inference_priority}: expected below "
+                                 f"realtime_priority {realtime_priority}, so the control timer preempts inference")
+            self.raise_priority(inference_priority, self.acting.native_id, "inference worker")
         self.tick_times: "deque[float]" = deque(maxlen=2000)   # when the timer published (jitter, diagnostics)
         self.joints: "OrderedDict[int, Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
         self.latest: Optional[Tuple[int, Observation]] = None
@@ -167,14 +182,14 @@ class PolicyNode(Node):
                                f"{metadata.get('epoch', '?')} epochs), {self.clock_mode}, {sampling}, "
                                f"{'enabled' if enabled else 'disabled: call ~/enable'}")
 
-    def raise_priority(self, priority: int) -> None:
+    def raise_priority(self, priority: int, thread_id: int, what: str) -> None:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))   # 0: this (the executor's) thread
+            os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
         except (OSError, AttributeError) as error:
-            self.get_logger().warning(f"realtime_priority {priority}: SCHED_FIFO refused ({error}); the control "
-                                      "timer runs on the default scheduler")
+            self.get_logger().warning(f"{what} thread: SCHED_FIFO priority {priority} refused ({error}); it runs "
+                                      "on the default scheduler")
             return
-        self.get_logger().info(f"control timer thread at SCHED_FIFO priority {priority}")
+        self.get_logger().info(f"{what} thread at SCHED_FIFO priority {priority}")
 
     def warm_up_network(self, workspace) -> None:
         """One forward pass on a synthetic observation, so the first real tick does not pay torch's lazy
