@@ -143,8 +143,9 @@ def labelled_scene(x):
 @pytest.mark.parametrize("gated", [True, False], ids=["arm-gated", "arm-anywhere"])
 def test_an_object_keeps_its_part_of_the_arms_colour_away_from_the_arm(gated, monkeypatch):
     import groot_perception.vos.tabletop as tabletop
-    if not gated:
+    if not gated:   # (and without the own-colour rule, which would keep the white half too: tested below)
         monkeypatch.setattr(tabletop, "ROBOT_GATE_PX", SIZE)
+        monkeypatch.setattr(tabletop, "OWN_COLOUR_RATIO", np.inf)
     vos = TabletopVos()
     vos.reset(*labelled_scene(30), intrinsics=K)
     for x in (31, 32, 33):
@@ -155,6 +156,31 @@ def test_an_object_keeps_its_part_of_the_arms_colour_away_from_the_arm(gated, mo
     if gated:
         assert iou(out == 1, truth == 1) > 0.95
     else:   # what the gate is for: far from the arm, the white half still votes for the arm
+        assert iou(out == 1, truth == 1) < 0.7
+
+
+def held_scene(x):
+    """``labelled_scene`` with the gripper on the cube: its block joins the cube's white half from above (in the
+    image), hanging from the arm — the arm's colour touching the object's own part of that colour."""
+    rgb, depth, truth = scene((x, 60), occluder=(x, 48, x + 12, 60))
+    rgb[60:66, x:x + 12] = (235, 235, 235)
+    return rgb, depth, truth
+
+
+@pytest.mark.parametrize("own_colour", [True, False], ids=["own-colour-inside", "arm-wins"])
+def test_a_held_object_keeps_its_part_of_the_arms_colour_inside_its_extent(own_colour, monkeypatch):
+    import groot_perception.vos.tabletop as tabletop
+    if not own_colour:
+        monkeypatch.setattr(tabletop, "OWN_COLOUR_RATIO", np.inf)
+    vos = TabletopVos()
+    vos.reset(*held_scene(30), intrinsics=K)
+    for x in (31, 32, 33):
+        rgb, depth, truth = held_scene(x)
+        out = vos.step(rgb, depth)
+        assert np.array_equal(out[truth == 2], truth[truth == 2])   # the gripper and the arm stay the arm's
+    if own_colour:
+        assert iou(out == 1, truth == 1) > 0.95
+    else:   # what the rule is for: joined to the gripper, the white half goes to the arm (its gate admits it)
         assert iou(out == 1, truth == 1) < 0.7
 
 

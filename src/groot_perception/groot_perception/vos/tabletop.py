@@ -12,7 +12,10 @@ the table (distractors) and one for the table itself. Each step:
    Pixels of object k are kept only within a gate around the prediction, as connected parts near it.
    The arm keeps what its colour wins only near where it was the frame before or joined to such a part (it
    is one body): a can's silver rim or white label away from the gripper no longer goes to it (the can under
-   background-hard light, first eighth of each episode: IoU 0.83–0.86 → 0.90–0.97).
+   background-hard light, first eighth of each episode: IoU 0.83–0.86 → 0.90–0.97). And inside a visible
+   object's own extent (its reset size about its predicted position) even a weak match of its colour
+   (OWN_COLOUR_RATIO of the arm's likelihood) beats the arm's: the shaded side and rim of a can held between
+   the fingers (bench/vos_bench.py, the can: background-hard 0.86 → 0.93, camera-hard 0.87 → 0.93).
 4. **Rim**: each object's region grows 2 px into unclaimed foreground of continuous depth and takes what it
    encloses: the shaded rim and pale label of a small object lose the colour vote (the can: IoU 0.79 → 0.88).
 
@@ -52,6 +55,8 @@ GROW_DEPTH_M = 0.01           # ... whose depth is within this of the neighbouri
 FILL_HOLES = True             # ... and takes the unclaimed foreground it encloses (a can's pale label)
 ROBOT_GATE_PX = 15            # the arm claims pixels only this near (image) to where it was the frame before
 ROBOT_LOST_FRACTION = 0.1     # ... unless it shows less than this share of its reset size (found again anywhere)
+OWN_COLOUR_RATIO = 0.25       # inside a visible object's extent its colour wins over the arm's at this likelihood ratio
+EXTENT_PERCENTILE = 95        # an object's extent: this percentile of its reset points' distance to their centroid
 
 
 def lab_chroma_index(rgb: np.ndarray) -> np.ndarray:
@@ -170,6 +175,7 @@ class TrackedObject:
     position: np.ndarray
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
     hidden_frames: int = 0
+    radius: float = 0.0           # m: its extent about its centroid at reset (0 = unknown)
 
 
 class TabletopVos:
@@ -229,8 +235,10 @@ class TabletopVos:
             region = mask == object_id
             own = region & valid
             position = points[own].mean(0) if own.any() else np.zeros(3, np.float32)
+            radius = float(np.percentile(np.linalg.norm(points[own] - position, axis=1), EXTENT_PERCENTILE)
+                           ) if own.any() else 0.0
             self.objects.append(TrackedObject(object_id, histogram(chroma[region]), int(region.sum()),
-                                              position.astype(np.float32)))
+                                              position.astype(np.float32), radius=radius))
         self.primed = True
 
     def _points(self, depth_m: np.ndarray):
@@ -258,11 +266,12 @@ class TabletopVos:
         chroma = lab_chroma_index(frame)[rows, cols]
         fg_points = points[rows, cols]
         fg_height = height[rows, cols]
-        scores, labels = [], []
+        scores, labels, inside = [], [], []
         for obj in self.objects:
             gate = self._gate(obj)
             predicted = obj.position + obj.velocity
             d2 = np.sum((fg_points - predicted) ** 2, axis=1)
+            inside.append(d2 <= obj.radius ** 2 if obj.hidden_frames == 0 else np.zeros(d2.shape, bool))
             prior = np.exp(-0.5 * d2 / (gate * gate))
             score = obj.histogram[chroma] * np.maximum(prior, 1e-3 if obj.hidden_frames > 3 else 0.0)
             scores.append(np.where(d2 <= (3 * gate) ** 2 if obj.hidden_frames <= 3 else True, score, 0.0))
@@ -281,6 +290,12 @@ class TabletopVos:
             if barred.any():
                 scores[robot_row, barred] = 0.0
                 winner[barred] = np.argmax(scores[:, barred], axis=0)
+            # Inside a visible object's own extent a weak match of its colour beats the arm's: the can's shaded
+            # side and rim under the fingers (bench/vos_bench.py: can background-hard / camera-hard IoU +0.05).
+            robot_likelihood = self.robot_histogram[chroma]
+            for row, (obj, near) in enumerate(zip(self.objects, inside)):
+                own = near & (winner == robot_row) & (obj.histogram[chroma] >= OWN_COLOUR_RATIO * robot_likelihood)
+                winner[own] = row
         assigned = np.asarray(labels, np.uint8)[winner]
         out[rows, cols] = assigned
         kernel = np.ones((3, 3), np.uint8)
