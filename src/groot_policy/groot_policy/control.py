@@ -240,10 +240,11 @@ class PhaseLock:
 
     def __init__(self, period_s: float, margin_s: float, slew_s: float = 0.001, quantile: float = 0.5,
                  window: Optional[int] = None, gain: float = 0.5) -> None:
-        if window is None and 0 < quantile < 1:
+        if window is None and 0 < quantile < 1:   # (a bad quantile is refused below, with the rest)
             window = max(self.MIN_OBSERVATIONS, int(np.ceil(2.0 / (1.0 - quantile))))
-        if not (window is not None and period_s > 0 and 0 <= margin_s < period_s and 0 <= slew_s < period_s and 0 < quantile < 1
-                and window > 0 and 0 < gain <= 1):
+        valid = (period_s > 0 and 0 <= margin_s < period_s and 0 <= slew_s < period_s and 0 < quantile < 1
+                 and window is not None and window > 0 and 0 < gain <= 1)
+        if not valid:
             raise ValueError(f"phase lock: period {period_s} s, margin {margin_s} s, slew {slew_s} s, quantile "
                              f"{quantile}, window {window}, gain {gain}: expected period > 0, margin and slew in "
                              f"[0, period), quantile in (0, 1), window > 0, gain in (0, 1]")
@@ -265,7 +266,7 @@ class PhaseLock:
         if len(self.errors) < min(self.MIN_OBSERVATIONS, self.errors.maxlen):
             return self.period_s
         shift = float(np.clip(self.gain * self.error_s, -self.slew_s, self.slew_s))
-        # The next tick comes ``shift`` earlier: the errors already seen shrink by as much, so the median stays
+        # The next tick comes ``shift`` earlier: the errors already seen shrink by as much, so the quantile stays
         # current instead of pushing the same error again (overshoot).
         for i in range(len(self.errors)):
             self.errors[i] -= shift

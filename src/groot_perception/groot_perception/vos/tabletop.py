@@ -291,7 +291,7 @@ class TabletopVos:
                 scores[robot_row, barred] = 0.0
                 winner[barred] = np.argmax(scores[:, barred], axis=0)
             # Inside a visible object's own extent a weak match of its colour beats the arm's: the can's shaded
-            # side and rim under the fingers (bench/vos_bench.py: can background-hard / camera-hard IoU +0.05).
+            # side and rim under the fingers (bench/vos_bench.py: can background-hard / camera-hard IoU +0.06–0.07).
             robot_likelihood = self.robot_histogram[chroma]
             for row, (obj, near) in enumerate(zip(self.objects, inside)):
                 own = near & (winner == robot_row) & (obj.histogram[chroma] >= OWN_COLOUR_RATIO * robot_likelihood)

@@ -110,7 +110,7 @@ class PolicyNode(Node):
         realtime_priority = p("realtime_priority", 50, describe(
             "realtime: SCHED_FIFO priority (1-99) of the thread that runs the control timer, as ros2_control's "
             "controller manager runs its loop (50 there too; needs CAP_SYS_NICE, else a warning and the default "
-            "scheduler; the inference worker stays a normal thread); 0 = the default scheduler", min=0, max=99,
+            "scheduler; the inference worker: inference_priority); 0 = the default scheduler", min=0, max=99,
             integer=True, read_only=True)).value
         inference_priority = p("inference_priority", 0, describe(
             "realtime, trigger timer: SCHED_FIFO priority (1-99) of the inference worker thread, below "
@@ -141,12 +141,12 @@ class PolicyNode(Node):
             sys.setswitchinterval(SWITCH_INTERVAL_S)
             self.acting = BackgroundActing(self.loop)
             self.phase = PhaseLock(1.0 / rate_hz, phase_margin, phase_slew, quantile=phase_quantile)
+        if inference_priority and realtime_priority and inference_priority >= realtime_priority:
+            raise ValueError(f"parameter inference_priority {inference_priority}: expected below "
+                             f"realtime_priority {realtime_priority}, so the control timer preempts inference")
         if realtime_priority and self.clock_mode == "realtime":
             self.raise_priority(realtime_priority, 0, "control timer")   # 0: this (the executor's) thread
         if inference_priority and self.acting is not None:
-            if realtime_priority and inference_priority >= realtime_priority:
-                raise ValueError(f"parameter inference_priority {inference_priority}: expected below "
-                                 f"realtime_priority {realtime_priority}, so the control timer preempts inference")
             self.raise_priority(inference_priority, self.acting.native_id, "inference worker")
         self.tick_times: "deque[float]" = deque(maxlen=2000)   # when the timer published (jitter, diagnostics)
         self.joints: "OrderedDict[int, Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
