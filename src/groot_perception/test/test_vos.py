@@ -140,17 +140,23 @@ def labelled_scene(x):
     return rgb, depth, truth
 
 
+def track_moving(make_scene):
+    """Prime the tracker on ``make_scene(30)`` and step it through the scene moved to x = 31, 32, 33: each
+    frame's (output, truth)."""
+    vos = TabletopVos()
+    vos.reset(*make_scene(30), intrinsics=K)
+    for x in (31, 32, 33):
+        rgb, depth, truth = make_scene(x)
+        yield vos.step(rgb, depth), truth
+
+
 @pytest.mark.parametrize("gated", [True, False], ids=["arm-gated", "arm-anywhere"])
 def test_an_object_keeps_its_part_of_the_arms_colour_away_from_the_arm(gated, monkeypatch):
     import groot_perception.vos.tabletop as tabletop
     if not gated:   # (and without the own-colour rule, which would keep the white half too: tested below)
         monkeypatch.setattr(tabletop, "ROBOT_GATE_PX", SIZE)
         monkeypatch.setattr(tabletop, "OWN_COLOUR_RATIO", np.inf)
-    vos = TabletopVos()
-    vos.reset(*labelled_scene(30), intrinsics=K)
-    for x in (31, 32, 33):
-        rgb, depth, truth = labelled_scene(x)
-        out = vos.step(rgb, depth)
+    for out, truth in track_moving(labelled_scene):
         if gated:
             assert np.array_equal(out == 2, truth == 2)   # the arm itself is still found
     if gated:
@@ -172,11 +178,7 @@ def test_a_held_object_keeps_its_part_of_the_arms_colour_inside_its_extent(own_c
     import groot_perception.vos.tabletop as tabletop
     if not own_colour:
         monkeypatch.setattr(tabletop, "OWN_COLOUR_RATIO", np.inf)
-    vos = TabletopVos()
-    vos.reset(*held_scene(30), intrinsics=K)
-    for x in (31, 32, 33):
-        rgb, depth, truth = held_scene(x)
-        out = vos.step(rgb, depth)
+    for out, truth in track_moving(held_scene):
         assert np.array_equal(out[truth == 2], truth[truth == 2])   # the gripper and the arm stay the arm's
     if own_colour:
         assert iou(out == 1, truth == 1) > 0.95
