@@ -177,3 +177,22 @@ def test_terminating_groot_eval_stops_its_graph(tmp_path, tiny_lift_checkpoint, 
         time.sleep(0.5)
     assert [p for p in graph if alive(p)] == [], "graph processes left running"
     assert not (out / "cells" / "groot" / "canonical" / "seed0.json").exists()
+
+
+def test_a_cell_calls_the_code_dirty_for_changed_code_not_for_rewritten_results(tmp_path):
+    import subprocess
+    from groot_policy.evaluation import code_version
+    git = lambda *a: subprocess.run(["git", "-C", str(tmp_path), *a], check=True, capture_output=True)
+    for name in ("src/node.py", "results/table.md"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("v1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    clean = code_version(tmp_path)
+    assert re.fullmatch(r"[0-9a-f]{40}", clean)
+    (tmp_path / "results/table.md").write_text("v2\n")   # what groot_eval rewrites after each cell
+    assert code_version(tmp_path) == clean
+    (tmp_path / "src/node.py").write_text("v2\n")
+    assert code_version(tmp_path) == clean + "+dirty"
+    assert code_version(tmp_path / "not-a-checkout") == "unknown"

@@ -66,12 +66,14 @@ def repository_root() -> Path:
 
 
 def code_version(root: Path) -> str:
-    """The checkout's commit, with ``+dirty`` when tracked files differ from it ("unknown" outside git). Saved
-    with each cell, outside its definition: a code change does not invalidate saved cells, but shows."""
+    """The checkout's commit, with ``+dirty`` when tracked code or configuration (``src/``, ``config/``) differs
+    from it ("unknown" outside git) — not results, which the evaluation itself rewrites. Saved with each cell,
+    outside its definition: a code change does not invalidate saved cells, but shows."""
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                 timeout=10)
-        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
+                                 "src", "config"],
                                 capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.TimeoutExpired):
         return "unknown"
