@@ -1,0 +1,117 @@
+#!/usr/bin/env python3
+"""Where a policy closes the gripper on its object: a diagnostic of closed-loop grasp failures.
+
+Runs the policy in-process on the stand-in (no ROS graph, the simulator's masks as perception, the GMM mode) for
+the given simulator seeds, and records the moment the gripper is first commanded closed: the end effector in the
+object's frame (cm; x is the object's long axis in the new-object setting), the angle between the fingers'
+closing axis (eef y) and the object's x axis, the finger opening, then whether the episode succeeded.
+
+``--hold-width W`` feeds the policy a finger opening of at most W metres once it has held the gripper closed for
+a few steps — a counterfactual that asks whether the opening the fingers stop at (wider on a bigger object than
+on the trained one) is what keeps the policy from lifting.
+
+    .venv/bin/python bench/grasp_probe.py --task lift --setting new-object --seeds 101000-101019 [--masked]
+        [--hold-width 0.042]
+
+Results: bench/results/grasp_probe_<task>_<setting>[_hold].{json,md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from results_io import save_results
+from tqdm import tqdm
+
+from groot_bridge.expert import wrap, yaw_of
+from groot_bridge.settings import perturbation_for
+from groot_bridge.sim import SimTask
+from groot_perception.camera import CameraIntrinsics
+from groot_perception.pointcloud import ObjectCloudState, frame_rng, object_points
+from groot_policy.checkpoint import load_checkpoint
+from groot_policy.policy import Observation, Policy, gripper_opening
+
+ROOT = Path(__file__).resolve().parents[1]
+HOLD_AFTER_STEPS = 4   # --hold-width applies this many steps after the first close command
+
+
+def seed_list(text: str) -> list:
+    seeds = []
+    for part in text.split(","):
+        first, _, last = part.partition("-")
+        seeds += list(range(int(first), int(last or first) + 1))
+    return seeds
+
+
+def probe_episode(sim: SimTask, policy: Policy, seed: int, object_ids: list, horizon: int, hold_width) -> dict:
+    policy.reset()
+    obs = sim.reset(seed=seed)
+    state, camera = ObjectCloudState(), sim.camera_pose_base()
+    intrinsics = CameraIntrinsics(obs.depth_m.shape[1], obs.depth_m.shape[0], sim.intrinsics_matrix())
+    start_yaw = yaw_of(obs.object_poses[0][:3, :3], axis=0)
+    closed = None
+    for step in range(horizon):
+        points = object_points(obs.depth_m, obs.masks, intrinsics, camera, object_ids, workspace=policy.workspace,
+                               state=state, rng=frame_rng(0, step))
+        width = gripper_opening(obs.finger_positions)
+        if hold_width is not None and closed is not None and step > closed["step"] + HOLD_AFTER_STEPS:
+            width = np.minimum(width, hold_width)
+        action = policy.act(Observation(points, obs.joint_positions, width, ee_position=obs.ee_pose[:3, 3]))
+        if action[6] > 0 and closed is None:
+            target = obs.object_poses[0]
+            in_object = np.linalg.inv(target) @ obs.ee_pose
+            closed = {"step": step, "ee_in_object_cm": (100 * in_object[:3, 3]).round(2).tolist(),
+                      "fingers_vs_object_x_deg": round(float(np.degrees(wrap(
+                          yaw_of(obs.ee_pose[:3, :3], axis=1) - yaw_of(target[:3, :3], axis=0)))), 1),
+                      "opening_cm": round(100 * float(gripper_opening(obs.finger_positions)[0]), 2)}
+        obs = sim.step(action)
+        if obs.success:
+            break
+    return {"seed": seed, "success": bool(obs.success), "steps": step + 1,
+            "object_yaw_mod180_deg": round(float(np.degrees(start_yaw) % 180), 1), "close": closed}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--task", default="lift", choices=("lift", "stack", "pick_place_can"))
+    parser.add_argument("--setting", default="new-object")
+    parser.add_argument("--seeds", default="101000-101019", help="simulator seeds, e.g. 101000-101019,102003")
+    parser.add_argument("--checkpoint", type=Path, help="default: checkpoints/<task>/policy.pt")
+    parser.add_argument("--masked", action="store_true", help="random group masking at inference")
+    parser.add_argument("--horizon", type=int, default=150)
+    parser.add_argument("--hold-width", type=float, help="counterfactual finger opening (m) once held closed")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    torch.set_num_threads(1)
+    net, workspace, _ = load_checkpoint(args.checkpoint or ROOT / "checkpoints" / args.task / "policy.pt")
+    net.config = replace(net.config, mask_at_inference=args.masked)
+    policy = Policy(net, workspace, sample=False, seed=0)
+    sim = SimTask(args.task)
+    sim.set_perturbation(perturbation_for(args.setting))
+    object_ids = list(range(1, net.config.num_objects + 1))
+    episodes = [probe_episode(sim, policy, seed, object_ids, args.horizon, args.hold_width)
+                for seed in tqdm(seed_list(args.seeds), desc="episodes")]
+    sim.close()
+    lines = ["| seed | success | object yaw mod 180° | close step | eef in object frame (cm) | fingers vs object x (°) "
+             "| opening at close (cm) |", "|---|---|---|---|---|---|---|"]
+    for e in episodes:
+        c = e["close"] or {}
+        lines.append(f"| {e['seed']} | {'yes' if e['success'] else 'no'} | {e['object_yaw_mod180_deg']:.0f} | "
+                     f"{c.get('step', '—')} | {c.get('ee_in_object_cm', '—')} | {c.get('fingers_vs_object_x_deg', '—')} "
+                     f"| {c.get('opening_cm', '—')} |")
+    lines.append(f"\n{sum(e['success'] for e in episodes)} of {len(episodes)} succeeded.")
+    name = f"grasp_probe_{args.task}_{args.setting}" + ("_hold" if args.hold_width is not None else "")
+    save_results(name, f"Grasp probe, {args.task} {args.setting}, {'masked' if args.masked else 'unmasked'}, "
+                 f"simulator masks, GMM mode" + (f", finger opening held at ≤ {args.hold_width} m" if
+                                                  args.hold_width is not None else ""),
+                 "\n".join(lines), task=args.task, setting=args.setting, masked=args.masked,
+                 hold_width=args.hold_width, episodes=episodes)
+
+
+if __name__ == "__main__":
+    main()
