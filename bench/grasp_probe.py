@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Where a policy closes the gripper on its object: a diagnostic of closed-loop grasp failures.
 
-Runs the policy in-process on the stand-in (no ROS graph, the simulator's masks as perception, the GMM mode) for
+Runs the policy in-process on the stand-in (no ROS graph; the simulator's masks, or ``--vos tabletop`` primed on the
+annotation as vos_node is; the GMM mode) for
 the given simulator seeds, and records the moment the gripper is first commanded closed: the end effector in the
 object's frame (cm; x is the object's long axis in the new-object setting), the angle between the fingers'
 closing axis (eef y) and the object's x axis, the finger opening, then whether the episode succeeded.
@@ -31,8 +32,10 @@ from tqdm import tqdm
 from groot_bridge.expert import wrap, yaw_of
 from groot_bridge.settings import perturbation_for
 from groot_bridge.sim import SimTask
+from groot_perception.annotation import load_annotation
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.pointcloud import ObjectCloudState, frame_rng, object_points
+from groot_perception.vos.tabletop import tabletop_from_annotation
 from groot_policy.checkpoint import load_checkpoint
 from groot_policy.policy import Observation, Policy, gripper_opening
 
@@ -48,15 +51,24 @@ def seed_list(text: str) -> list:
     return seeds
 
 
-def probe_episode(sim: SimTask, policy: Policy, seed: int, object_ids: list, horizon: int, hold_width) -> dict:
+def probe_episode(sim: SimTask, policy: Policy, seed: int, object_ids: list, horizon: int, hold_width,
+                  annotation=None) -> dict:
+    """``annotation``: track with the tabletop VOS primed on it (as vos_node does), else the simulator's masks."""
     policy.reset()
     obs = sim.reset(seed=seed)
     state, camera = ObjectCloudState(), sim.camera_pose_base()
+    vos = tabletop_from_annotation(annotation, camera) if annotation is not None else None
+    stray = []   # per step: share of each object's tracked pixels outside its simulator mask
     intrinsics = CameraIntrinsics(obs.depth_m.shape[1], obs.depth_m.shape[0], sim.intrinsics_matrix())
     start_yaw = yaw_of(obs.object_poses[0][:3, :3], axis=0)
     closed = None
     for step in range(horizon):
-        points = object_points(obs.depth_m, obs.masks, intrinsics, camera, object_ids, workspace=policy.workspace,
+        masks = obs.masks
+        if vos is not None:
+            masks = vos.step(obs.rgb, obs.depth_m, stamp_ns=step * 50_000_000)
+            stray.append([float(np.mean(obs.masks[masks == k] != k)) if np.any(masks == k) else 0.0
+                          for k in object_ids])
+        points = object_points(obs.depth_m, masks, intrinsics, camera, object_ids, workspace=policy.workspace,
                                state=state, rng=frame_rng(0, step))
         width = gripper_opening(obs.finger_positions)
         if hold_width is not None and closed is not None and step > closed["step"] + HOLD_AFTER_STEPS:
@@ -72,7 +84,8 @@ def probe_episode(sim: SimTask, policy: Policy, seed: int, object_ids: list, hor
         obs = sim.step(action)
         if obs.success:
             break
-    return {"seed": seed, "success": bool(obs.success), "steps": step + 1,
+    stray_share = float(np.max(np.mean(stray, axis=0))) if stray else None
+    return {"seed": seed, "success": bool(obs.success), "steps": step + 1, "stray_share": stray_share,
             "object_yaw_mod180_deg": round(float(np.degrees(start_yaw) % 180), 1), "close": closed}
 
 
@@ -84,6 +97,9 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, help="default: checkpoints/<task>/policy.pt")
     parser.add_argument("--masked", action="store_true", help="random group masking at inference")
     parser.add_argument("--horizon", type=int, default=150)
+    parser.add_argument("--vos", choices=("oracle", "tabletop"), default="oracle",
+                        help="perception: the simulator's masks, or the tabletop VOS primed on --annotation")
+    parser.add_argument("--annotation", type=Path, help="default: checkpoints/<task>/annotation")
     parser.add_argument("--hold-width", type=float, help="counterfactual finger opening (m) once held closed")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -94,22 +110,26 @@ def main() -> None:
     sim = SimTask(args.task)
     sim.set_perturbation(perturbation_for(args.setting))
     object_ids = list(range(1, net.config.num_objects + 1))
-    episodes = [probe_episode(sim, policy, seed, object_ids, args.horizon, args.hold_width)
+    annotation = (load_annotation(args.annotation or ROOT / "checkpoints" / args.task / "annotation")
+                  if args.vos == "tabletop" else None)
+    episodes = [probe_episode(sim, policy, seed, object_ids, args.horizon, args.hold_width, annotation)
                 for seed in tqdm(seed_list(args.seeds), desc="episodes")]
     sim.close()
     lines = ["| seed | success | object yaw mod 180° | close step | eef in object frame (cm) | fingers vs object x (°) "
-             "| opening at close (cm) |", "|---|---|---|---|---|---|---|"]
+             "| opening at close (cm) | tracked pixels not the object's |", "|---|---|---|---|---|---|---|---|"]
     for e in episodes:
         c = e["close"] or {}
         lines.append(f"| {e['seed']} | {'yes' if e['success'] else 'no'} | {e['object_yaw_mod180_deg']:.0f} | "
                      f"{c.get('step', '—')} | {c.get('ee_in_object_cm', '—')} | {c.get('fingers_vs_object_x_deg', '—')} "
-                     f"| {c.get('opening_cm', '—')} |")
+                     f"| {c.get('opening_cm', '—')} | "
+                     f"{'—' if e['stray_share'] is None else format(e['stray_share'], '.1%')} |")
     lines.append(f"\n{sum(e['success'] for e in episodes)} of {len(episodes)} succeeded.")
-    name = f"grasp_probe_{args.task}_{args.setting}" + ("_hold" if args.hold_width is not None else "")
+    name = (f"grasp_probe_{args.task}_{args.setting}" + ("_hold" if args.hold_width is not None else "")
+            + ("_tabletop" if args.vos == "tabletop" else "") + ("_masked" if args.masked else ""))
     save_results(name, f"Grasp probe, {args.task} {args.setting}, {'masked' if args.masked else 'unmasked'}, "
-                 f"simulator masks, GMM mode" + (f", finger opening held at ≤ {args.hold_width} m" if
+                 f"{'tabletop VOS' if annotation else 'simulator masks'}, GMM mode" + (f", finger opening held at ≤ {args.hold_width} m" if
                                                   args.hold_width is not None else ""),
-                 "\n".join(lines), task=args.task, setting=args.setting, masked=args.masked,
+                 "\n".join(lines), task=args.task, setting=args.setting, masked=args.masked, vos=args.vos,
                  hold_width=args.hold_width, episodes=episodes)
 
 

@@ -186,6 +186,46 @@ def test_a_held_object_keeps_its_part_of_the_arms_colour_inside_its_extent(own_c
         assert iou(out == 1, truth == 1) < 0.7
 
 
+def distractor_scene(x, distractor=True, cube_colour=(200, 30, 30)):
+    """``scene`` with a blue block beside the cube, as tall and 2 px away: a colour neither the cube, the arm nor
+    the table has, and no clutter class to take it (nothing else stood on the table at reset)."""
+    rgb, depth, truth = scene((x, 40))
+    rgb[truth == 1] = cube_colour
+    if distractor:
+        rgb[40:52, x + 14:x + 26] = (40, 70, 165)
+        depth[40:52, x + 14:x + 26] = 0.96
+    return rgb, depth, truth
+
+
+@pytest.mark.parametrize("colour_first", [True, False], ids=["colour-first", "prior-alone"])
+def test_a_distractor_of_a_colour_no_class_knows_is_not_taken_for_the_object(colour_first, monkeypatch):
+    import groot_perception.vos.tabletop as tabletop
+    if not colour_first:
+        monkeypatch.setattr(tabletop, "UNIFORM_COLOUR", 0.0)
+    vos = TabletopVos()
+    vos.reset(*distractor_scene(30, distractor=False), intrinsics=K)
+    for x in (31, 32, 33):
+        rgb, depth, truth = distractor_scene(x)
+        out = vos.step(rgb, depth)
+    block = out[40:52, 47:59]
+    if colour_first:
+        assert not np.any(block == 1) and iou(out == 1, truth == 1) > 0.95
+    else:   # what the rule is for: the arm's class is barred from the block far from the arm, and the cube's
+        # position prior takes it
+        assert np.mean(block == 1) > 0.5
+
+
+def test_a_new_instance_of_another_colour_is_still_tracked_by_position():
+    """Primed on a red cube, shown a blue one where it stood (a new instance, the annotation's colours): no colour
+    evidence anywhere, so the position prior finds it."""
+    vos = TabletopVos()
+    vos.reset(*distractor_scene(30, distractor=False), intrinsics=K)
+    for x in (30, 31, 32):
+        rgb, depth, truth = distractor_scene(x, distractor=False, cube_colour=(40, 70, 165))
+        out = vos.step(rgb, depth)
+        assert iou(out == 1, truth == 1) > 0.9, x
+
+
 def test_oracle_returns_the_fed_mask_for_its_stamp():
     vos = OracleVos()
     rgb, depth, truth = scene((30, 40))

@@ -56,6 +56,7 @@ FILL_HOLES = True             # ... and takes the unclaimed foreground it enclos
 ROBOT_GATE_PX = 15            # the arm claims pixels only this near (image) to where it was the frame before
 ROBOT_LOST_FRACTION = 0.1     # ... unless it shows less than this share of its reset size (found again anywhere)
 OWN_COLOUR_RATIO = 0.25       # inside a visible object's extent its colour wins over the arm's at this likelihood ratio
+UNIFORM_COLOUR = 1.0 / (L_BINS * BINS * BINS)   # a colour histogram's value no better than any colour's
 EXTENT_PERCENTILE = 95        # an object's extent: this percentile of its reset points' distance to their centroid
 
 
@@ -266,15 +267,22 @@ class TabletopVos:
         chroma = lab_chroma_index(frame)[rows, cols]
         fg_points = points[rows, cols]
         fg_height = height[rows, cols]
-        scores, labels, inside = [], [], []
+        scores, labels, inside, fallbacks = [], [], [], []
         for obj in self.objects:
             gate = self._gate(obj)
             predicted = obj.position + obj.velocity
             d2 = np.sum((fg_points - predicted) ** 2, axis=1)
             inside.append(d2 <= obj.radius ** 2 if obj.hidden_frames == 0 else np.zeros(d2.shape, bool))
             prior = np.exp(-0.5 * d2 / (gate * gate))
-            score = obj.histogram[chroma] * np.maximum(prior, 1e-3 if obj.hidden_frames > 3 else 0.0)
-            scores.append(np.where(d2 <= (3 * gate) ** 2 if obj.hidden_frames <= 3 else True, score, 0.0))
+            likelihood = obj.histogram[chroma]
+            window = d2 <= (3 * gate) ** 2 if obj.hidden_frames <= 3 else np.ones(d2.shape, bool)
+            score = np.where(window, likelihood * np.maximum(prior, 1e-3 if obj.hidden_frames > 3 else 0.0), 0.0)
+            # Colour first: a pixel with no evidence of the object's colour (not above a uniform colour's
+            # likelihood) is not its on the position prior alone (on lift background-hard two boxes of colours no
+            # class knew were tracked as the cube that way) — unless the object wins too little by colour (below),
+            # as a new instance primed on the old one's colours does: then it is found by position among them.
+            fallbacks.append(score)
+            scores.append(np.where(likelihood > UNIFORM_COLOUR, score, 0.0))
             labels.append(obj.object_id)
         table_prior = np.exp(-0.5 * (fg_height / TABLE_SIGMA_M) ** 2)
         robot_row = len(scores) if self.robot_histogram is not None else None
@@ -285,6 +293,12 @@ class TabletopVos:
                 labels.append(label)
         scores = np.stack(scores)
         winner = np.argmax(scores, axis=0)
+        weak = [row for row, obj in enumerate(self.objects)
+                if np.count_nonzero(winner == row) < REFIND_FRACTION * obj.reset_pixels]
+        if weak:
+            for row in weak:
+                scores[row] = fallbacks[row]
+            winner = np.argmax(scores, axis=0)
         if robot_row is not None:
             barred = self._robot_barred(winner == robot_row, rows, cols)
             if barred.any():
