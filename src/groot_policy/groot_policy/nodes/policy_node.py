@@ -86,8 +86,9 @@ class PolicyNode(Node):
             "trigger timer: the share of frames whose command the tick waits for (0.5 = the typical frame: a "
             "slower one misses its tick and waits a period more; 0.99 = nearly all: a near-constant delay)",
             min=0.5, max=0.999, read_only=True)).value
-        group_masking = p("group_masking", "checkpoint", describe(
-            "random group masking at inference: checkpoint (its mask_at_inference), masked or unmasked",
+        group_masking = p("group_masking", "masked", describe(
+            "random group masking at inference: masked (as in training: the shipped checkpoints succeed more "
+            "often so, README closed-loop results), unmasked, or checkpoint (its mask_at_inference)",
             read_only=True)).value
         if group_masking not in ("checkpoint", "masked", "unmasked"):
             raise ValueError(f"parameter group_masking {group_masking!r}: expected checkpoint, masked or unmasked")
