@@ -8,7 +8,12 @@ included), and is scored per object by IoU against ``/sim/masks``: the mean over
 where the object shows at least 50 pixels. Speed: frames per second at 224×224 and at 640×480 (frames upscaled).
 Results: bench/results/vos.{json,md} and vos_overlays.png.
 
+``--prime annotation`` primes the tracker as every closed loop does instead: on the shipped training annotation
+(``checkpoints/<task>/annotation``, a canonical frame, no clutter), carried into the episode's camera pose, the
+objects searched for over the table; every frame is scored, the first included. Results: vos_annotation.*.
+
     .venv/bin/python bench/vos_bench.py [--episodes 3] [--tasks stack pick_place_can] [--settings ...]
+        [--prime first-frame|annotation]
 """
 
 from __future__ import annotations
@@ -25,12 +30,13 @@ from results_io import RESULTS, save_results
 from tqdm import tqdm
 
 from groot_perception import topics
-from groot_perception.annotation import iou, palette_image
+from groot_perception.annotation import iou, load_annotation, palette_image
 from groot_perception.bags import deserialize, iter_messages
 from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import camera_info_to_intrinsics, depth_to_metres, image_to_array, stamp_to_ns
+from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, stamp_to_ns,
+                                       transform_to_matrix)
 from groot_perception.runtime import resolve_executable, ros_child_environment
-from groot_perception.vos.tabletop import TabletopVos
+from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "bench" / "data" / "vos"
@@ -55,9 +61,14 @@ def collect(task: str, setting: str, episodes: int, domain_id: int) -> Path:
 
 def load_frames(bag: Path):
     frames = {}
-    wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name, "/sim/masks"]
+    wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name, "/sim/masks",
+              topics.SOURCE_EXTRINSICS.name]
+    camera = None
     for topic, type_name, _, raw in iter_messages(bag, wanted):
         msg = deserialize(raw, type_name)
+        if topic == topics.SOURCE_EXTRINSICS.name:
+            camera, _, _ = transform_to_matrix(msg, source=f"{bag} {topic}")   # T_base_camera
+            continue
         entry = frames.setdefault(stamp_to_ns(msg.header.stamp), {})
         if topic == topics.CAMERA_INFO.name:
             entry["intrinsics"] = camera_info_to_intrinsics(msg)
@@ -67,17 +78,24 @@ def load_frames(bag: Path):
             entry["depth"] = depth_to_metres(image_to_array(msg), msg.encoding)
         else:
             entry["rgb"] = image_to_array(msg).copy()
-    return [frames[s] for s in sorted(frames) if len(frames[s]) == 4]
+    return [frames[s] for s in sorted(frames) if len(frames[s]) == 4], camera
 
 
-def evaluate(frames, object_ids):
-    vos = TabletopVos()
-    first = frames[0]
-    vos.reset(first["rgb"], first["depth"], first["truth"], intrinsics=first["intrinsics"])
+def evaluate(frames, object_ids, annotation=None, camera=None):
+    """IoU per object over the episode; primed on its first frame's true mask, or on ``annotation`` (then
+    carried into ``camera``, the episode's T_base_camera, and every frame scored)."""
+    if annotation is not None:
+        vos = tabletop_from_annotation(annotation, camera)
+        scored = frames
+    else:
+        vos = TabletopVos()
+        first = frames[0]
+        vos.reset(first["rgb"], first["depth"], first["truth"], intrinsics=first["intrinsics"])
+        scored = frames[1:]
     scores = {k: [] for k in object_ids}
     visible = {k: [] for k in object_ids}
     times, outputs = [], []
-    for frame in frames[1:]:
+    for frame in scored:
         start = time.perf_counter()
         out = vos.step(frame["rgb"], frame["depth"])
         times.append(time.perf_counter() - start)
@@ -113,7 +131,16 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--tasks", nargs="+", default=["stack", "pick_place_can"])
     parser.add_argument("--settings", nargs="+", default=SETTINGS)
+    parser.add_argument("--prime", choices=("first-frame", "annotation"), default="first-frame",
+                        help="prime on each episode's first true mask, or on checkpoints/<task>/annotation")
     args = parser.parse_args()
+    annotations = {}
+    if args.prime == "annotation":
+        for task in args.tasks:
+            folder = REPO / "checkpoints" / task / "annotation"
+            if not folder.is_dir():
+                sys.exit(f"--prime annotation: no annotation for task {task!r} at {folder} (shipped for lift, stack)")
+            annotations[task] = load_annotation(folder)
     rows, overlays = [], []
     jobs = [(t, s) for t in args.tasks for s in args.settings]
     for index, (task, setting) in enumerate(tqdm(jobs, desc="collect + evaluate")):
@@ -121,17 +148,18 @@ def main() -> None:
         bags = sorted(p for p in folder.iterdir() if (p / "metadata.yaml").is_file())[: args.episodes]
         per_object, per_object_visible, all_times = {}, {}, []
         for bag in bags:
-            frames = load_frames(bag)
+            frames, camera = load_frames(bag)
             object_ids = [k for k in np.unique(frames[0]["truth"]) if 0 < k < frames[0]["truth"].max()]
-            scores, visible, times, outputs = evaluate(frames, object_ids)
+            scores, visible, times, outputs = evaluate(frames, object_ids, annotations.get(task), camera)
             for k in object_ids:
                 per_object.setdefault(int(k), []).extend(scores[k])
                 per_object_visible.setdefault(int(k), []).extend(visible[k])
             all_times += times
             if bag == bags[0]:
                 picks = np.linspace(0, len(outputs) - 1, 5).astype(int)[1:]  # approach, grasp, carry, place
-                strip = [np.concatenate([frames[i + 1]["rgb"], (0.5 * frames[i + 1]["rgb"] +
-                                         0.5 * palette_image(outputs[i])).astype(np.uint8)], 0) for i in picks]
+                shown = frames if task in annotations else frames[1:]
+                strip = [np.concatenate([shown[i]["rgb"], (0.5 * shown[i]["rgb"] +
+                                        0.5 * palette_image(outputs[i])).astype(np.uint8)], 0) for i in picks]
                 strip = np.concatenate(strip, 1)
                 overlays.append((f"{task} / {setting}", cv2.resize(strip, (strip.shape[1] // 2, strip.shape[0] // 2),
                                                                     interpolation=cv2.INTER_AREA)))
@@ -141,8 +169,8 @@ def main() -> None:
                      "iou_min": {k: float(np.min(v)) for k, v in per_object.items()},
                      "fps_224": 1.0 / float(np.median(all_times)),
                      "ms_p99_224": float(np.percentile(all_times, 99) * 1e3)})
-    sample = load_frames(sorted(p for p in (DATA / args.tasks[0] / args.settings[0]).iterdir()
-                                if (p / "metadata.yaml").is_file())[0])
+    sample, _ = load_frames(sorted(p for p in (DATA / args.tasks[0] / args.settings[0]).iterdir()
+                                   if (p / "metadata.yaml").is_file())[0])
     fps_640 = speed_at(sample, 640, 480)
     table = ("| task | setting | frames | IoU per object, all frames | IoU, frames with >= 50 px visible | "
              "fps 224 (p99 ms) |\n|---|---|---|---|---|---|\n")
@@ -152,14 +180,17 @@ def main() -> None:
         + ", ".join(f"{v:.3f}" for v in r["iou_visible"].values())
         + f" | {r['fps_224']:.0f} ({r['ms_p99_224']:.1f}) |" for r in rows)
     table += f"\n\ntabletop at 640x480: {fps_640:.0f} frames/s (median)."
-    save_results("vos", "Weight-free tabletop VOS vs simulator masks (primed with the first frame's true mask)",
-                 table, backend="tabletop", rows=rows, fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
+    name = "vos" if args.prime == "first-frame" else "vos_annotation"
+    primed = ("primed with the first frame's true mask" if args.prime == "first-frame" else
+              "primed on the shipped training annotation, as in the closed loop")
+    save_results(name, f"Weight-free tabletop VOS vs simulator masks ({primed})", table, backend="tabletop",
+                 prime=args.prime, rows=rows, fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
     if overlays:
         width = max(o.shape[1] for _, o in overlays)
         canvas = [cv2.putText(np.pad(o, ((24, 0), (0, width - o.shape[1]), (0, 0))), title, (4, 17),
                               cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1) for title, o in overlays]
-        cv2.imwrite(str(RESULTS / "vos_overlays.png"), np.concatenate(canvas, 0)[:, :, ::-1])
-        print(f"overlays: {RESULTS / 'vos_overlays.png'}")
+        cv2.imwrite(str(RESULTS / f"{name}_overlays.png"), np.concatenate(canvas, 0)[:, :, ::-1])
+        print(f"overlays: {RESULTS / (name + '_overlays.png')}")
 
 
 if __name__ == "__main__":
