@@ -83,7 +83,8 @@ def load_frames(bag: Path):
 
 def evaluate(frames, object_ids, annotation=None, camera=None):
     """IoU per object over the episode; primed on its first frame's true mask, or on ``annotation`` (then
-    carried into ``camera``, the episode's T_base_camera, and every frame scored)."""
+    carried into ``camera``, the episode's T_base_camera, and every frame scored). Also returns the scored
+    frames, which ``outputs`` follow."""
     if annotation is not None:
         vos = tabletop_from_annotation(annotation, camera)
         scored = frames
@@ -105,7 +106,7 @@ def evaluate(frames, object_ids, annotation=None, camera=None):
             scores[k].append(score)
             if (frame["truth"] == k).sum() >= VISIBLE_PIXELS:
                 visible[k].append(score)
-    return scores, visible, times, outputs
+    return scores, visible, times, outputs, scored
 
 
 def speed_at(frames, width, height, repeats=60):
@@ -150,15 +151,14 @@ def main() -> None:
         for bag in bags:
             frames, camera = load_frames(bag)
             object_ids = [k for k in np.unique(frames[0]["truth"]) if 0 < k < frames[0]["truth"].max()]
-            scores, visible, times, outputs = evaluate(frames, object_ids, annotations.get(task), camera)
+            scores, visible, times, outputs, scored = evaluate(frames, object_ids, annotations.get(task), camera)
             for k in object_ids:
                 per_object.setdefault(int(k), []).extend(scores[k])
                 per_object_visible.setdefault(int(k), []).extend(visible[k])
             all_times += times
             if bag == bags[0]:
                 picks = np.linspace(0, len(outputs) - 1, 5).astype(int)[1:]  # approach, grasp, carry, place
-                shown = frames if task in annotations else frames[1:]
-                strip = [np.concatenate([shown[i]["rgb"], (0.5 * shown[i]["rgb"] +
+                strip = [np.concatenate([scored[i]["rgb"], (0.5 * scored[i]["rgb"] +
                                         0.5 * palette_image(outputs[i])).astype(np.uint8)], 0) for i in picks]
                 strip = np.concatenate(strip, 1)
                 overlays.append((f"{task} / {setting}", cv2.resize(strip, (strip.shape[1] // 2, strip.shape[0] // 2),

@@ -140,11 +140,11 @@ def labelled_scene(x):
     return rgb, depth, truth
 
 
-def track_moving(make_scene):
-    """Prime the tracker on ``make_scene(30)`` and step it through the scene moved to x = 31, 32, 33: each
-    frame's (output, truth)."""
+def track_moving(make_scene, primed_on=None):
+    """Prime the tracker on ``primed_on`` (default ``make_scene(30)``) and step it through the scene moved to
+    x = 31, 32, 33: each frame's (output, truth)."""
     vos = TabletopVos()
-    vos.reset(*make_scene(30), intrinsics=K)
+    vos.reset(*(primed_on if primed_on is not None else make_scene(30)), intrinsics=K)
     for x in (31, 32, 33):
         rgb, depth, truth = make_scene(x)
         yield vos.step(rgb, depth), truth
@@ -202,11 +202,7 @@ def test_a_distractor_of_a_colour_no_class_knows_is_not_taken_for_the_object(col
     import groot_perception.vos.tabletop as tabletop
     if not colour_first:
         monkeypatch.setattr(tabletop, "UNIFORM_COLOUR", 0.0)
-    vos = TabletopVos()
-    vos.reset(*distractor_scene(30, distractor=False), intrinsics=K)
-    for x in (31, 32, 33):
-        rgb, depth, truth = distractor_scene(x)
-        out = vos.step(rgb, depth)
+    *_, (out, truth) = track_moving(distractor_scene, primed_on=distractor_scene(30, distractor=False))
     block = out[40:52, 47:59]
     if colour_first:
         assert not np.any(block == 1) and iou(out == 1, truth == 1) > 0.95
@@ -218,12 +214,9 @@ def test_a_distractor_of_a_colour_no_class_knows_is_not_taken_for_the_object(col
 def test_a_new_instance_of_another_colour_is_still_tracked_by_position():
     """Primed on a red cube, shown a blue one where it stood (a new instance, the annotation's colours): no colour
     evidence anywhere, so the position prior finds it."""
-    vos = TabletopVos()
-    vos.reset(*distractor_scene(30, distractor=False), intrinsics=K)
-    for x in (30, 31, 32):
-        rgb, depth, truth = distractor_scene(x, distractor=False, cube_colour=(40, 70, 165))
-        out = vos.step(rgb, depth)
-        assert iou(out == 1, truth == 1) > 0.9, x
+    blue_cube = lambda x: distractor_scene(x, distractor=False, cube_colour=(40, 70, 165))
+    for out, truth in track_moving(blue_cube, primed_on=distractor_scene(30, distractor=False)):
+        assert iou(out == 1, truth == 1) > 0.9
 
 
 def test_oracle_returns_the_fed_mask_for_its_stamp():
