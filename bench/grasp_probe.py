@@ -101,10 +101,14 @@ def main() -> None:
                         help="perception: the simulator's masks, or the tabletop VOS primed on --annotation")
     parser.add_argument("--annotation", type=Path, help="default: checkpoints/<task>/annotation")
     parser.add_argument("--hold-width", type=float, help="counterfactual finger opening (m) once held closed")
+    parser.add_argument("--name", help="results file name (default: from the task, setting and options)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
-    net, workspace, _ = load_checkpoint(args.checkpoint or ROOT / "checkpoints" / args.task / "policy.pt")
+    checkpoint = args.checkpoint or ROOT / "checkpoints" / args.task / "policy.pt"
+    net, workspace, _ = load_checkpoint(checkpoint)
+    resolved = Path(checkpoint).resolve()
+    shown = resolved.relative_to(ROOT) if resolved.is_relative_to(ROOT) else resolved   # in the results title
     net.config = replace(net.config, mask_at_inference=args.masked)
     policy = Policy(net, workspace, sample=False, seed=0)
     sim = SimTask(args.task)
@@ -124,9 +128,9 @@ def main() -> None:
                      f"| {c.get('opening_cm', '—')} | "
                      f"{'—' if e['stray_share'] is None else format(e['stray_share'], '.1%')} |")
     lines.append(f"\n{sum(e['success'] for e in episodes)} of {len(episodes)} succeeded.")
-    name = (f"grasp_probe_{args.task}_{args.setting}" + ("_hold" if args.hold_width is not None else "")
-            + ("_tabletop" if args.vos == "tabletop" else "") + ("_masked" if args.masked else ""))
-    save_results(name, f"Grasp probe, {args.task} {args.setting}, {'masked' if args.masked else 'unmasked'}, "
+    name = args.name or (f"grasp_probe_{args.task}_{args.setting}" + ("_hold" if args.hold_width is not None else "")
+                         + ("_tabletop" if args.vos == "tabletop" else "") + ("_masked" if args.masked else ""))
+    save_results(name, f"Grasp probe, {args.task} {args.setting}, {shown}, {'masked' if args.masked else 'unmasked'}, "
                  f"{'tabletop VOS' if annotation else 'simulator masks'}, GMM mode" + (f", finger opening held at ≤ {args.hold_width} m" if
                                                   args.hold_width is not None else ""),
                  "\n".join(lines), task=args.task, setting=args.setting, masked=args.masked, vos=args.vos,

@@ -12,7 +12,7 @@ import torch
 
 from groot_policy.checkpoint import load_checkpoint
 from groot_policy.model import config_named
-from groot_policy.train import load_train_config, scale_objects
+from groot_policy.train import load_train_config, scale_gripper_closure, scale_objects
 from groot_perception.runtime import resolve_executable
 
 from annotate import SAMPLE_BAGS as BAGS, annotate_sample
@@ -68,6 +68,10 @@ def test_bad_training_config_is_refused(tmp_path):
     for bad in ("[1.5, 0.8]", "[0, 1]", "[1.2]"):
         with pytest.raises(ValueError, match="object_scale"):
             load_train_config(None, [f"object_scale={bad}"])
+    assert load_train_config(None, ["gripper_closure_scale=[0.35, 1.0]"]).gripper_closure_scale == (0.35, 1.0)
+    for bad in ("[1.0, 0.5]", "[0, 1]", "[0.5, 1.2]", "[0.5]"):
+        with pytest.raises(ValueError, match="gripper_closure_scale"):
+            load_train_config(None, [f"gripper_closure_scale={bad}"])
 
 
 def test_object_scale_augmentation_stretches_each_object_about_its_centroid():
@@ -87,3 +91,21 @@ def test_object_scale_augmentation_stretches_each_object_about_its_centroid():
     again = {"centres": centres.clone(), "neighbourhoods": neighbourhoods.clone()}
     scale_objects(again, 0.8, 1.5, torch.Generator().manual_seed(0))
     assert torch.equal(again["centres"], batch["centres"])                                     # seeded
+
+
+def test_grasp_size_augmentation_keeps_open_fingers_open_and_widens_a_closed_grasp():
+    open_width = 0.08
+    closing = torch.tensor([0.08, 0.07, 0.05, 0.04, 0.04], dtype=torch.float32)   # one grasp, m
+    batch = {"gripper": closing.repeat(64, 1)[..., None].clone()}                # B, T, 1
+    scale_gripper_closure(batch, open_width, 0.35, 1.0, torch.Generator().manual_seed(0))
+    gripper = batch["gripper"][..., 0]
+    assert torch.allclose(gripper[:, 0], torch.full((64,), open_width))          # fully open stays so
+    # one factor per window: the distance from open shrinks by the same k at every step
+    k = (open_width - gripper) / (open_width - closing)
+    assert torch.allclose(k[:, 1:], k[:, 1:2].expand(-1, 4), atol=1e-4)
+    assert k[:, 1].min() >= 0.35 - 1e-4 and k[:, 1].max() <= 1.0 + 1e-4 and k[:, 1].std() > 0.1
+    # a closed grasp reads as wider (never narrower) and the order of the steps (closing) is kept
+    assert torch.all(gripper[:, -1] >= 0.04 - 1e-6) and torch.all(gripper[:, 1:] <= gripper[:, :-1] + 1e-6)
+    same = {"gripper": closing.repeat(64, 1)[..., None].clone()}
+    scale_gripper_closure(same, open_width, 1.0, 1.0, torch.Generator().manual_seed(0))
+    assert torch.allclose(same["gripper"][..., 0], closing.repeat(64, 1))        # high = low = 1: no change

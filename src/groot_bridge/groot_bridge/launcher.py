@@ -10,11 +10,16 @@ A graph file (``config/graphs/NAME.yaml``)::
         parameters: {expected_count: 10}          # -p overrides, after the files
         ros_args: []                              # anything else for --ros-args
         required: true                            # its exit ends the whole graph
+        isolated_cpus: [-1]                       # this node alone on these CPUs, every other node on the rest
 
 Every node gets the project's ROS environment (localhost discovery, the Fast DDS profile), its output
 prefixed with ``[name]``. SIGINT/SIGTERM are forwarded as SIGINT; nodes still running after the shutdown
 timeout get SIGTERM, then SIGKILL. When a required node exits the rest are stopped; the launcher exits
 non-zero, naming the node, if that exit was a failure.
+
+``isolated_cpus`` gives a node CPUs of its own, as ``isolcpus`` and ros2_control's ``cpu_affinity`` do for a
+control loop: indices into the CPUs the launcher may use (negative from the last), and the nodes without the key
+run on the CPUs no node isolates. Where that would leave them none, the graph runs unpinned, with a warning.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import yaml
 
@@ -37,7 +42,8 @@ from groot_perception.config_files import read_yaml
 from groot_perception.runtime import format_parameter, resolve_executable, ros_child_environment
 
 LOG = logging.getLogger("groot.launch")
-NODE_KEYS = {"name", "package", "executable", "params_files", "parameters", "ros_args", "required", "env"}
+NODE_KEYS = {"name", "package", "executable", "params_files", "parameters", "ros_args", "required", "env",
+             "isolated_cpus"}
 
 
 @dataclass
@@ -50,6 +56,7 @@ class NodeSpec:
     ros_args: List[str] = field(default_factory=list)
     required: bool = False
     env: Dict[str, str] = field(default_factory=dict)
+    isolated_cpus: List[int] = field(default_factory=list)   # indices into the launcher's CPUs, negative from the end
 
     def command(self) -> List[str]:
         command = [resolve_executable(self.package, self.executable), "--ros-args", "-r", f"__node:={self.name}"]
@@ -90,7 +97,8 @@ def load_graph(path: os.PathLike, overrides: Sequence[str] = ()) -> List[NodeSpe
                         executable=str(entry["executable"]), params_files=params_files,
                         parameters=dict(parameters), ros_args=[str(a) for a in entry.get("ros_args") or []],
                         required=bool(entry.get("required", False)),
-                        env={str(k): str(v) for k, v in (entry.get("env") or {}).items()})
+                        env={str(k): str(v) for k, v in (entry.get("env") or {}).items()},
+                        isolated_cpus=cpu_indices(entry.get("isolated_cpus"), where))
         if spec.name in {s.name for s in specs}:
             raise ValueError(f"{where}: duplicate node name {spec.name!r}")
         specs.append(spec)
@@ -106,14 +114,60 @@ def load_graph(path: os.PathLike, overrides: Sequence[str] = ()) -> List[NodeSpe
     return specs
 
 
+def cpu_indices(value, where: str) -> List[int]:
+    if value is None:
+        return []
+    if not isinstance(value, list) or not value or not all(isinstance(v, int) and not isinstance(v, bool)
+                                                           for v in value):
+        raise ValueError(f"{where}: 'isolated_cpus' must be a non-empty list of CPU indices (negative from the "
+                         f"last), got {value!r}")
+    return list(value)
+
+
+def cpu_assignment(specs: Sequence[NodeSpec], available: Sequence[int]) -> Tuple[Dict[str, List[int]], str]:
+    """Each node's CPUs (empty: all of them) under the specs' ``isolated_cpus``, and a warning when the
+    isolation cannot be kept. ``available``: the CPUs this process may run on."""
+    cpus = sorted(available)
+    chosen: Dict[str, List[int]] = {}
+    for spec in specs:
+        if spec.isolated_cpus:
+            out_of_range = [i for i in spec.isolated_cpus if not -len(cpus) <= i < len(cpus)]
+            if out_of_range:
+                return {}, (f"{spec.name}: isolated_cpus {spec.isolated_cpus} outside the {len(cpus)} CPUs "
+                            f"available ({cpus}); running every node unpinned")
+            chosen[spec.name] = sorted({cpus[i] for i in spec.isolated_cpus})
+    if not chosen:
+        return {}, ""
+    taken = [c for name in chosen for c in chosen[name]]
+    if len(taken) != len(set(taken)):
+        return {}, f"isolated_cpus overlap between nodes ({chosen}); running every node unpinned"
+    rest = [c for c in cpus if c not in taken]
+    if not rest:
+        return {}, (f"isolated_cpus {taken} would leave the other nodes no CPU of the {len(cpus)} available; "
+                    "running every node unpinned")
+    return {spec.name: chosen.get(spec.name, rest) for spec in specs}, ""
+
+
+def pin_process(pid: int, cpus: Sequence[int]) -> None:
+    """Every thread of ``pid`` onto ``cpus`` (threads it starts later inherit their creator's CPUs)."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            os.sched_setaffinity(int(task.name), cpus)
+        except ProcessLookupError:   # a thread that has just ended
+            pass
+
+
 class RunningNode:
-    def __init__(self, spec: NodeSpec, env: Dict[str, str], out, lock: threading.Lock) -> None:
+    def __init__(self, spec: NodeSpec, env: Dict[str, str], out, lock: threading.Lock,
+                 cpus: Sequence[int] = ()) -> None:
         self.spec = spec
         node_env = dict(env)
         node_env.update(spec.env)
         self.process = subprocess.Popen(spec.command(), env=node_env, stdout=subprocess.PIPE,
                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                         start_new_session=True)  # a terminal's Ctrl-C reaches only us
+        if cpus:   # right after exec, before the node's interpreter has started any thread of its own
+            pin_process(self.process.pid, cpus)
         self.reader = threading.Thread(target=self._forward, args=(out, lock), daemon=True)
         self.reader.start()
 
@@ -163,14 +217,19 @@ class GraphLauncher:
 
     def run(self) -> int:
         """Start every node, supervise, shut down; returns the launcher's exit code."""
+        cpus, warning = cpu_assignment(self.specs, os.sched_getaffinity(0))
+        if warning:
+            self.say(f"warning: {warning}")
         for spec in self.specs:
             try:
-                self.nodes.append(RunningNode(spec, self.env, self.out, self.lock))
+                self.nodes.append(RunningNode(spec, self.env, self.out, self.lock, cpus.get(spec.name, ())))
             except (OSError, ValueError) as error:  # FileNotFoundError from resolve_executable included
                 self.say(f"cannot start node {spec.name!r}: {error}")
                 self.shutdown()
                 return 1
-            self.say(f"started {spec.name} (pid {self.nodes[-1].process.pid}): {spec.package}/{spec.executable}")
+            pinned = f" on CPUs {cpus[spec.name]}" if spec.name in cpus else ""
+            self.say(f"started {spec.name} (pid {self.nodes[-1].process.pid}): {spec.package}/{spec.executable}"
+                     f"{pinned}")
         exit_code = 0
         while not self._stop_requested.is_set():
             running = 0

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from groot_bridge.launcher import load_graph
+from groot_bridge.launcher import NodeSpec, cpu_assignment, load_graph
 from groot_perception.runtime import fastdds_profile_path, resolve_executable
 
 REPO = Path(__file__).resolve().parents[3]
@@ -97,6 +97,43 @@ def test_launched_nodes_get_localhost_discovery_and_the_profile(ros_env):
         process.communicate(timeout=30)
 
 
+def allowed_cpus(pid):
+    """The CPUs every thread of ``pid`` may run on (as the kernel reports them)."""
+    return {tuple(sorted(os.sched_getaffinity(int(task.name)))) for task in Path(f"/proc/{pid}/task").iterdir()}
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="isolating a CPU needs two")
+def test_an_isolated_node_runs_alone_on_its_cpu_and_the_others_on_the_rest(tmp_path, ros_env):
+    cpus = sorted(os.sched_getaffinity(0))
+    graph = write_graph(tmp_path, [
+        {"name": "talker", "package": "groot_bridge", "executable": "talker", "isolated_cpus": [-1]},
+        {"name": "listener", "package": "groot_bridge", "executable": "listener",
+         "parameters": {"expected_count": 0}}])
+    process = launch(graph, ros_env)
+    try:
+        text = read_until(process, r"\[listener\] .*heard")   # both running, their DDS threads started
+        pids = dict(re.findall(r"started (\w+) \(pid (\d+)\)", text))
+        assert allowed_cpus(int(pids["talker"])) == {(cpus[-1],)}, text
+        assert allowed_cpus(int(pids["listener"])) == {tuple(cpus[:-1])}, text
+        assert f"started talker (pid {pids['talker']}): groot_bridge/talker on CPUs [{cpus[-1]}]" in text
+    finally:
+        process.send_signal(signal.SIGINT)
+        process.communicate(timeout=30)
+
+
+def test_cpu_isolation_that_cannot_hold_runs_the_graph_unpinned_with_a_warning():
+    policy = NodeSpec("policy", "p", "e", isolated_cpus=[-1])
+    camera, vos = NodeSpec("camera", "p", "e"), NodeSpec("vos", "p", "e", isolated_cpus=[0])
+    assert cpu_assignment([policy, camera], [3, 1, 2]) == ({"policy": [3], "camera": [1, 2]}, "")
+    assert cpu_assignment([camera], [0, 1]) == ({}, "")                      # nothing isolated: nothing pinned
+    assert cpu_assignment([policy, vos, camera], [0, 1, 2]) == ({"policy": [2], "vos": [0], "camera": [1]}, "")
+    for specs, cpus, reason in (([policy, camera], [0], "leave the other nodes no CPU"),
+                                ([NodeSpec("a", "p", "e", isolated_cpus=[4]), camera], [0, 1], "outside the 2 CPUs"),
+                                ([policy, NodeSpec("b", "p", "e", isolated_cpus=[1]), camera], [0, 1], "overlap")):
+        assignment, warning = cpu_assignment(specs, cpus)
+        assert assignment == {} and reason in warning and "unpinned" in warning
+
+
 def test_explicit_user_range_reaches_the_nodes(ros_env):
     # OFF (no discovery at all) proves the user's choice is kept without sending traffic beyond this host.
     env = dict(ros_env, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF")
@@ -128,6 +165,7 @@ def test_unknown_executable_is_reported_and_nothing_is_left_running(tmp_path, ro
     ([{"package": "p", "executable": "e", "colour": "red"}], r"unknown keys \['colour'\]"),
     ([{"package": "p", "executable": "e", "params_files": ["nope.yaml"]}], "params file nope.yaml not found"),
     ([{"package": "p", "executable": "e"}, {"package": "p", "executable": "e"}], "duplicate node name 'e'"),
+    ([{"package": "p", "executable": "e", "isolated_cpus": "last"}], "'isolated_cpus' must be a non-empty list"),
 ])
 def test_bad_graph_files_are_refused_with_the_reason(tmp_path, nodes, message):
     with pytest.raises(ValueError, match=message):

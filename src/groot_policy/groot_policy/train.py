@@ -51,6 +51,9 @@ class TrainConfig:
                                     # cosine cycles, where the learning rate is lowest, are candidates to compare
     object_scale: tuple = ()        # (low, high): each object of a window scaled about its centroid by a factor
                                     # per axis drawn from U(low, high) (object-instance augmentation); () = off
+    gripper_closure_scale: tuple = ()   # (low, high): in each window, how far the fingers are from fully open
+                                    # (the set's widest opening) scaled by one factor from U(low, high), as if they
+                                    # had closed on a wider object (high = 1: the demonstrated grasp); () = off
 
 
 def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainConfig:
@@ -70,6 +73,10 @@ def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainCo
     if config.object_scale and not (len(config.object_scale) == 2 and 0 < config.object_scale[0] <= config.object_scale[1]):
         raise ValueError(f"training config object_scale {list(config.object_scale)}: expected [low, high] with "
                          f"0 < low <= high, or [] for none")
+    closure = config.gripper_closure_scale
+    if closure and not (len(closure) == 2 and 0 < closure[0] <= closure[1] <= 1):
+        raise ValueError(f"training config gripper_closure_scale {list(closure)}: expected [low, high] with "
+                         f"0 < low <= high <= 1, or [] for none")
     return config
 
 
@@ -84,6 +91,17 @@ def scale_objects(batch: Dict[str, torch.Tensor], low: float, high: float, gener
     pivot = centres.mean(dim=3, keepdim=True)
     batch["centres"] = pivot + factors * (centres - pivot)
     batch["neighbourhoods"] = neighbourhoods * factors.unsqueeze(-2)
+
+
+def scale_gripper_closure(batch: Dict[str, torch.Tensor], open_width: float, low: float, high: float,
+                          generator: torch.Generator) -> None:
+    """Grasp-size augmentation in place: each window's finger opening becomes ``open − k·(open − opening)``
+    with one ``k`` from U(low, high) for all its steps. Fully open stays fully open, and a grasp closed on the
+    demonstrated object reads as one closed on an object wider across the fingers — an unseen instance stops the
+    fingers wider apart, which a policy that saw only one object's closed opening takes for an open gripper."""
+    gripper = batch["gripper"]                                                    # (B, T, 1) metres
+    factors = low + (high - low) * torch.rand((gripper.shape[0], 1, 1), generator=generator).to(gripper)
+    batch["gripper"] = open_width - factors * (open_width - gripper)
 
 
 class DemoSet:
@@ -112,6 +130,7 @@ class DemoSet:
                     demo["rgb"], demo["depth"] = d["obs/rgb"][:], d["obs/depth"][:].astype(np.float32)
                 self.demos.append(demo)
         self.lengths = [len(d["actions"]) for d in self.demos]
+        self.widest_opening = float(max(d["gripper"].max() for d in self.demos))   # fully open, m
         self.num_objects = self.demos[0]["centres"].shape[1]
         self.group_size = self.demos[0]["neighbourhoods"].shape[3]
 
@@ -150,6 +169,9 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
     if config.object_scale and model_config.observation == "rgbd":
         raise ValueError(f"training config object_scale: scales object point groups; model {config.model!r} reads "
                          "images (set object_scale: [] for it)")
+    if config.gripper_closure_scale and model_config.gripper_dim != 1:
+        raise ValueError(f"training config gripper_closure_scale: scales the finger opening; model {config.model!r} "
+                         f"has {model_config.gripper_dim} gripper inputs, expected 1")
     net = net.to(device)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     # T_0 in epochs, stepped with the fractional epoch: each cycle ends exactly at a multiple of restart_epochs
@@ -183,6 +205,8 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
             batch = data.batch(windows[i:i + config.batch_size], device, net.observation_keys)
             if config.object_scale:
                 scale_objects(batch, *config.object_scale, augment)
+            if config.gripper_closure_scale:
+                scale_gripper_closure(batch, data.widest_opening, *config.gripper_closure_scale, augment)
             loss = net.loss(batch)
             optimizer.zero_grad()
             loss.backward()
