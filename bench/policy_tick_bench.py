@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
-"""Policy tick benchmark: ``Policy.act`` (grouping + newest-frame encoding + cached history + GMM sample) against
-the same network re-encoding the whole 10-step window each tick (the baseline), in one run, per configuration.
+"""Policy tick benchmark: ``Policy.act`` (grouping + newest-frame encoding + cached history + GMM sample) — after
+``Policy.prepare`` did the earlier steps' transformer pass between frames (as policy_node does), and without it —
+against the same network re-encoding the whole 10-step window each tick (the baseline), in one run, per
+configuration.
 
     .venv/bin/python bench/policy_tick_bench.py [--ticks 300]
 
@@ -51,27 +53,37 @@ def main() -> None:
     workspace = load_workspace()
     observations = stream(args.ticks + 10)
     rows = []
-    for name, masked in (("cpu", False), ("cpu", True), ("paper", False)):
+    for name, masked in (("cpu", False), ("cpu", True), ("cpu-ee", True), ("paper", False)):
         torch.manual_seed(0)
         net = GrootPolicyNet(config_named(name, mask_at_inference=masked)).eval()
         policy = Policy(net, workspace)
         for obs in observations[:10]:
             policy.act(obs)  # fill the history (and warm up)
-        cached, baseline = [], []
+        times = {"cached": [], "prepared": [], "prepare": [], "window": []}
         for t in range(10, 10 + args.ticks):
             start = time.perf_counter()
+            policy.act(observations[t])                # the whole transformer pass inside act
+            times["cached"].append(time.perf_counter() - start)
+            policy.history.pop()                       # the same step again, now prepared ahead
+            start = time.perf_counter()
+            policy.prepare()
+            times["prepare"].append(time.perf_counter() - start)
+            start = time.perf_counter()
             policy.act(observations[t])
-            cached.append(time.perf_counter() - start)
+            times["prepared"].append(time.perf_counter() - start)
             start = time.perf_counter()
             window_tick(net, workspace, observations[t - 9: t + 1])
-            baseline.append(time.perf_counter() - start)
-        rows.append({"config": name + (", masked at inference" if masked else ""), "cached_median_ms": float(np.median(cached) * 1e3),
-                     "cached_p99_ms": float(np.percentile(cached, 99) * 1e3),
-                     "window_median_ms": float(np.median(baseline) * 1e3),
-                     "window_p99_ms": float(np.percentile(baseline, 99) * 1e3)})
-    table = ("| config | Policy.act median / p99 ms | re-encode window median / p99 ms |\n|---|---|---|\n" + "\n".join(
-        f"| {r['config']} | {r['cached_median_ms']:.2f} / {r['cached_p99_ms']:.2f} | "
-        f"{r['window_median_ms']:.2f} / {r['window_p99_ms']:.2f} |" for r in rows))
+            times["window"].append(time.perf_counter() - start)
+        row = {"config": name + (", masked at inference" if masked else "")}
+        for key, values in times.items():
+            row[f"{key}_median_ms"] = float(np.median(values) * 1e3)
+            row[f"{key}_p99_ms"] = float(np.percentile(values, 99) * 1e3)
+        rows.append(row)
+    cell = lambda r, key: f"{r[key + '_median_ms']:.2f} / {r[key + '_p99_ms']:.2f}"
+    table = ("| config | Policy.act, prepared between frames | Policy.prepare | Policy.act, unprepared | "
+             "re-encode window |\n|---|---|---|---|---|\n" + "\n".join(
+                 f"| {r['config']} | {cell(r, 'prepared')} | {cell(r, 'prepare')} | {cell(r, 'cached')} | "
+                 f"{cell(r, 'window')} |" for r in rows) + "\n\nmedian / p99 ms")
     save_results("policy_tick", f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
                  f"torch threads", table, ticks=args.ticks, rows=rows)
 

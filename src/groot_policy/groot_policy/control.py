@@ -76,7 +76,8 @@ class ControlLoop:
         self.seen = 0                   # observations given to the policy since the last reset
         self.last_stamp_ns: Optional[int] = None
         self.counts: Dict[str, int] = {POLICY: 0, WARMUP: 0, STALE: 0, MISSING: 0}
-        self.tick_ms: Deque[float] = deque(maxlen=2000)
+        self.tick_ms: Deque[float] = deque(maxlen=2000)      # Policy.act: observation → action
+        self.prepare_ms: Deque[float] = deque(maxlen=2000)   # Policy.prepare: the work done between frames
         self.stalled = False            # in a stale period now (the node logs the transitions)
 
     # --- state --------------------------------------------------------------------------------------------
@@ -130,6 +131,15 @@ class ControlLoop:
         return Command(np.clip(linear, -self.limits.linear, self.limits.linear),
                        np.clip(angular, -self.limits.angular, self.limits.angular), self.gripper, POLICY, stamp_ns)
 
+    def prepare(self) -> None:
+        """Between frames, once the command is out: the next act's work that does not need its frame
+        (Policy.prepare). Nothing while disabled (the history is dropped then)."""
+        if not self.enabled or self.policy.prefix is not None:
+            return
+        start = time.perf_counter()
+        self.policy.prepare()
+        self.prepare_ms.append((time.perf_counter() - start) * 1e3)
+
     def _hold(self, kind: str, stamp_ns: int) -> Command:
         self.counts[kind] += 1
         if kind in (STALE, MISSING):
@@ -138,12 +148,14 @@ class ControlLoop:
 
     # --- reporting ----------------------------------------------------------------------------------------
     def statistics(self) -> Dict[str, float]:
-        ticks = np.asarray(list(self.tick_ms), np.float64)   # list(): one atomic copy (a worker may append)
-        return {"enabled": float(self.enabled), "observations": float(self.seen),
-                **{f"{k}_commands": float(v) for k, v in self.counts.items()},
-                "tick_ms_median": float(np.median(ticks)) if ticks.size else float("nan"),
-                "tick_ms_p99": float(np.percentile(ticks, 99)) if ticks.size else float("nan"),
-                "tick_ms_max": float(ticks.max()) if ticks.size else float("nan")}
+        stats = {"enabled": float(self.enabled), "observations": float(self.seen),
+                 **{f"{k}_commands": float(v) for k, v in self.counts.items()}}
+        for name, times in (("tick", self.tick_ms), ("prepare", self.prepare_ms)):
+            ms = np.asarray(list(times), np.float64)   # list(): one atomic copy (a worker may append)
+            stats.update({f"{name}_ms_median": float(np.median(ms)) if ms.size else float("nan"),
+                          f"{name}_ms_p99": float(np.percentile(ms, 99)) if ms.size else float("nan"),
+                          f"{name}_ms_max": float(ms.max()) if ms.size else float("nan")})
+        return stats
 
 
 class BackgroundActing:
@@ -221,6 +233,10 @@ class BackgroundActing:
                     with self._condition:
                         if generation == self._generation:
                             self._ready = (command, time.monotonic())
+                try:   # the command is out: the next frame's work that does not need the frame, until it comes
+                    self.loop.prepare()
+                except Exception as error:  # noqa: BLE001 - act does it itself then
+                    LOG.error("policy: preparing the next step: %s: %s", type(error).__name__, error)
 
 
 class PhaseLock:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import torch
 from torch import nn
@@ -162,12 +162,22 @@ class TransformerBlock(nn.Module):
         """(B, N, E) → (B, N, E); with ``query``, only that token's output (B, 1, E), attending to all N
         (``allowed`` is then ignored: the caller picks a token that may see every other)."""
         b, n, _ = x.shape
-        q, k, v = self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        q, k, v = self.keys_values(x)
         if query is not None:
             x, q, allowed = x[:, query:query + 1], q[:, :, query:query + 1], None
+        return self.attend(x, q, k, v, allowed)
+
+    def keys_values(self, x: torch.Tensor):
+        """Queries, keys and values of (B, N, E) tokens, each (B, heads, N, head_dim)."""
+        b, n, _ = x.shape
+        return self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+
+    def attend(self, x: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
+               allowed: Optional[torch.Tensor]) -> torch.Tensor:
+        """The block's output for the tokens ``x`` whose queries are ``q``, attending to keys ``k`` / values ``v``."""
         attended = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed,
                                                   dropout_p=self.attn_dropout if self.training else 0.0)
-        x = x + self.out(attended.transpose(1, 2).reshape(b, x.shape[1], -1))
+        x = x + self.out(attended.transpose(1, 2).reshape(x.shape[0], x.shape[1], -1))
         return x + self.mlp(self.norm2(x))
 
 
@@ -313,6 +323,40 @@ class GrootPolicyNet(nn.Module):
         """``temporal_forward(step_tokens)[:, -1]`` for inference, cheaper: the last block computes only the
         newest step's action token (which sees every step), not all T·N outputs — a quarter of the work."""
         return self._temporal_pass(step_tokens, newest_only=True)
+
+    def prefix_cache(self, step_tokens: torch.Tensor) -> List[Tuple[torch.Tensor, torch.Tensor]]:
+        """Every block's keys and values for ``step_tokens`` (B, P, N, E), taken as the first P steps of a
+        window — what :meth:`newest_action_token_after` needs to append one step. Block-causal attention makes
+        this exact: no step sees a later one, so the first P steps' keys and values do not depend on the step
+        that follows them. The last block's are its input's (the earlier blocks' outputs)."""
+        b, p, n, e = step_tokens.shape
+        if p == 0:
+            empty = step_tokens.new_zeros(b, self.config.heads, 0, self.config.head_dim)
+            return [(empty, empty) for _ in self.blocks]
+        x = (step_tokens + self.temporal(p)[None, :, None, :]).reshape(b, p * n, e)
+        allowed = block_causal_mask(p, n, device=x.device)
+        cache = []
+        for index, block in enumerate(self.blocks):
+            q, k, v = block.keys_values(x)
+            cache.append((k, v))
+            if index < len(self.blocks) - 1:
+                x = block.attend(x, q, k, v, allowed)
+        return cache
+
+    def newest_action_token_after(self, step: torch.Tensor, cache: List[Tuple[torch.Tensor, torch.Tensor]]
+                                  ) -> torch.Tensor:
+        """``newest_action_token`` of a window whose first P steps are in ``cache`` (:meth:`prefix_cache`) and
+        whose last is ``step`` (B, 1, N, E): only the newest step's N tokens pass through the blocks."""
+        b, _, n, e = step.shape
+        p = cache[0][0].shape[2] // n
+        x = step[:, 0] + self.temporal(p + 1)[p][None, None, :]              # (B, N, E), position p
+        for index, (block, (k_prefix, v_prefix)) in enumerate(zip(self.blocks, cache)):
+            q, k, v = block.keys_values(x)
+            k, v = torch.cat([k_prefix, k], dim=2), torch.cat([v_prefix, v], dim=2)
+            if index == len(self.blocks) - 1:   # the action token (first of the step) sees every token
+                x, q = x[:, :1], q[:, :, :1]
+            x = block.attend(x, q, k, v, None)   # the newest step sees all earlier steps and all of its own
+        return self.norm(x)[:, 0]
 
     def _temporal_pass(self, step_tokens: torch.Tensor, newest_only: bool) -> torch.Tensor:
         b, t, n, e = step_tokens.shape

@@ -5,13 +5,18 @@ Each ``act`` groups the newest point clouds, normalizes them with the fixed work
 of the last ``history`` steps; the temporal transformer then reads the cached tokens. Encoding every past frame
 again would cost ``history`` times more; the cache gives the same actions (a test holds it to the full forward).
 ``reset()`` clears the history (the authors' ``reset()`` never did).
+
+The temporal transformer's work on the steps that will precede the next frame can be done before that frame
+arrives: :meth:`Policy.prepare` (called between frames, after a command went out) runs them through the blocks
+and keeps their keys and values, and the next ``act`` passes only the new frame's tokens through (block-causal
+attention: no step sees a later one, so this is exact). Without ``prepare``, ``act`` does that work itself.
 """
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Deque, Optional, Tuple
+from typing import Deque, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -77,9 +82,27 @@ class Policy:
         if not 1 <= history <= net.config.history:
             raise ValueError(f"policy history {history}: expected 1..{net.config.history} (the training history)")
         self.history: Deque[torch.Tensor] = deque(maxlen=history)
+        # keys and values of the steps the next act's window begins with (net.prefix_cache), None until prepared
+        self.prefix: Optional[List[Tuple[torch.Tensor, torch.Tensor]]] = None
 
     def reset(self) -> None:
         self.history.clear()
+        self.prefix = None
+
+    @torch.no_grad()
+    def prepare(self) -> None:
+        """Ahead of the next ``act``: the transformer's pass over the steps that will precede its frame (the
+        newest ``history − 1``), so that ``act`` then runs only the new frame's tokens through it."""
+        if self.prefix is None:
+            self.prefix = self.net.prefix_cache(self._steps_before_next())
+
+    def _steps_before_next(self) -> torch.Tensor:
+        """(1, P, N, E): the cached steps that the next frame's window starts with."""
+        keep = self.history.maxlen - 1
+        steps = list(self.history)[-keep:] if keep else []
+        if not steps:
+            return torch.zeros(1, 0, self.net.tokens_per_step, self.net.config.embed_dim, device=self.device)
+        return torch.stack(steps, dim=1)
 
     def arm_state(self, observation: Observation) -> np.ndarray:
         """The 'joints' input: joint angles, then the end-effector position when the configuration uses it."""
@@ -122,9 +145,10 @@ class Policy:
     def act(self, observation: Observation, mode: Optional[bool] = None) -> np.ndarray:
         """The 7-D normalized OSC action for the newest observation (sampled, or the GMM mode)."""
         tokens = self.net.encode_step_tokens(*self.observation_tensors(observation), generator=self.generator)
+        self.prepare()   # done already when the caller prepared between frames
+        prefix, self.prefix = self.prefix, None
         self.history.append(tokens[:, 0])
-        history = torch.stack(list(self.history), dim=1)                       # (1, T, N, E)
-        params = self.net.head(self.net.newest_action_token(history))
+        params = self.net.head(self.net.newest_action_token_after(tokens, prefix))
         use_mode = (not self.sample) if mode is None else mode
         action = gmm_sample(params, generator=self.generator, mode=use_mode)[0]
         return action.cpu().numpy().astype(np.float64)

@@ -108,6 +108,13 @@ class GatedPolicy:
     def history(self):
         return self.policy.history
 
+    @property
+    def prefix(self):
+        return self.policy.prefix
+
+    def prepare(self):
+        self.policy.prepare()
+
     def act(self, observation, mode=True):
         self.acting.set()
         assert self.gate.acquire(timeout=20), "test never released the inference"
@@ -179,6 +186,23 @@ def test_background_acting_discards_what_an_exclusive_change_overtakes(gated):
     assert wait_for(lambda: acting._pending is None)
     loop.policy.gate.release()
     assert acting.take() is None and len(loop.policy.answered) == 1
+
+
+def test_background_acting_prepares_the_next_step_after_each_command_and_a_reset_drops_it(gated):
+    loop, acting = gated
+    loop.policy.gate.release()
+    acting.submit(observation(0), 1)
+    assert wait_for(lambda: loop.prepare_ms)   # the worker went on to the next step's work, after the command
+    assert acting.take()[0].stamp_ns == 1 and loop.policy.prefix is not None
+    stats = loop.statistics()
+    assert stats["prepare_ms_median"] > 0 and stats["tick_ms_median"] > 0
+    with acting.exclusive() as held:
+        held.reset()
+    assert loop.policy.prefix is None and len(loop.policy.history) == 0
+    with acting.exclusive() as held:
+        held.set_enabled(False)
+        held.prepare()                          # disabled: nothing to prepare for
+    assert loop.policy.prefix is None and len(loop.prepare_ms) == 1
 
 
 def test_background_acting_survives_a_bad_observation(gated):

@@ -174,3 +174,17 @@ def test_ee_relative_centres_feed_the_offset_from_the_end_effector(tmp_path):
     assert torch.equal(loaded(data)["means"], net(data)["means"])
     with pytest.raises(ValueError, match="ee_relative_centres needs the end-effector position"):
         GrootPolicyNet(config_named("cpu-ee", ee_dim=0))
+
+
+def test_a_prefix_cache_plus_the_newest_step_is_the_full_temporal_pass():
+    torch.manual_seed(0)
+    net = GrootPolicyNet(config_named("cpu", history=5)).eval()
+    tokens = torch.randn(2, 5, net.tokens_per_step, net.config.embed_dim)
+    with torch.no_grad():
+        for steps in range(1, 6):   # from a window of one step (an empty prefix) to a full one
+            window = tokens[:, :steps]
+            cached = net.newest_action_token_after(window[:, -1:], net.prefix_cache(window[:, :-1]))
+            assert torch.allclose(cached, net.temporal_forward(window)[:, -1], atol=1e-5), steps
+        prefix = net.prefix_cache(tokens[:, :4])
+        assert len(prefix) == net.config.layers and prefix[0][0].shape == (2, net.config.heads,
+                                                                            4 * net.tokens_per_step, net.config.head_dim)

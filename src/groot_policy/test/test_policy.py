@@ -33,14 +33,18 @@ def full_forward_mode(net, history):
     return gmm_sample({k: v[:, -1] for k, v in out.items()}, mode=True)[0].numpy()
 
 
-@pytest.mark.parametrize("name", ["cpu", "cpu-ee"])
-def test_cached_history_matches_the_full_forward_and_is_bounded(name):
+@pytest.mark.parametrize("name, prepared", [("cpu", False), ("cpu-ee", False), ("cpu-ee", True)])
+def test_cached_history_matches_the_full_forward_and_is_bounded(name, prepared):
+    """``prepared``: the transformer's pass over the earlier steps done between frames (Policy.prepare)."""
     torch.manual_seed(0)
     net = GrootPolicyNet(config_named(name, group_size=16, gmm_hidden=(64, 64), history=4)).eval()
     policy = Policy(net, WORKSPACE, sample=False)
     stream = observations(7)
     for t, obs in enumerate(stream):
         action = policy.act(obs)
+        if prepared:
+            policy.prepare()
+            assert policy.prefix is not None and policy.prefix[0][0].shape[2] == min(t + 1, 3) * net.tokens_per_step
         window = stream[max(0, t + 1 - CONFIG.history): t + 1]
         assert np.allclose(action, full_forward_mode(net, window), atol=1e-5), t
     assert len(policy.history) == CONFIG.history
@@ -52,8 +56,23 @@ def test_reset_clears_the_history():
     stream = observations(3)
     first = policy.act(stream[0])
     policy.act(stream[1])
+    policy.prepare()   # work done for a next frame that never comes: a reset drops it with the history
     policy.reset()
-    assert len(policy.history) == 0 and np.allclose(policy.act(stream[0]), first)
+    assert len(policy.history) == 0 and policy.prefix is None and np.allclose(policy.act(stream[0]), first)
+
+
+def test_preparing_between_frames_changes_no_action_even_with_sampling_and_masking():
+    net = GrootPolicyNet(config_named("cpu-ee", group_size=16, gmm_hidden=(64, 64), history=4,
+                                      mask_at_inference=True)).eval()
+    stream = observations(8)
+    for history in (1, 4):
+        plain, prepared = (Policy(net, WORKSPACE, seed=5, history=history) for _ in range(2))
+        for obs in stream:
+            a = plain.act(obs)
+            b = prepared.act(obs)
+            prepared.prepare()
+            prepared.prepare()   # a second call reuses the first's work
+            assert np.allclose(a, b, atol=1e-5), history
 
 
 def test_a_shorter_history_keeps_only_the_newest_steps():

@@ -367,6 +367,7 @@ class PolicyNode(Node):
             return
         self.log_transition(command.kind, was_stalled, age_s)
         self.publish(command)
+        self.loop.prepare()   # the next frame's work that does not need it, while it is on its way
 
     def log_transition(self, kind: str, was_stalled: bool, age_s: float) -> None:
         if kind in (STALE, MISSING):
