@@ -12,7 +12,8 @@ camera driver feeds the graph, without the simulator's physics and rendering on 
   answers; between frames the node re-sends the newest frame's command each tick);
 - command period jitter: |interval between consecutive commands − 50 ms|, as this listener receives them and (trigger
   timer) as policy_node published them (its /diagnostics, over every tick since it was enabled);
-- policy tick: ``Policy.act`` time as policy_node reports it on ``/diagnostics``.
+- policy tick: ``Policy.act`` time as policy_node reports it on ``/diagnostics``, with the acting thread's CPU time
+  in it (the rest is waiting for a CPU) and the time ``Policy.prepare`` takes between frames.
 
     .venv/bin/python bench/latency_bench.py --checkpoint checkpoints/stack/policy.pt \\
         --annotation checkpoints/stack/annotation [--duration 30] [--repeats 3] [--bag BAG]
@@ -85,7 +86,9 @@ def main() -> None:
     rows = [{"quantity": q, **percentiles(np.concatenate([r["samples"][q] for r in runs])),
              "p99_per_run": [percentiles(r["samples"][q])["p99"] for r in runs]} for q in quantities]
     for key, label in (("node_jitter", "command period jitter at policy_node (its /diagnostics)"),
-                       ("tick", "policy tick (Policy.act, from /diagnostics)")):
+                       ("tick", "policy tick (Policy.act, from /diagnostics)"),
+                       ("tick_cpu", "... of which CPU time of the acting thread"),
+                       ("prepare", "Policy.prepare between frames (off the tick)")):
         if all(key in r for r in runs):   # node jitter: trigger timer only (the node's own publish times)
             per_run = [r[key] for r in runs]
             rows.append({"quantity": label, "n": sum(v["n"] for v in per_run),
@@ -188,9 +191,10 @@ def measure(args, index: int) -> dict:
            "summary": f"{len(measured_cmd)} commands in {args.duration:.0f} s answering {len(first_answer)} distinct "
                       f"frames; stale commands: {values.get('stale_commands', '?')}, missing: "
                       f"{values.get('missing_commands', '?')}"}
-    if "tick_ms_p99" in values:
-        run["tick"] = {"n": int(float(values.get("observations", 0))),
-                       **{k: float(values[f"tick_ms_{k}"]) for k in ("median", "p99", "max")}}
+    for key in ("tick", "tick_cpu", "prepare"):
+        if f"{key}_ms_p99" in values:
+            run[key] = {"n": int(float(values.get("observations", 0))),
+                        **{k: float(values[f"{key}_ms_{k}"]) for k in ("median", "p99", "max")}}
     if "period_jitter_ms_p99" in values:
         run["node_jitter"] = {"n": int(values["period_jitter_intervals"]),
                               **{k: float(values[f"period_jitter_ms_{k}"]) for k in ("median", "p99", "max")}}

@@ -77,6 +77,8 @@ class ControlLoop:
         self.last_stamp_ns: Optional[int] = None
         self.counts: Dict[str, int] = {POLICY: 0, WARMUP: 0, STALE: 0, MISSING: 0}
         self.tick_ms: Deque[float] = deque(maxlen=2000)      # Policy.act: observation → action
+        # ... the CPU time the acting thread spent in it: tick − tick_cpu is time spent waiting for a CPU (or the GIL)
+        self.tick_cpu_ms: Deque[float] = deque(maxlen=2000)
         self.prepare_ms: Deque[float] = deque(maxlen=2000)   # Policy.prepare: the work done between frames
         self.stalled = False            # in a stale period now (the node logs the transitions)
 
@@ -118,9 +120,10 @@ class ControlLoop:
         answered (the consumer holds the last command: zero-order hold)."""
         if stamp_ns == self.last_stamp_ns:
             return None
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         action = self.policy.act(observation, mode=self.mode)
         self.tick_ms.append((time.perf_counter() - start) * 1e3)
+        self.tick_cpu_ms.append((time.thread_time() - cpu_start) * 1e3)
         self.last_stamp_ns = stamp_ns
         self.seen += 1
         if self.seen <= self.warmup_observations:
@@ -150,7 +153,7 @@ class ControlLoop:
     def statistics(self) -> Dict[str, float]:
         stats = {"enabled": float(self.enabled), "observations": float(self.seen),
                  **{f"{k}_commands": float(v) for k, v in self.counts.items()}}
-        for name, times in (("tick", self.tick_ms), ("prepare", self.prepare_ms)):
+        for name, times in (("tick", self.tick_ms), ("tick_cpu", self.tick_cpu_ms), ("prepare", self.prepare_ms)):
             ms = np.asarray(list(times), np.float64)   # list(): one atomic copy (a worker may append)
             stats.update({f"{name}_ms_median": float(np.median(ms)) if ms.size else float("nan"),
                           f"{name}_ms_p99": float(np.percentile(ms, 99)) if ms.size else float("nan"),

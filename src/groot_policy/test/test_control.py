@@ -196,6 +196,7 @@ def test_background_acting_prepares_the_next_step_after_each_command_and_a_reset
     assert acting.take()[0].stamp_ns == 1 and loop.policy.prefix is not None
     stats = loop.statistics()
     assert stats["prepare_ms_median"] > 0 and stats["tick_ms_median"] > 0
+    assert 0 < stats["tick_cpu_ms_median"] <= stats["tick_ms_median"] * 1.05 + 0.1   # CPU time within the wall time
     with acting.exclusive() as held:
         held.reset()
     assert loop.policy.prefix is None and len(loop.policy.history) == 0
