@@ -12,5 +12,5 @@ seed: 0
 # Grasp-size augmentation (groot_policy.train.scale_gripper_closure): each window's finger opening read as if
 # the fingers had closed on an object up to ~2.8x wider across them. Without it a lift policy trained on the
 # 4 cm cube did not lift a 6 cm box it had closed on (the fingers stop 6.3 cm apart, an opening the demos show
-# only while open): lift new-object 50 -> 83 % (README, Closed-loop results).
+# only while open): lift new-object 50 -> 80 % (README, Closed-loop results).
 gripper_closure_scale: [0.35, 1.0]
