@@ -62,7 +62,8 @@ class SpeedLimits:
 
 class ControlLoop:
     def __init__(self, policy: Policy, *, warmup_observations: int = 0, stale_after_s: float = 0.15,
-                 limits: SpeedLimits = SpeedLimits(), enabled: bool = False, mode: bool = True) -> None:
+                 limits: SpeedLimits = SpeedLimits(), enabled: bool = False, mode: bool = True,
+                 prepare_ahead: bool = True) -> None:
         if warmup_observations < 0 or stale_after_s <= 0:
             raise ValueError(f"warm-up {warmup_observations} observations, stale limit {stale_after_s} s: "
                              f"expected ≥ 0 and > 0")
@@ -71,6 +72,7 @@ class ControlLoop:
         self.stale_after_s = float(stale_after_s)
         self.limits = limits
         self.mode = bool(mode)          # True: the GMM's most likely mode; False: sample
+        self.prepare_ahead = bool(prepare_ahead)   # False: prepare() does nothing and act does all the work
         self.enabled = bool(enabled)
         self.gripper = -1.0             # held through stale periods; open until the policy says otherwise
         self.seen = 0                   # observations given to the policy since the last reset
@@ -137,7 +139,7 @@ class ControlLoop:
     def prepare(self) -> None:
         """Between frames, once the command is out: the next act's work that does not need its frame
         (Policy.prepare). Nothing while disabled (the history is dropped then)."""
-        if not self.enabled or self.policy.prefix is not None:
+        if not (self.enabled and self.prepare_ahead) or self.policy.prefix is not None:
             return
         start = time.perf_counter()
         self.policy.prepare()

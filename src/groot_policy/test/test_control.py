@@ -286,3 +286,14 @@ def test_phase_lock_without_observations_keeps_the_nominal_period_and_refuses_ba
         PhaseLock(0.05, margin_s=0.06)
     with pytest.raises(ValueError, match="quantile"):
         PhaseLock(0.05, 0.003, quantile=1.0)
+
+
+def test_prepare_ahead_off_leaves_all_the_work_to_act_with_the_same_commands():
+    ahead, inline = make_loop(enabled=True), make_loop(enabled=True, prepare_ahead=False)
+    for stamp in range(1, 6):
+        a, b = ahead.tick(observation(stamp), stamp, 0.0), inline.tick(observation(stamp), stamp, 0.0)
+        ahead.prepare()
+        inline.prepare()
+        assert ahead.policy.prefix is not None and inline.policy.prefix is None
+        assert np.allclose(a.linear, b.linear, atol=1e-5) and np.allclose(a.angular, b.angular, atol=1e-5)
+    assert len(ahead.prepare_ms) == 5 and not inline.prepare_ms

@@ -92,6 +92,9 @@ class PolicyNode(Node):
             read_only=True)).value
         if group_masking not in ("checkpoint", "masked", "unmasked"):
             raise ValueError(f"parameter group_masking {group_masking!r}: expected checkpoint, masked or unmasked")
+        prepare_ahead = p("prepare_ahead", True, describe(
+            "once a command is out, run the temporal transformer over the steps that will precede the next frame "
+            "(Policy.prepare: exact), so the next tick passes only the new frame through it", read_only=True)).value
         history = p("history", 0, describe(
             "observations the temporal transformer reads (0 = the checkpoint's history; fewer shortens the context)",
             min=0, max=100, integer=True, read_only=True)).value
@@ -134,7 +137,7 @@ class PolicyNode(Node):
         self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed, history=history or None),
                                 warmup_observations=warmup, stale_after_s=stale_after,
                                 limits=SpeedLimits(max_linear, max_angular), enabled=enabled,
-                                mode=sampling == "mode")
+                                mode=sampling == "mode", prepare_ahead=prepare_ahead)
         self.checkpoint = checkpoint
         self.warm_up_network(workspace)
         self.acting, self.phase = None, None
