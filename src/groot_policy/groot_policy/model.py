@@ -161,7 +161,6 @@ class TransformerBlock(nn.Module):
     def forward(self, x: torch.Tensor, allowed: Optional[torch.Tensor], query: Optional[int] = None) -> torch.Tensor:
         """(B, N, E) → (B, N, E); with ``query``, only that token's output (B, 1, E), attending to all N
         (``allowed`` is then ignored: the caller picks a token that may see every other)."""
-        b, n, _ = x.shape
         q, k, v = self.keys_values(x)
         if query is not None:
             x, q, allowed = x[:, query:query + 1], q[:, :, query:query + 1], None
@@ -347,8 +346,7 @@ class GrootPolicyNet(nn.Module):
                                   ) -> torch.Tensor:
         """``newest_action_token`` of a window whose first P steps are in ``cache`` (:meth:`prefix_cache`) and
         whose last is ``step`` (B, 1, N, E): only the newest step's N tokens pass through the blocks."""
-        b, _, n, e = step.shape
-        p = cache[0][0].shape[2] // n
+        p = cache[0][0].shape[2] // step.shape[2]   # steps in the cache
         x = step[:, 0] + self.temporal(p + 1)[p][None, None, :]              # (B, N, E), position p
         for index, (block, (k_prefix, v_prefix)) in enumerate(zip(self.blocks, cache)):
             q, k, v = block.keys_values(x)
