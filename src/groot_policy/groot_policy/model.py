@@ -158,13 +158,9 @@ class TransformerBlock(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(dim, mlp_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(mlp_dim, dim),
                                  nn.Dropout(dropout))
 
-    def forward(self, x: torch.Tensor, allowed: Optional[torch.Tensor], query: Optional[int] = None) -> torch.Tensor:
-        """(B, N, E) → (B, N, E); with ``query``, only that token's output (B, 1, E), attending to all N
-        (``allowed`` is then ignored: the caller picks a token that may see every other)."""
-        q, k, v = self.keys_values(x)
-        if query is not None:
-            x, q, allowed = x[:, query:query + 1], q[:, :, query:query + 1], None
-        return self.attend(x, q, k, v, allowed)
+    def forward(self, x: torch.Tensor, allowed: Optional[torch.Tensor]) -> torch.Tensor:
+        """(B, N, E) → (B, N, E), each token attending where ``allowed`` says."""
+        return self.attend(x, *self.keys_values(x), allowed)
 
     def keys_values(self, x: torch.Tensor):
         """Queries, keys and values of (B, N, E) tokens, each (B, heads, N, head_dim)."""
@@ -316,12 +312,17 @@ class GrootPolicyNet(nn.Module):
 
     def temporal_forward(self, step_tokens: torch.Tensor) -> torch.Tensor:
         """(B, T, N, E) step tokens → (B, T, E) action-token outputs, block-causal over T."""
-        return self._temporal_pass(step_tokens, newest_only=False)
+        b, t, n, e = step_tokens.shape
+        x = (step_tokens + self.temporal(t)[None, :, None, :]).reshape(b, t * n, e)
+        allowed = block_causal_mask(t, n, device=x.device)
+        for block in self.blocks:
+            x = block(x, allowed)
+        return self.norm(x).view(b, t, n, e)[:, :, 0]
 
     def newest_action_token(self, step_tokens: torch.Tensor) -> torch.Tensor:
-        """``temporal_forward(step_tokens)[:, -1]`` for inference, cheaper: the last block computes only the
-        newest step's action token (which sees every step), not all T·N outputs — a quarter of the work."""
-        return self._temporal_pass(step_tokens, newest_only=True)
+        """``temporal_forward(step_tokens)[:, -1]`` for inference, cheaper: the earlier steps as a prefix cache,
+        then only the newest step's tokens (and, in the last block, its action token alone) through the blocks."""
+        return self.newest_action_token_after(step_tokens[:, -1:], self.prefix_cache(step_tokens[:, :-1]))
 
     def prefix_cache(self, step_tokens: torch.Tensor) -> List[Tuple[torch.Tensor, torch.Tensor]]:
         """Every block's keys and values for ``step_tokens`` (B, P, N, E), taken as the first P steps of a
@@ -355,16 +356,6 @@ class GrootPolicyNet(nn.Module):
                 x, q = x[:, :1], q[:, :, :1]
             x = block.attend(x, q, k, v, None)   # the newest step sees all earlier steps and all of its own
         return self.norm(x)[:, 0]
-
-    def _temporal_pass(self, step_tokens: torch.Tensor, newest_only: bool) -> torch.Tensor:
-        b, t, n, e = step_tokens.shape
-        x = (step_tokens + self.temporal(t)[None, :, None, :]).reshape(b, t * n, e)
-        allowed = block_causal_mask(t, n, device=x.device)
-        for block in self.blocks[:-1] if newest_only else self.blocks:
-            x = block(x, allowed)
-        if newest_only:
-            return self.norm(self.blocks[-1](x, None, query=(t - 1) * n))[:, 0]
-        return self.norm(x).view(b, t, n, e)[:, :, 0]
 
     #: the batch keys a step's observation is made of, in encode_step_tokens' argument order
     observation_keys = ("neighbourhoods", "centres", "joints", "gripper")
