@@ -62,6 +62,7 @@ def probe_episode(sim: SimTask, policy: Policy, seed: int, object_ids: list, hor
     intrinsics = CameraIntrinsics(obs.depth_m.shape[1], obs.depth_m.shape[0], sim.intrinsics_matrix())
     start_yaw = yaw_of(obs.object_poses[0][:3, :3], axis=0)
     closed = None
+    start_z, peak_z = obs.object_poses[0][2, 3], obs.object_poses[0][2, 3]
     for step in range(horizon):
         masks = obs.masks
         if vos is not None:
@@ -82,11 +83,17 @@ def probe_episode(sim: SimTask, policy: Policy, seed: int, object_ids: list, hor
                           yaw_of(obs.ee_pose[:3, :3], axis=1) - yaw_of(target[:3, :3], axis=0)))), 1),
                       "opening_cm": round(100 * float(gripper_opening(obs.finger_positions)[0]), 2)}
         obs = sim.step(action)
+        peak_z = max(peak_z, obs.object_poses[0][2, 3])
         if obs.success:
             break
+    # Whether the grasp held (the object rose) and, for stack, where the picked cube ended against the base one.
+    outcome = {"lifted_cm": round(100 * float(peak_z - start_z), 1)}
+    if len(obs.object_poses) > 1:
+        outcome["end_vs_second_object_cm"] = (100 * (obs.object_poses[0][:3, 3]
+                                                     - obs.object_poses[1][:3, 3])).round(1).tolist()
     stray_share = float(np.max(np.mean(stray, axis=0))) if stray else None
     return {"seed": seed, "success": bool(obs.success), "steps": step + 1, "stray_share": stray_share,
-            "object_yaw_mod180_deg": round(float(np.degrees(start_yaw) % 180), 1), "close": closed}
+            "object_yaw_mod180_deg": round(float(np.degrees(start_yaw) % 180), 1), "close": closed, **outcome}
 
 
 def main() -> None:
@@ -120,12 +127,13 @@ def main() -> None:
                 for seed in tqdm(seed_list(args.seeds), desc="episodes")]
     sim.close()
     lines = ["| seed | success | object yaw mod 180° | close step | eef in object frame (cm) | fingers vs object x (°) "
-             "| opening at close (cm) | tracked pixels not the object's |", "|---|---|---|---|---|---|---|---|"]
+             "| opening at close (cm) | object lifted (cm) | at the end, object − second object (cm) "
+             "| tracked pixels not the object's |", "|---|---|---|---|---|---|---|---|---|---|"]
     for e in episodes:
         c = e["close"] or {}
         lines.append(f"| {e['seed']} | {'yes' if e['success'] else 'no'} | {e['object_yaw_mod180_deg']:.0f} | "
                      f"{c.get('step', '—')} | {c.get('ee_in_object_cm', '—')} | {c.get('fingers_vs_object_x_deg', '—')} "
-                     f"| {c.get('opening_cm', '—')} | "
+                     f"| {c.get('opening_cm', '—')} | {e['lifted_cm']} | {e.get('end_vs_second_object_cm', '—')} | "
                      f"{'—' if e['stray_share'] is None else format(e['stray_share'], '.1%')} |")
     lines.append(f"\n{sum(e['success'] for e in episodes)} of {len(episodes)} succeeded.")
     name = args.name or (f"grasp_probe_{args.task}_{args.setting}" + ("_hold" if args.hold_width is not None else "")

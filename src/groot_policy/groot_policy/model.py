@@ -165,7 +165,7 @@ class TransformerBlock(nn.Module):
     def keys_values(self, x: torch.Tensor):
         """Queries, keys and values of (B, N, E) tokens, each (B, heads, N, head_dim)."""
         b, n, _ = x.shape
-        return self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        return self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4).unbind(0)
 
     def attend(self, x: torch.Tensor, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor,
                allowed: Optional[torch.Tensor]) -> torch.Tensor:
@@ -329,12 +329,20 @@ class GrootPolicyNet(nn.Module):
         window — what :meth:`newest_action_token_after` needs to append one step. Block-causal attention makes
         this exact: no step sees a later one, so the first P steps' keys and values do not depend on the step
         that follows them. The last block's are its input's (the earlier blocks' outputs)."""
-        b, p, n, e = step_tokens.shape
-        if p == 0:
-            empty = step_tokens.new_zeros(b, self.config.heads, 0, self.config.head_dim)
+        if step_tokens.shape[1] == 0:
+            empty = step_tokens.new_zeros(step_tokens.shape[0], self.config.heads, 0, self.config.head_dim)
             return [(empty, empty) for _ in self.blocks]
+        return self.prefix_kernel(*self.timed_prefix(step_tokens))
+
+    def timed_prefix(self, step_tokens: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """(B, P, N, E) steps → their tokens with the temporal code (B, P·N, E) and the block-causal mask."""
+        b, p, n, e = step_tokens.shape
         x = (step_tokens + self.temporal(p)[None, :, None, :]).reshape(b, p * n, e)
-        allowed = block_causal_mask(p, n, device=x.device)
+        return x, block_causal_mask(p, n, device=x.device)
+
+    def prefix_kernel(self, x: torch.Tensor, allowed: torch.Tensor) -> List[Tuple[torch.Tensor, torch.Tensor]]:
+        """:meth:`prefix_cache` once the tokens carry their temporal code: (B, P·N, E) and their block-causal
+        mask in, every block's keys and values out (tensors only: what :class:`TracedTemporal` compiles)."""
         cache = []
         for index, block in enumerate(self.blocks):
             q, k, v = block.keys_values(x)
@@ -347,8 +355,16 @@ class GrootPolicyNet(nn.Module):
                                   ) -> torch.Tensor:
         """``newest_action_token`` of a window whose first P steps are in ``cache`` (:meth:`prefix_cache`) and
         whose last is ``step`` (B, 1, N, E): only the newest step's N tokens pass through the blocks."""
+        return self.newest_kernel(self.timed_newest_step(step, cache), cache)
+
+    def timed_newest_step(self, step: torch.Tensor, cache: List[Tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+        """The newest step's tokens (B, 1, N, E) with the temporal code of its place after the cached steps:
+        (B, N, E)."""
         p = cache[0][0].shape[2] // step.shape[2]   # steps in the cache
-        x = step[:, 0] + self.temporal(p + 1)[p][None, None, :]              # (B, N, E), position p
+        return step[:, 0] + self.temporal(p + 1)[p][None, None, :]
+
+    def newest_kernel(self, x: torch.Tensor, cache: List[Tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+        """:meth:`newest_action_token_after` once the newest step carries its temporal code (tensors only)."""
         for index, (block, (k_prefix, v_prefix)) in enumerate(zip(self.blocks, cache)):
             q, k, v = block.keys_values(x)
             k, v = torch.cat([k_prefix, k], dim=2), torch.cat([v_prefix, v], dim=2)
@@ -376,3 +392,58 @@ class GrootPolicyNet(nn.Module):
         if valid is None:
             return -log_prob.mean()
         return -(log_prob * valid).sum() / valid.sum().clamp(min=1)
+
+
+class _PrefixPass(nn.Module):
+    def __init__(self, net: GrootPolicyNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> Tuple[torch.Tensor, ...]:
+        return tuple(t for pair in self.net.prefix_kernel(x, allowed) for t in pair)
+
+
+class _NewestPass(nn.Module):
+    def __init__(self, net: GrootPolicyNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor, *cache: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        params = self.net.head(self.net.newest_kernel(x, list(zip(cache[0::2], cache[1::2]))))
+        return params["means"], params["stds"], params["logits"]
+
+
+class TracedTemporal:
+    """The temporal transformer's two inference passes of an eval-mode ``net`` — :meth:`prefix_cache` and the
+    newest step through the blocks and the GMM head — as frozen TorchScript traces: the same numbers (the tests
+    hold them equal for every prefix length), without Python between torch's ops and without holding the GIL
+    while they run (README, Policy network: ~0.6 ms less per act). Sizes (steps, tokens per step) stay inputs;
+    the weights are frozen in, so it is built again for changed weights."""
+
+    def __init__(self, net: GrootPolicyNet) -> None:
+        if net.training:
+            raise ValueError("TracedTemporal: expected an eval-mode network (dropout would be traced in)")
+        self.net = net
+        c, n = net.config, net.tokens_per_step
+        steps = max(1, c.history - 1)
+        like = net.action_token
+        x = torch.zeros(1, steps * n, c.embed_dim, device=like.device, dtype=like.dtype)
+        allowed = block_causal_mask(steps, n, device=like.device)
+        with torch.no_grad():
+            self._prefix = torch.jit.freeze(torch.jit.trace(_PrefixPass(net).eval(), (x, allowed), check_trace=False))
+            cache = self._prefix(x, allowed)
+            self._newest = torch.jit.freeze(torch.jit.trace(_NewestPass(net).eval(), (x[:, :n], *cache),
+                                                            check_trace=False))
+
+    def prefix_cache(self, step_tokens: torch.Tensor) -> List[Tuple[torch.Tensor, torch.Tensor]]:
+        """As :meth:`GrootPolicyNet.prefix_cache`."""
+        if step_tokens.shape[1] == 0:
+            return self.net.prefix_cache(step_tokens)
+        flat = self._prefix(*self.net.timed_prefix(step_tokens))
+        return list(zip(flat[0::2], flat[1::2]))
+
+    def head_after(self, step: torch.Tensor, cache: List[Tuple[torch.Tensor, torch.Tensor]]) -> Dict[str, torch.Tensor]:
+        """``net.head(net.newest_action_token_after(step, cache))``."""
+        flat = [t for pair in cache for t in pair]
+        means, stds, logits = self._newest(self.net.timed_newest_step(step, cache), *flat)
+        return {"means": means, "stds": stds, "logits": logits}

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from groot_perception.pointcloud import Workspace, group_points
-from groot_policy.model import CENTRE_UNIT_M, NEIGHBOURHOOD_UNIT_M, GrootPolicyNet, gmm_sample
+from groot_policy.model import CENTRE_UNIT_M, NEIGHBOURHOOD_UNIT_M, GrootPolicyNet, TracedTemporal, gmm_sample
 
 
 def workspace_centre(workspace: Workspace) -> np.ndarray:
@@ -71,9 +71,12 @@ class Observation:
 
 class Policy:
     def __init__(self, net: GrootPolicyNet, workspace: Workspace, *, sample: bool = True, seed: int = 0,
-                 device: str = "cpu", history: Optional[int] = None) -> None:
-        """``history``: steps of context kept (default and maximum: the network's training history)."""
+                 device: str = "cpu", history: Optional[int] = None, torchscript: bool = False) -> None:
+        """``history``: steps of context kept (default and maximum: the network's training history).
+        ``torchscript``: the temporal transformer and head as frozen traces (:class:`TracedTemporal`; the same
+        actions, less time per act), built here for the network as it is now."""
         self.net = net.to(device).eval()
+        self.traced = TracedTemporal(self.net) if torchscript else None
         self.workspace = workspace
         self.sample = sample
         self.device = device
@@ -94,7 +97,7 @@ class Policy:
         """Ahead of the next ``act``: the transformer's pass over the steps that will precede its frame (the
         newest ``history − 1``), so that ``act`` then runs only the new frame's tokens through it."""
         if self.prefix is None:
-            self.prefix = self.net.prefix_cache(self._steps_before_next())
+            self.prefix = (self.traced or self.net).prefix_cache(self._steps_before_next())
 
     def _steps_before_next(self) -> torch.Tensor:
         """(1, P, N, E): the cached steps that the next frame's window starts with."""
@@ -148,7 +151,8 @@ class Policy:
         self.prepare()   # done already when the caller prepared between frames
         prefix, self.prefix = self.prefix, None
         self.history.append(tokens[:, 0])
-        params = self.net.head(self.net.newest_action_token_after(tokens, prefix))
+        params = (self.traced.head_after(tokens, prefix) if self.traced is not None
+                  else self.net.head(self.net.newest_action_token_after(tokens, prefix)))
         use_mode = (not self.sample) if mode is None else mode
         action = gmm_sample(params, generator=self.generator, mode=use_mode)[0]
         return action.cpu().numpy().astype(np.float64)

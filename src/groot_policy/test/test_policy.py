@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from groot_perception.pointcloud import group_points, load_workspace
-from groot_policy.model import GrootPolicyNet, config_named, gmm_sample
+from groot_policy.model import GrootPolicyNet, TracedTemporal, config_named, gmm_sample
 from groot_policy.policy import Observation, Policy, normalize_groups
 
 CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
@@ -73,6 +73,23 @@ def test_preparing_between_frames_changes_no_action_even_with_sampling_and_maski
             prepared.prepare()
             prepared.prepare()   # a second call reuses the first's work
             assert np.allclose(a, b, atol=1e-5), history
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_the_torchscript_temporal_pass_gives_the_eager_actions_for_every_prefix_length(masked):
+    """Traced once (at the full prefix), run from an empty history to a full one, prepared or not, sampled."""
+    torch.manual_seed(0)
+    net = GrootPolicyNet(config_named("cpu-ee", group_size=16, gmm_hidden=(64, 64), history=4,
+                                      mask_at_inference=masked)).eval()
+    eager, traced = Policy(net, WORKSPACE, seed=5), Policy(net, WORKSPACE, seed=5, torchscript=True)
+    for t, obs in enumerate(observations(7)):
+        assert np.allclose(eager.act(obs), traced.act(obs), atol=1e-5), t
+        if t % 2:
+            eager.prepare(), traced.prepare()
+            for (k, v), (tk, tv) in zip(eager.prefix, traced.prefix):
+                assert torch.allclose(k, tk, atol=1e-5) and torch.allclose(v, tv, atol=1e-5)
+    with pytest.raises(ValueError, match="eval-mode"):
+        TracedTemporal(GrootPolicyNet(CONFIG).train())
 
 
 def test_a_shorter_history_keeps_only_the_newest_steps():

@@ -95,6 +95,9 @@ class PolicyNode(Node):
         prepare_ahead = p("prepare_ahead", True, describe(
             "once a command is out, run the temporal transformer over the steps that will precede the next frame "
             "(Policy.prepare: exact), so the next tick passes only the new frame through it", read_only=True)).value
+        torchscript = p("torchscript", False, describe(
+            "run the temporal transformer and GMM head as frozen TorchScript traces (TracedTemporal: the same "
+            "actions, less Python per tick, the GIL free while they run)", read_only=True)).value
         history = p("history", 0, describe(
             "observations the temporal transformer reads (0 = the checkpoint's history; fewer shortens the context)",
             min=0, max=100, integer=True, read_only=True)).value
@@ -134,7 +137,8 @@ class PolicyNode(Node):
             from dataclasses import replace
             net.config = replace(net.config, mask_at_inference=group_masking == "masked")
         self.num_objects = net.config.num_objects
-        self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed, history=history or None),
+        self.loop = ControlLoop(Policy(net, workspace, sample=sampling == "sample", seed=seed, history=history or None,
+                                       torchscript=torchscript),
                                 warmup_observations=warmup, stale_after_s=stale_after,
                                 limits=SpeedLimits(max_linear, max_angular), enabled=enabled,
                                 mode=sampling == "mode", prepare_ahead=prepare_ahead)
