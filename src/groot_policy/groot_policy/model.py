@@ -14,6 +14,7 @@ Shapes (B batch, T steps, O objects, G groups, K neighbours): ``neighbourhoods``
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass, replace
 from typing import Dict, List, Optional, Tuple
 
@@ -287,18 +288,37 @@ class GrootPolicyNet(nn.Module):
     def encode_step_tokens(self, neighbourhoods: torch.Tensor, centres: torch.Tensor, joints: torch.Tensor,
                            gripper: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         """Tokens of each step, before temporal encoding: (B, T, tokens_per_step, E)."""
+        self.check_groups(neighbourhoods)
+        neighbourhoods, centres = self.select_groups(neighbourhoods, centres, generator)
+        return self.tokens_of_groups(neighbourhoods, centres, joints, gripper)
+
+    def check_groups(self, neighbourhoods: torch.Tensor) -> None:
         c = self.config
-        b, t, o, g, k, _ = neighbourhoods.shape
+        o, g, k = neighbourhoods.shape[2:5]
         if (o, g, k) != (c.num_objects, c.num_groups, c.group_size):
             raise ValueError(f"point groups {(o, g, k)}: expected (objects, groups, neighbours) = "
                              f"{(c.num_objects, c.num_groups, c.group_size)} for the '{c.name}' configuration")
+
+    def select_groups(self, neighbourhoods: torch.Tensor, centres: torch.Tensor,
+                      generator: Optional[torch.Generator] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The groups that are encoded: all, or when masking a random subset of each object's, exactly
+        ``groups_kept()``, chosen before encoding (as Point-MAE/GROOT encode only the visible groups: the
+        encoder's cost falls with the mask ratio)."""
+        b, t, o, g, k, _ = neighbourhoods.shape
         kept = self.groups_kept()
-        if kept < g:  # a random subset of each object's groups, exactly `kept`, chosen before encoding (as
-            # Point-MAE/GROOT encode only the visible groups: the encoder's cost falls with the mask ratio)
-            scores = torch.rand(b, t, o, g, generator=generator, device=neighbourhoods.device)
-            index = scores.argsort(dim=-1)[..., :kept]
-            neighbourhoods = torch.gather(neighbourhoods, 3, index[..., None, None].expand(-1, -1, -1, -1, k, 3))
-            centres = torch.gather(centres, 3, index[..., None].expand(-1, -1, -1, -1, 3))
+        if kept == g:
+            return neighbourhoods, centres
+        scores = torch.rand(b, t, o, g, generator=generator, device=neighbourhoods.device)
+        index = scores.argsort(dim=-1)[..., :kept]
+        return (torch.gather(neighbourhoods, 3, index[..., None, None].expand(-1, -1, -1, -1, k, 3)),
+                torch.gather(centres, 3, index[..., None].expand(-1, -1, -1, -1, 3)))
+
+    def tokens_of_groups(self, neighbourhoods: torch.Tensor, centres: torch.Tensor, joints: torch.Tensor,
+                         gripper: torch.Tensor) -> torch.Tensor:
+        """:meth:`encode_step_tokens` of the selected groups (tensors only: what :class:`TracedInference`
+        compiles)."""
+        c = self.config
+        b, t, o, kept, k, _ = neighbourhoods.shape
         groups = self.group_encoder(neighbourhoods.reshape(-1, k, 3)).view(b, t, o, kept, -1)
         if c.ee_relative_centres:   # the raw arm input ends with the end-effector position in metres
             ee = (joints[..., c.joint_dim:c.joint_dim + 3] - self.centre_origin) / CENTRE_UNIT_M       # (B, T, 3)
@@ -306,9 +326,8 @@ class GrootPolicyNet(nn.Module):
         groups = groups + self.centre_embedding(centres)
         action = self.action_token.expand(b, t, 1, -1)
         joints, gripper = self.normalized_proprio(joints, gripper)
-        step = torch.cat([action, self.joint_token(joints)[:, :, None], self.gripper_token(gripper)[:, :, None],
+        return torch.cat([action, self.joint_token(joints)[:, :, None], self.gripper_token(gripper)[:, :, None],
                           groups.reshape(b, t, o * kept, -1)], dim=2)
-        return step
 
     def temporal_forward(self, step_tokens: torch.Tensor) -> torch.Tensor:
         """(B, T, N, E) step tokens → (B, T, E) action-token outputs, block-causal over T."""
@@ -342,7 +361,7 @@ class GrootPolicyNet(nn.Module):
 
     def prefix_kernel(self, x: torch.Tensor, allowed: torch.Tensor) -> List[Tuple[torch.Tensor, torch.Tensor]]:
         """:meth:`prefix_cache` once the tokens carry their temporal code: (B, P·N, E) and their block-causal
-        mask in, every block's keys and values out (tensors only: what :class:`TracedTemporal` compiles)."""
+        mask in, every block's keys and values out (tensors only: what :class:`TracedInference` compiles)."""
         cache = []
         for index, block in enumerate(self.blocks):
             q, k, v = block.keys_values(x)
@@ -394,6 +413,16 @@ class GrootPolicyNet(nn.Module):
         return -(log_prob * valid).sum() / valid.sum().clamp(min=1)
 
 
+class _StepTokensPass(nn.Module):
+    def __init__(self, net: GrootPolicyNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, neighbourhoods: torch.Tensor, centres: torch.Tensor, joints: torch.Tensor,
+                gripper: torch.Tensor) -> torch.Tensor:
+        return self.net.tokens_of_groups(neighbourhoods, centres, joints, gripper)
+
+
 class _PrefixPass(nn.Module):
     def __init__(self, net: GrootPolicyNet) -> None:
         super().__init__()
@@ -413,27 +442,51 @@ class _NewestPass(nn.Module):
         return params["means"], params["stds"], params["logits"]
 
 
-class TracedTemporal:
-    """The temporal transformer's two inference passes of an eval-mode ``net`` — :meth:`prefix_cache` and the
-    newest step through the blocks and the GMM head — as frozen TorchScript traces: the same numbers (the tests
-    hold them equal for every prefix length), without Python between torch's ops and without holding the GIL
-    while they run (README, Policy network: ~0.6 ms less per act). Sizes (steps, tokens per step) stay inputs;
-    the weights are frozen in, so it is built again for changed weights."""
+def _frozen_trace(module: nn.Module, inputs: Tuple[torch.Tensor, ...]) -> torch.jit.ScriptModule:
+    # torch 2.13 marks TorchScript deprecated in favour of torch.compile; on this CPU torch.compile of the newest
+    # step took 31 s per start (a C++ toolchain at run time) for the same speed (README, Policy network), so
+    # the trace stays, without its notices in every policy_node log.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
+        return torch.jit.freeze(torch.jit.trace(module.eval(), inputs, check_trace=False))
+
+
+class TracedInference:
+    """An eval-mode ``net``'s per-frame inference — a step's tokens from its selected groups (point networks),
+    the temporal transformer's :meth:`~GrootPolicyNet.prefix_cache`, and the newest step through the blocks and
+    the GMM head — as frozen TorchScript traces: the same numbers (the tests hold them equal for every prefix
+    length), without Python between torch's ops and without the GIL while they run (README, Policy network).
+    Group selection (the seeded random masking) and the temporal codes stay in Python; sizes (steps, tokens per
+    step) stay inputs. The weights are frozen in: build it again after changing them."""
 
     def __init__(self, net: GrootPolicyNet) -> None:
         if net.training:
-            raise ValueError("TracedTemporal: expected an eval-mode network (dropout would be traced in)")
+            raise ValueError("TracedInference: expected an eval-mode network (dropout would be traced in)")
         self.net = net
         c, n = net.config, net.tokens_per_step
-        steps = max(1, c.history - 1)
         like = net.action_token
-        x = torch.zeros(1, steps * n, c.embed_dim, device=like.device, dtype=like.dtype)
+        zeros = lambda *shape: torch.zeros(*shape, device=like.device, dtype=like.dtype)
+        steps = max(1, c.history - 1)
+        x = zeros(1, steps * n, c.embed_dim)
         allowed = block_causal_mask(steps, n, device=like.device)
         with torch.no_grad():
-            self._prefix = torch.jit.freeze(torch.jit.trace(_PrefixPass(net).eval(), (x, allowed), check_trace=False))
-            cache = self._prefix(x, allowed)
-            self._newest = torch.jit.freeze(torch.jit.trace(_NewestPass(net).eval(), (x[:, :n], *cache),
-                                                            check_trace=False))
+            self._tokens = None
+            if c.observation == "points":
+                kept = net.groups_kept()
+                self._tokens = _frozen_trace(_StepTokensPass(net), (
+                    zeros(1, 1, c.num_objects, kept, c.group_size, 3), zeros(1, 1, c.num_objects, kept, 3),
+                    zeros(1, 1, net.arm_dim), zeros(1, 1, c.gripper_dim)))
+            self._prefix = _frozen_trace(_PrefixPass(net), (x, allowed))
+            self._newest = _frozen_trace(_NewestPass(net), (x[:, :n], *self._prefix(x, allowed)))
+
+    def encode_step_tokens(self, *observation: torch.Tensor, generator: Optional[torch.Generator] = None
+                           ) -> torch.Tensor:
+        """As :meth:`GrootPolicyNet.encode_step_tokens`."""
+        if self._tokens is None:   # the RGB-D baseline's image trunk runs as it is
+            return self.net.encode_step_tokens(*observation, generator=generator)
+        neighbourhoods, centres, joints, gripper = observation
+        self.net.check_groups(neighbourhoods)
+        return self._tokens(*self.net.select_groups(neighbourhoods, centres, generator), joints, gripper)
 
     def prefix_cache(self, step_tokens: torch.Tensor) -> List[Tuple[torch.Tensor, torch.Tensor]]:
         """As :meth:`GrootPolicyNet.prefix_cache`."""

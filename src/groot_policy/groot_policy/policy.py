@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from groot_perception.pointcloud import Workspace, group_points
-from groot_policy.model import CENTRE_UNIT_M, NEIGHBOURHOOD_UNIT_M, GrootPolicyNet, TracedTemporal, gmm_sample
+from groot_policy.model import CENTRE_UNIT_M, NEIGHBOURHOOD_UNIT_M, GrootPolicyNet, TracedInference, gmm_sample
 
 
 def workspace_centre(workspace: Workspace) -> np.ndarray:
@@ -73,10 +73,10 @@ class Policy:
     def __init__(self, net: GrootPolicyNet, workspace: Workspace, *, sample: bool = True, seed: int = 0,
                  device: str = "cpu", history: Optional[int] = None, torchscript: bool = False) -> None:
         """``history``: steps of context kept (default and maximum: the network's training history).
-        ``torchscript``: the temporal transformer and head as frozen traces (:class:`TracedTemporal`; the same
+        ``torchscript``: the per-frame network passes as frozen traces (:class:`TracedInference`; the same
         actions, less time per act), built here for the network as it is now."""
         self.net = net.to(device).eval()
-        self.traced = TracedTemporal(self.net) if torchscript else None
+        self.traced = TracedInference(self.net) if torchscript else None
         self.workspace = workspace
         self.sample = sample
         self.device = device
@@ -147,7 +147,8 @@ class Policy:
     @torch.no_grad()
     def act(self, observation: Observation, mode: Optional[bool] = None) -> np.ndarray:
         """The 7-D normalized OSC action for the newest observation (sampled, or the GMM mode)."""
-        tokens = self.net.encode_step_tokens(*self.observation_tensors(observation), generator=self.generator)
+        tokens = (self.traced or self.net).encode_step_tokens(*self.observation_tensors(observation),
+                                                              generator=self.generator)
         self.prepare()   # done already when the caller prepared between frames
         prefix, self.prefix = self.prefix, None
         self.history.append(tokens[:, 0])

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from groot_perception.pointcloud import group_points, load_workspace
-from groot_policy.model import GrootPolicyNet, TracedTemporal, config_named, gmm_sample
+from groot_policy.model import GrootPolicyNet, TracedInference, config_named, gmm_sample
 from groot_policy.policy import Observation, Policy, normalize_groups
 
 CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
@@ -89,7 +89,20 @@ def test_the_torchscript_temporal_pass_gives_the_eager_actions_for_every_prefix_
             for (k, v), (tk, tv) in zip(eager.prefix, traced.prefix):
                 assert torch.allclose(k, tk, atol=1e-5) and torch.allclose(v, tv, atol=1e-5)
     with pytest.raises(ValueError, match="eval-mode"):
-        TracedTemporal(GrootPolicyNet(CONFIG).train())
+        TracedInference(GrootPolicyNet(CONFIG).train())
+
+
+def test_the_torchscript_passes_serve_the_rgbd_baseline_too():
+    from groot_policy.model import build_network
+    torch.manual_seed(0)
+    net = build_network(config_named("rgbd-cpu", gmm_hidden=(64, 64), history=3)).eval()
+    eager, traced = Policy(net, WORKSPACE, seed=2), Policy(net, WORKSPACE, seed=2, torchscript=True)
+    rng = np.random.default_rng(0)
+    for t in range(4):
+        obs = Observation(None, rng.normal(0, 0.5, 7), np.array([0.04]), ee_position=rng.normal(0.5, 0.05, 3),
+                          rgb=rng.integers(0, 255, (84, 84, 3), dtype=np.uint8),
+                          depth=rng.uniform(0.5, 1.5, (84, 84)).astype(np.float32))
+        assert np.allclose(eager.act(obs), traced.act(obs), atol=1e-5), t
 
 
 def test_a_shorter_history_keeps_only_the_newest_steps():
