@@ -4,10 +4,10 @@
 against the same network re-encoding the whole 10-step window each tick (the baseline), in one run, per
 configuration.
 
-    .venv/bin/python bench/policy_tick_bench.py [--ticks 300]
+    .venv/bin/python bench/policy_tick_bench.py [--ticks 300] [--gap-ms 45 --name policy_tick_gap]
 
 Two objects × 512 points, a full 10-step history, CPU, torch threads as set by the environment.
-Results: bench/results/policy_tick.{json,md}. DESIGN §9 bar: p99 ≤ 10 ms.
+Results: bench/results/policy_tick.{json,md} (--name to change). DESIGN §9 bar: p99 ≤ 10 ms.
 """
 
 from __future__ import annotations
@@ -48,15 +48,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--ticks", type=int, default=300)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (policy_node's default is 1)")
+    parser.add_argument("--gap-ms", type=float, default=0.0,
+                        help="idle time before each prepared act, as between a graph's frames (0: back-to-back)")
+    parser.add_argument("--name", default="policy_tick", help="results file name (bench/results/NAME.{json,md})")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     workspace = load_workspace()
     observations = stream(args.ticks + 10)
     rows = []
-    for name, masked in (("cpu", False), ("cpu", True), ("cpu-ee", True), ("paper", False)):
+    for name, masked, script in (("cpu", False, False), ("cpu", True, False), ("cpu-ee", True, False),
+                                 ("cpu-ee", True, True), ("paper", False, False)):
         torch.manual_seed(0)
         net = GrootPolicyNet(config_named(name, mask_at_inference=masked)).eval()
-        policy = Policy(net, workspace)
+        policy = Policy(net, workspace, torchscript=script)
         for obs in observations[:10]:
             policy.act(obs)  # fill the history (and warm up)
         times = {"cached": [], "prepared": [], "prepare": [], "window": []}
@@ -68,13 +72,15 @@ def main() -> None:
             start = time.perf_counter()
             policy.prepare()
             times["prepare"].append(time.perf_counter() - start)
+            if args.gap_ms:
+                time.sleep(args.gap_ms / 1e3)
             start = time.perf_counter()
             policy.act(observations[t])
             times["prepared"].append(time.perf_counter() - start)
             start = time.perf_counter()
             window_tick(net, workspace, observations[t - 9: t + 1])
             times["window"].append(time.perf_counter() - start)
-        row = {"config": name + (", masked at inference" if masked else "")}
+        row = {"config": name + (", masked at inference" if masked else "") + (", TorchScript" if script else "")}
         for key, values in times.items():
             row[f"{key}_median_ms"] = float(np.median(values) * 1e3)
             row[f"{key}_p99_ms"] = float(np.percentile(values, 99) * 1e3)
@@ -84,8 +90,9 @@ def main() -> None:
              "re-encode window |\n|---|---|---|---|---|\n" + "\n".join(
                  f"| {r['config']} | {cell(r, 'prepared')} | {cell(r, 'prepare')} | {cell(r, 'cached')} | "
                  f"{cell(r, 'window')} |" for r in rows) + "\n\nmedian / p99 ms")
-    save_results("policy_tick", f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
-                 f"torch threads", table, ticks=args.ticks, rows=rows)
+    gap = f", {args.gap_ms:g} ms idle before each prepared act" if args.gap_ms else ", back-to-back"
+    save_results(args.name, f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
+                 f"torch threads{gap}", table, ticks=args.ticks, gap_ms=args.gap_ms, rows=rows)
 
 
 if __name__ == "__main__":

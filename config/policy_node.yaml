@@ -18,6 +18,8 @@ policy_node:
     phase_quantile: 0.99      # trigger timer: the tick waits for this share of frames' commands (0.5 = the typical
                               # frame; README benchmarks: camera stamp -> command p99 88 ms at 0.5, ~45-50 at 0.99)
     prepare_ahead: true       # the next step's transformer work on the earlier steps done between frames (exact)
+    torchscript: true         # the per-frame network passes as frozen TorchScript traces (same actions; README
+                              # benchmarks, same hour: in-graph tick median 8.8 -> 7.0 ms, p99 22.9 -> 17.6)
     group_masking: "masked"   # random group masking at inference, as in training and in the authors' code: README
                               # closed loop, shipped checkpoints, 3 seeds x 20 episodes: stack canonical 86.7 %
                               # against 73.3 % unmasked; "checkpoint" = the checkpoint's own setting (unmasked)

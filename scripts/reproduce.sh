@@ -2,15 +2,25 @@
 # make reproduce: the shipped demo checkpoint from nothing, by the project's own pipeline:
 #   collect (scripted expert through the graph) -> annotate (first frame, simulator masks as scribbles)
 #   -> bag2dataset (tabletop VOS) -> train (config/train_cpu.yaml's model unless MODEL=) -> checkpoints/<task>/ + provenance.json
-# TASK, N, SEED, EPOCHS, MODEL, ACTION_NOISE, IMAGES and WORK override the defaults; stages whose output exists are skipped (resumable).
+# TASK, N, SEED, EPOCHS, MODEL, TRAIN_SET, ACTION_NOISE, IMAGES and WORK override the defaults; stages whose output exists are skipped (resumable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TASK=${TASK:-stack}
 N=${N:-50}
 SEED=${SEED:-0}
-EPOCHS=${EPOCHS:-200}   # lift: 200 epochs reached 60 % canonical against 45 % after 100 (README)
+# lift: 200 epochs reached 60 % canonical against 45 % after 100 (README); the shipped stack checkpoint ran 150
+case "$TASK" in stack) EPOCHS=${EPOCHS:-150} ;; *) EPOCHS=${EPOCHS:-200} ;; esac
 MODEL=${MODEL:-}         # a configuration in groot_policy.model.CONFIGS; empty: config/train_cpu.yaml's
 MODEL_SET=(); [ -n "$MODEL" ] && MODEL_SET=(--set model="$MODEL")
+# Training config keys set on top of config/train_cpu.yaml (groot_train --set), space-separated KEY=VALUE. Stack's
+# default adds the object-instance augmentation: stack new-object with the simulator's masks 11 / 20 against 1-4 / 20
+# without it (README, Closed-loop results); on lift it changed nothing, so lift keeps the file's recipe.
+case "$TASK" in
+  stack) TRAIN_SET=${TRAIN_SET-"object_scale=[0.8,1.5]"} ;;
+  *) TRAIN_SET=${TRAIN_SET-} ;;
+esac
+read -r -a TRAIN_KEYS <<< "$TRAIN_SET"   # split on spaces, no globbing of "[...]"
+EXTRA_SET=(); for kv in "${TRAIN_KEYS[@]}"; do EXTRA_SET+=(--set "$kv"); done
 IMAGES=${IMAGES:-84}   # also keep 84x84 RGB-D frames in the training set, for the end-to-end baseline
 # DART-style actuation noise while collecting (sim_bridge action_noise): the expert's recorded commands stay clean
 # while the executed motion is perturbed, so the demonstrations show recoveries (README, "Demonstrations").
@@ -48,13 +58,13 @@ fi
 stage "train ($EPOCHS epochs, model ${MODEL:-of config/train_cpu.yaml}; resumes from $WORK/run/last.pt)"
 RESUME=""; [ -f "$WORK/run/last.pt" ] && RESUME="--resume"
 $BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" --out "$WORK/run" \
-  --set epochs="$EPOCHS" --set seed="$SEED" "${MODEL_SET[@]}" $RESUME
+  --set epochs="$EPOCHS" --set seed="$SEED" "${MODEL_SET[@]}" "${EXTRA_SET[@]}" $RESUME
 # The final epoch's checkpoint (the end of a cosine cycle), not the lowest-loss one: the lowest training loss was
 # not the most robust closed-loop policy in the feasibility runs (notes/policy-feasibility.md).
 CHECKPOINT=$(printf "epoch_%03d.pt" "$EPOCHS")
 [ -f "$WORK/run/$CHECKPOINT" ] || CHECKPOINT=best.pt
 stage "ship $OUT ($CHECKPOINT)"
 $BIN/python -m groot_policy.provenance --run "$WORK/run" --checkpoint "$CHECKPOINT" --dataset "$WORK/dataset.hdf5" \
-  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS${MODEL:+ MODEL=$MODEL} ACTION_NOISE=$ACTION_NOISE" \
+  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS${MODEL:+ MODEL=$MODEL}${TRAIN_SET:+ TRAIN_SET=\"$TRAIN_SET\"} ACTION_NOISE=$ACTION_NOISE" \
   --seconds "$(( $(date +%s) - started ))"
 stage "done"

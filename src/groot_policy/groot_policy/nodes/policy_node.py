@@ -95,9 +95,9 @@ class PolicyNode(Node):
         prepare_ahead = p("prepare_ahead", True, describe(
             "once a command is out, run the temporal transformer over the steps that will precede the next frame "
             "(Policy.prepare: exact), so the next tick passes only the new frame through it", read_only=True)).value
-        torchscript = p("torchscript", False, describe(
+        torchscript = p("torchscript", True, describe(
             "run the network's per-frame passes as frozen TorchScript traces (TracedInference: the same "
-            "actions, less Python per tick, the GIL free while they run)", read_only=True)).value
+            "actions, less Python per tick; false = eager PyTorch)", read_only=True)).value
         history = p("history", 0, describe(
             "observations the temporal transformer reads (0 = the checkpoint's history; fewer shortens the context)",
             min=0, max=100, integer=True, read_only=True)).value
