@@ -8,16 +8,15 @@ cd "$(dirname "$0")/.."
 TASK=${TASK:-stack}
 N=${N:-50}
 SEED=${SEED:-0}
-# lift: 200 epochs reached 60 % canonical against 45 % after 100 (README); the shipped stack checkpoint ran 150
-case "$TASK" in stack) EPOCHS=${EPOCHS:-150} ;; *) EPOCHS=${EPOCHS:-200} ;; esac
 MODEL=${MODEL:-}         # a configuration in groot_policy.model.CONFIGS; empty: config/train_cpu.yaml's
 MODEL_SET=(); [ -n "$MODEL" ] && MODEL_SET=(--set model="$MODEL")
-# Training config keys set on top of config/train_cpu.yaml (groot_train --set), space-separated KEY=VALUE. Stack's
-# default adds the object-instance augmentation: stack new-object with the simulator's masks 11 / 20 against 1-4 / 20
-# without it (README, Closed-loop results); on lift it changed nothing, so lift keeps the file's recipe.
+# Per-task training defaults. EPOCHS: lift reached 60 % canonical after 200 epochs against 45 % after 100 (README);
+# the shipped stack checkpoint ran 150. TRAIN_SET: config keys set on top of config/train_cpu.yaml (groot_train
+# --set), space-separated KEY=VALUE; stack's adds the object-instance augmentation (stack new-object with the
+# simulator's masks 11 / 20 against 1-4 / 20 without it, README, Closed-loop results); on lift it changed nothing.
 case "$TASK" in
-  stack) TRAIN_SET=${TRAIN_SET-"object_scale=[0.8,1.5]"} ;;
-  *) TRAIN_SET=${TRAIN_SET-} ;;
+  stack) EPOCHS=${EPOCHS:-150}; TRAIN_SET=${TRAIN_SET-"object_scale=[0.8,1.5]"} ;;
+  *) EPOCHS=${EPOCHS:-200}; TRAIN_SET=${TRAIN_SET-} ;;
 esac
 read -r -a TRAIN_KEYS <<< "$TRAIN_SET"   # split on spaces, no globbing of "[...]"
 EXTRA_SET=(); for kv in "${TRAIN_KEYS[@]}"; do EXTRA_SET+=(--set "$kv"); done

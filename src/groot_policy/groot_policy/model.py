@@ -288,23 +288,18 @@ class GrootPolicyNet(nn.Module):
     def encode_step_tokens(self, neighbourhoods: torch.Tensor, centres: torch.Tensor, joints: torch.Tensor,
                            gripper: torch.Tensor, generator: Optional[torch.Generator] = None) -> torch.Tensor:
         """Tokens of each step, before temporal encoding: (B, T, tokens_per_step, E)."""
-        self.check_groups(neighbourhoods)
-        neighbourhoods, centres = self.select_groups(neighbourhoods, centres, generator)
-        return self.tokens_of_groups(neighbourhoods, centres, joints, gripper)
-
-    def check_groups(self, neighbourhoods: torch.Tensor) -> None:
-        c = self.config
-        o, g, k = neighbourhoods.shape[2:5]
-        if (o, g, k) != (c.num_objects, c.num_groups, c.group_size):
-            raise ValueError(f"point groups {(o, g, k)}: expected (objects, groups, neighbours) = "
-                             f"{(c.num_objects, c.num_groups, c.group_size)} for the '{c.name}' configuration")
+        return self.tokens_of_groups(*self.select_groups(neighbourhoods, centres, generator), joints, gripper)
 
     def select_groups(self, neighbourhoods: torch.Tensor, centres: torch.Tensor,
                       generator: Optional[torch.Generator] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """The groups that are encoded: all, or when masking a random subset of each object's, exactly
         ``groups_kept()``, chosen before encoding (as Point-MAE/GROOT encode only the visible groups: the
-        encoder's cost falls with the mask ratio)."""
+        encoder's cost falls with the mask ratio). Groups of another configuration's sizes are refused."""
+        c = self.config
         b, t, o, g, k, _ = neighbourhoods.shape
+        if (o, g, k) != (c.num_objects, c.num_groups, c.group_size):
+            raise ValueError(f"point groups {(o, g, k)}: expected (objects, groups, neighbours) = "
+                             f"{(c.num_objects, c.num_groups, c.group_size)} for the '{c.name}' configuration")
         kept = self.groups_kept()
         if kept == g:
             return neighbourhoods, centres
@@ -375,6 +370,10 @@ class GrootPolicyNet(nn.Module):
         """``newest_action_token`` of a window whose first P steps are in ``cache`` (:meth:`prefix_cache`) and
         whose last is ``step`` (B, 1, N, E): only the newest step's N tokens pass through the blocks."""
         return self.newest_kernel(self.timed_newest_step(step, cache), cache)
+
+    def head_after(self, step: torch.Tensor, cache: List[Tuple[torch.Tensor, torch.Tensor]]) -> Dict[str, torch.Tensor]:
+        """The GMM parameters of :meth:`newest_action_token_after` (what ``Policy.act`` samples)."""
+        return self.head(self.newest_action_token_after(step, cache))
 
     def timed_newest_step(self, step: torch.Tensor, cache: List[Tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
         """The newest step's tokens (B, 1, N, E) with the temporal code of its place after the cached steps:
@@ -485,7 +484,6 @@ class TracedInference:
         if self._tokens is None:   # the RGB-D baseline's image trunk runs as it is
             return self.net.encode_step_tokens(*observation, generator=generator)
         neighbourhoods, centres, joints, gripper = observation
-        self.net.check_groups(neighbourhoods)
         return self._tokens(*self.net.select_groups(neighbourhoods, centres, generator), joints, gripper)
 
     def prefix_cache(self, step_tokens: torch.Tensor) -> List[Tuple[torch.Tensor, torch.Tensor]]:
@@ -496,7 +494,7 @@ class TracedInference:
         return list(zip(flat[0::2], flat[1::2]))
 
     def head_after(self, step: torch.Tensor, cache: List[Tuple[torch.Tensor, torch.Tensor]]) -> Dict[str, torch.Tensor]:
-        """``net.head(net.newest_action_token_after(step, cache))``."""
+        """As :meth:`GrootPolicyNet.head_after`."""
         flat = [t for pair in cache for t in pair]
         means, stds, logits = self._newest(self.net.timed_newest_step(step, cache), *flat)
         return {"means": means, "stds": stds, "logits": logits}

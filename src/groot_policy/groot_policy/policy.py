@@ -152,8 +152,7 @@ class Policy:
         self.prepare()   # done already when the caller prepared between frames
         prefix, self.prefix = self.prefix, None
         self.history.append(tokens[:, 0])
-        params = (self.traced.head_after(tokens, prefix) if self.traced is not None
-                  else self.net.head(self.net.newest_action_token_after(tokens, prefix)))
+        params = (self.traced or self.net).head_after(tokens, prefix)
         use_mode = (not self.sample) if mode is None else mode
         action = gmm_sample(params, generator=self.generator, mode=use_mode)[0]
         return action.cpu().numpy().astype(np.float64)
