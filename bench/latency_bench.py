@@ -20,7 +20,10 @@ camera driver feeds the graph, without the simulator's physics and rendering on 
 
 ``make bench-latency`` records a stack bag at the model resolution once and runs this with ``--bag`` on it.
 ``--repeats N`` starts the graph N times: the table pools the samples and gives each run's p99 beside (a shared
-machine's disturbances land in one run or another, so one run's p99 says little).
+machine's disturbances land in one run or another, so one run's p99 says little). ``--against KEY=VALUE`` (policy
+parameters, repeatable) measures a second configuration in the same session, its runs interleaved with the first's
+(A, B, A, B, …: this machine's load drifts by the hour, so only runs side by side compare), and adds a table of
+the two side by side.
 
 Arrival times are taken by this listener (one more DDS hop, ~0.5 ms). Results: bench/results/latency.{json,md}.
 """
@@ -65,10 +68,16 @@ def main() -> None:
     parser.add_argument("--stages", action="store_true",
                         help="also time camera stamp → rgbd output and → masks (this listener then receives the "
                              "images too, which loads the machine a little more)")
+    parser.add_argument("--against", action="append", default=[], metavar="KEY=VALUE",
+                        help="also measure the configuration with these policy_node parameters on top of --policy, "
+                             "its runs interleaved with the first's (--repeats each)")
     parser.add_argument("--name", default="latency", help="results file name (bench/results/NAME.{json,md})")
     args = parser.parse_args()
     if args.repeats < 1:
         raise SystemExit(f"--repeats {args.repeats}: expected at least 1")
+    for kv in args.policy + args.against:
+        if "=" not in kv:
+            raise SystemExit(f"policy parameter {kv!r}: expected KEY=VALUE")
     if args.bag is not None and not (args.bag / "metadata.yaml").is_file():
         raise SystemExit(f"--bag {args.bag}: not a rosbag2 folder (no metadata.yaml); record one with "
                          f"`make collect TASK={args.task} N=1 OUT=bags/collected/latency`")
@@ -78,13 +87,40 @@ def main() -> None:
     configure_ros_environment()
     import rclpy
     rclpy.init()
+    configurations = [args.policy] + ([args.policy + args.against] if args.against else [])
+    order = [c for _ in range(args.repeats) for c in range(len(configurations))]   # interleaved: A, B, A, B, ...
+    runs = [[] for _ in configurations]
     try:
-        runs = [measure(args, index) for index in range(args.repeats)]
+        for index, c in enumerate(order):
+            runs[c].append(measure(args, index, len(order), configurations[c]))
     finally:
         rclpy.shutdown()
-    quantities = list(runs[0]["samples"])
+    rows = [summary_rows(r) for r in runs]
+    tables = [format_table(r, rs) for r, rs in zip(rows, runs)]
+    if args.against:
+        tables = [side_by_side(configurations, rows)] + [f"**{describe(p)}**\n\n{t}"
+                                                          for p, t in zip(configurations, tables)]
+    camera = "simulated stand-in" if args.bag is None else f"recorded episode {args.bag.name} played live"
+    compared = f", against {', '.join(args.against)} (runs interleaved)" if args.against else ""
+    save_results(args.name, f"Realtime closed loop, {args.task}, {camera}, tabletop VOS, checkpoint "
+                 f"{args.checkpoint.name}{', policy ' + ', '.join(args.policy) if args.policy else ''}{compared}, "
+                 f"{args.repeats} x {args.duration:.0f} s each",
+                 "\n\n".join(tables),
+                 configurations=[{"policy_parameters": policy, "rows": r,
+                                  "runs": [{k: v for k, v in run.items() if k != "samples"} for run in rs]}
+                                 for policy, r, rs in zip(configurations, rows, runs)],
+                 rows=rows[0], duration_s=args.duration, repeats=args.repeats, policy_parameters=args.policy,
+                 against=args.against, camera=camera)
+
+
+def describe(policy) -> str:
+    return ", ".join(policy) if policy else "defaults"
+
+
+def summary_rows(runs) -> list:
+    """Each quantity over the runs of one configuration: pooled samples, and each run's p99."""
     rows = [{"quantity": q, **percentiles(np.concatenate([r["samples"][q] for r in runs])),
-             "p99_per_run": [percentiles(r["samples"][q])["p99"] for r in runs]} for q in quantities]
+             "p99_per_run": [percentiles(r["samples"][q])["p99"] for r in runs]} for q in runs[0]["samples"]]
     for key, label in (("node_jitter", "command period jitter at policy_node (its /diagnostics)"),
                        ("tick", "policy tick (Policy.act, from /diagnostics)"),
                        ("tick_cpu", "... of which CPU time of the acting thread"),
@@ -95,20 +131,29 @@ def main() -> None:
                          "median": float(np.median([v["median"] for v in per_run])),
                          "p99": float(max(v["p99"] for v in per_run)), "max": float(max(v["max"] for v in per_run)),
                          "p99_per_run": [v["p99"] for v in per_run]})
-    table = ("| quantity | samples | median ms | p99 ms | max ms | p99 per run |\n|---|---|---|---|---|---|\n" +
-             "\n".join(f"| {r['quantity']} | {r['n']} | {r['median']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | "
-                       + " / ".join(f"{v:.1f}" for v in r["p99_per_run"]) + " |" for r in rows) +
-             "\n\n(from /diagnostics, over each run: the median of the runs' medians, the largest p99 and max)\n" +
-             "\n".join(f"run {i + 1}: {r['summary']}" for i, r in enumerate(runs)))
-    camera = "simulated stand-in" if args.bag is None else f"recorded episode {args.bag.name} played live"
-    save_results(args.name, f"Realtime closed loop, {args.task}, {camera}, tabletop VOS, checkpoint "
-                 f"{args.checkpoint.name}{', policy ' + ', '.join(args.policy) if args.policy else ''}, "
-                 f"{args.repeats} x {args.duration:.0f} s",
-                 table, rows=rows, runs=[{k: v for k, v in r.items() if k != "samples"} for r in runs],
-                 duration_s=args.duration, repeats=args.repeats, policy_parameters=args.policy, camera=camera)
+    return rows
 
 
-def measure(args, index: int) -> dict:
+def format_table(rows, runs) -> str:
+    return ("| quantity | samples | median ms | p99 ms | max ms | p99 per run |\n|---|---|---|---|---|---|\n" +
+            "\n".join(f"| {r['quantity']} | {r['n']} | {r['median']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | "
+                      + " / ".join(f"{v:.1f}" for v in r["p99_per_run"]) + " |" for r in rows) +
+            "\n\n(from /diagnostics, over each run: the median of the runs' medians, the largest p99 and max)\n" +
+            "\n".join(f"run {i + 1}: {r['summary']}" for i, r in enumerate(runs)))
+
+
+def side_by_side(configurations, rows) -> str:
+    """The configurations' median and p99 (each run's p99 in brackets) of each quantity."""
+    head = " | ".join(f"{describe(p)}: median / p99 ms (p99 per run)" for p in configurations)
+    lines = [f"| quantity | {head} |", "|---" * (1 + len(configurations)) + "|"]
+    for cells in zip(*rows):
+        lines.append(f"| {cells[0]['quantity']} | " + " | ".join(
+            f"{c['median']:.2f} / {c['p99']:.2f} ({' / '.join(f'{v:.1f}' for v in c['p99_per_run'])})"
+            for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def measure(args, index: int, total: int, policy) -> dict:
     """One run of the graph: the samples of each quantity (ms) and what policy_node's /diagnostics reported."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -133,7 +178,7 @@ def measure(args, index: int) -> dict:
          "-p", "policy_node.clock_mode=realtime", "-p", f"policy_node.checkpoint={args.checkpoint.resolve()}",
          "-p", f"vos_node.annotation={args.annotation.resolve()}",
          "-p", f"pointcloud_node.object_ids={json.dumps(TASK_OBJECT_IDS[args.task])}",
-         *[a for kv in args.policy for a in ("-p", f"policy_node.{kv}")]],
+         *[a for kv in policy for a in ("-p", f"policy_node.{kv}")]],
         env=ros_child_environment(domain_id=DOMAIN_ID), stdout=graph_log, stderr=subprocess.STDOUT)
     node = Node(f"latency_bench_{index}")
     clock = node.get_clock()
@@ -161,8 +206,8 @@ def measure(args, index: int) -> dict:
         if not commands:
             raise SystemExit(f"no command within 180 s; graph output in {log_path}")
         start = time.monotonic()
-        print(f"run {index + 1}/{args.repeats}: commands flowing; measuring {args.duration:.0f} s after a "
-              f"{args.warmup:.0f} s warm-up ...", flush=True)
+        print(f"run {index + 1}/{total} ({describe(policy)}): commands flowing; measuring {args.duration:.0f} s "
+              f"after a {args.warmup:.0f} s warm-up ...", flush=True)
         while time.monotonic() < start + args.warmup + args.duration and graph.poll() is None:
             rclpy.spin_once(node, timeout_sec=0.01)
     finally:

@@ -217,6 +217,10 @@ def test_inference_priority_at_or_above_the_timer_is_refused_by_name(spawn_node,
         "checkpoint": str(checkpoint), "clock_mode": "realtime", "realtime_priority": 10, "inference_priority": 10})
     assert node.process.wait(timeout=30) != 0
     assert "inference_priority 10: expected below realtime_priority 10" in node.output()
+    timer_unprioritized = spawn_node("groot_policy", "policy_node", parameters={   # the inference default (40) stays
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "realtime_priority": 0})
+    assert timer_unprioritized.process.wait(timeout=30) != 0
+    assert "inference_priority 40: expected below realtime_priority 0" in timer_unprioritized.output()
 
 
 def test_missing_checkpoint_is_refused_by_name(spawn_node, tmp_path):

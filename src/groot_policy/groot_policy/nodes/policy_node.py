@@ -119,17 +119,21 @@ class PolicyNode(Node):
             "controller manager runs its loop (50 there too; needs CAP_SYS_NICE, else a warning and the default "
             "scheduler; the inference worker: inference_priority); 0 = the default scheduler", min=0, max=99,
             integer=True, read_only=True)).value
-        inference_priority = p("inference_priority", 0, describe(
-            "realtime, trigger timer: SCHED_FIFO priority (1-99) of the inference worker thread, below "
-            "realtime_priority so the timer still preempts it (Policy.act then keeps its CPU while the rest of "
-            "the graph waits; needs CAP_SYS_NICE); 0 = the default scheduler", min=0, max=98, integer=True,
-            read_only=True)).value
+        inference_priority = p("inference_priority", 40, describe(
+            "realtime, trigger timer: SCHED_FIFO priority (1-98) of the inference worker thread, below "
+            "realtime_priority so the timer still preempts it (Policy.act and prepare then never wait for a CPU "
+            "behind the rest of the graph; needs CAP_SYS_NICE, else a warning and the default scheduler); "
+            "0 = the default scheduler", min=0, max=98, integer=True, read_only=True)).value
         if self.clock_mode not in ("realtime", "lockstep"):
             raise ValueError(f"parameter clock_mode {self.clock_mode!r}: expected 'realtime' or 'lockstep'")
         if sampling not in ("mode", "sample"):
             raise ValueError(f"parameter sampling {sampling!r}: expected 'mode' or 'sample'")
         if not checkpoint:
             raise ValueError("parameter checkpoint: expected the path of a groot_train checkpoint (.pt)")
+        if self.clock_mode == "realtime" and inference_priority and inference_priority >= (realtime_priority or 1):
+            raise ValueError(f"parameter inference_priority {inference_priority}: expected below realtime_priority "
+                             f"{realtime_priority}, so the control timer preempts inference (with realtime_priority "
+                             "0, inference_priority 0 too)")
         import torch
         torch.set_num_threads(threads)
         net, workspace, metadata = load_checkpoint(checkpoint)
@@ -149,9 +153,6 @@ class PolicyNode(Node):
             sys.setswitchinterval(SWITCH_INTERVAL_S)
             self.acting = BackgroundActing(self.loop)
             self.phase = PhaseLock(1.0 / rate_hz, phase_margin, phase_slew, quantile=phase_quantile)
-        if inference_priority and realtime_priority and inference_priority >= realtime_priority:
-            raise ValueError(f"parameter inference_priority {inference_priority}: expected below "
-                             f"realtime_priority {realtime_priority}, so the control timer preempts inference")
         if realtime_priority and self.clock_mode == "realtime":
             self.raise_priority(realtime_priority, 0, "control timer")   # 0: this (the executor's) thread
         if inference_priority and self.acting is not None:
