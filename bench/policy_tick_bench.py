@@ -6,7 +6,8 @@ configuration.
 
     .venv/bin/python bench/policy_tick_bench.py [--ticks 300] [--gap-ms 45 --name policy_tick_gap]
 
-Two objects × 512 points, a full 10-step history, CPU, torch threads as set by the environment.
+Two objects × 512 points, a full 10-step history, CPU, torch threads as set by the environment. The
+configurations take turns of ``--turn`` ticks (20) each, so a shared machine's drift lands on all of them alike.
 Results: bench/results/policy_tick.{json,md} (--name to change). DESIGN §9 bar: p99 ≤ 10 ms.
 """
 
@@ -17,6 +18,7 @@ import time
 
 import numpy as np
 import torch
+from tqdm import tqdm
 from results_io import save_results
 
 from groot_perception.pointcloud import group_points, load_workspace
@@ -50,12 +52,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (policy_node's default is 1)")
     parser.add_argument("--gap-ms", type=float, default=0.0,
                         help="idle time before each prepared act, as between a graph's frames (0: back-to-back)")
+    parser.add_argument("--turn", type=int, default=20,
+                        help="ticks one configuration runs before the next takes its turn (all interleaved)")
     parser.add_argument("--name", default="policy_tick", help="results file name (bench/results/NAME.{json,md})")
     args = parser.parse_args()
+    if args.ticks < 1 or args.turn < 1:
+        raise SystemExit(f"--ticks {args.ticks} / --turn {args.turn}: expected at least 1 each")
     torch.set_num_threads(args.threads)
     workspace = load_workspace()
     observations = stream(args.ticks + 10)
-    rows = []
+    configurations = []
     for name, masked, script in (("cpu", False, False), ("cpu", True, False), ("cpu-ee", True, False),
                                  ("cpu-ee", True, True), ("paper", False, False)):
         torch.manual_seed(0)
@@ -63,23 +69,29 @@ def main() -> None:
         policy = Policy(net, workspace, torchscript=script)
         for obs in observations[:10]:
             policy.act(obs)  # fill the history (and warm up)
-        times = {"cached": [], "prepared": [], "prepare": [], "window": []}
-        for t in range(10, 10 + args.ticks):
-            start = time.perf_counter()
-            policy.act(observations[t])                # the whole transformer pass inside act
-            times["cached"].append(time.perf_counter() - start)
-            policy.history.pop()                       # the same step again, now prepared ahead
-            start = time.perf_counter()
-            policy.prepare()
-            times["prepare"].append(time.perf_counter() - start)
-            if args.gap_ms:
-                time.sleep(args.gap_ms / 1e3)
-            start = time.perf_counter()
-            policy.act(observations[t])
-            times["prepared"].append(time.perf_counter() - start)
-            start = time.perf_counter()
-            window_tick(net, workspace, observations[t - 9: t + 1])
-            times["window"].append(time.perf_counter() - start)
+        configurations.append((name, masked, script, net, policy,
+                               {"cached": [], "prepared": [], "prepare": [], "window": []}))
+    # in turns of --turn ticks per configuration: the machine's drift lands on all alike, caches stay each one's
+    for first in tqdm(range(10, 10 + args.ticks, args.turn), desc="turns", unit="turn"):
+        for name, masked, script, net, policy, times in configurations:
+            for t in range(first, min(first + args.turn, 10 + args.ticks)):
+                start = time.perf_counter()
+                policy.act(observations[t])                # the whole transformer pass inside act
+                times["cached"].append(time.perf_counter() - start)
+                policy.history.pop()                       # the same step again, now prepared ahead
+                start = time.perf_counter()
+                policy.prepare()
+                times["prepare"].append(time.perf_counter() - start)
+                if args.gap_ms:
+                    time.sleep(args.gap_ms / 1e3)
+                start = time.perf_counter()
+                policy.act(observations[t])
+                times["prepared"].append(time.perf_counter() - start)
+                start = time.perf_counter()
+                window_tick(net, workspace, observations[t - 9: t + 1])
+                times["window"].append(time.perf_counter() - start)
+    rows = []
+    for name, masked, script, net, policy, times in configurations:
         row = {"config": name + (", masked at inference" if masked else "") + (", TorchScript" if script else "")}
         for key, values in times.items():
             row[f"{key}_median_ms"] = float(np.median(values) * 1e3)
@@ -91,8 +103,10 @@ def main() -> None:
                  f"| {r['config']} | {cell(r, 'prepared')} | {cell(r, 'prepare')} | {cell(r, 'cached')} | "
                  f"{cell(r, 'window')} |" for r in rows) + "\n\nmedian / p99 ms")
     gap = f", {args.gap_ms:g} ms idle before each prepared act" if args.gap_ms else ", back-to-back"
+    gap += f", configurations in turns of {args.turn} ticks"
     save_results(args.name, f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
-                 f"torch threads{gap}", table, ticks=args.ticks, gap_ms=args.gap_ms, rows=rows)
+                 f"torch threads{gap}", table, ticks=args.ticks, gap_ms=args.gap_ms, turn=args.turn,
+                 rows=rows)
 
 
 if __name__ == "__main__":
