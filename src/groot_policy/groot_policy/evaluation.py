@@ -327,14 +327,15 @@ def plot(rows: Sequence[Dict], path: Path) -> None:
     figure, axis = plt.subplots(figsize=(1.6 + 1.4 * len(settings), 3.6))
     width = 0.8 / max(len(methods), 1)
     for m, method in enumerate(methods):
-        x = np.arange(len(settings)) + (m - (len(methods) - 1) / 2) * width
-        means = [100 * lookup[(method, s)]["mean"] if (method, s) in lookup else 0 for s in settings]
-        stds = [100 * lookup[(method, s)]["std"] if (method, s) in lookup else 0 for s in settings]
-        axis.bar(x, means, width, yerr=stds, capsize=3, label=method)
+        measured = [(i, lookup[(method, s)]) for i, s in enumerate(settings) if (method, s) in lookup]
+        x = np.array([i for i, _ in measured]) + (m - (len(methods) - 1) / 2) * width   # unmeasured: no bar
+        bars = axis.bar(x, [100 * r["mean"] for _, r in measured], width, yerr=[100 * r["std"] for _, r in measured],
+                        capsize=3, label=method)
+        axis.bar_label(bars, fmt="%.0f", padding=2, fontsize=7)   # a 0 % bar is a label, not nothing
     axis.set_xticks(np.arange(len(settings)), settings, rotation=20)
     axis.set_ylabel("success %")
-    axis.set_ylim(0, 100)
-    axis.legend()
+    axis.set_ylim(0, 110)
+    axis.legend(loc="lower left", bbox_to_anchor=(0, 1.0), ncol=min(len(methods), 3), fontsize=8, frameon=False)
     figure.tight_layout()
     figure.savefig(path, dpi=100)
     plt.close(figure)
