@@ -102,10 +102,9 @@ def main() -> None:
              "re-encode window |\n|---|---|---|---|---|\n" + "\n".join(
                  f"| {r['config']} | {cell(r, 'prepared')} | {cell(r, 'prepare')} | {cell(r, 'cached')} | "
                  f"{cell(r, 'window')} |" for r in rows) + "\n\nmedian / p99 ms")
-    gap = f", {args.gap_ms:g} ms idle before each prepared act" if args.gap_ms else ", back-to-back"
-    gap += f", configurations in turns of {args.turn} ticks"
+    idle = f"{args.gap_ms:g} ms idle before each prepared act" if args.gap_ms else "back-to-back"
     save_results(args.name, f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
-                 f"torch threads{gap}", table, ticks=args.ticks, gap_ms=args.gap_ms, turn=args.turn,
+                 f"torch threads, {idle}, configurations in turns of {args.turn} ticks", table, ticks=args.ticks, gap_ms=args.gap_ms, turn=args.turn,
                  rows=rows)
 
 

@@ -16,8 +16,8 @@ policy_node:
                               # (CAP_SYS_NICE, else a warning; 0 = off). README benchmarks, 20 Hz camera: period
                               # jitter p99 at the node 1.0-1.2 ms with it, 1.5-1.6 ms without
     inference_priority: 40    # SCHED_FIFO for the inference worker, below the timer's (CAP_SYS_NICE, else a
-                              # warning; 0 = off). README benchmarks, 9 runs each interleaved in one noisy hour:
-                              # in-graph tick p99 <= 10 ms in 7 of 9 runs (8.1-11.8) against 0 of 9 (12.5-40)
+                              # warning; 0 = off). README benchmarks, 2026-12-17, runs interleaved with 0: all
+                              # three realtime bars in 10 of 15 runs against 0 of 12; tick p99 <= 10 ms in 11 of 15
     phase_quantile: 0.99      # trigger timer: the tick waits for this share of frames' commands (0.5 = the typical
                               # frame; README benchmarks: camera stamp -> command p99 88 ms at 0.5, ~45-50 at 0.99)
     prepare_ahead: true       # the next step's transformer work on the earlier steps done between frames (exact)
