@@ -13,7 +13,10 @@ camera driver feeds the graph, without the simulator's physics and rendering on 
 - command period jitter: |interval between consecutive commands − 50 ms|, as this listener receives them and (trigger
   timer) as policy_node published them (its /diagnostics, over every tick since it was enabled);
 - policy tick: ``Policy.act`` time as policy_node reports it on ``/diagnostics``, with the acting thread's CPU time
-  in it (the rest is waiting for a CPU) and the time ``Policy.prepare`` takes between frames.
+  in it (the rest is waiting for a CPU) and the time ``Policy.prepare`` takes between frames;
+- per run, where the CPU went: the host's steal time (``/proc/stat``: the hypervisor running another guest on
+  this machine's CPUs) and, per node, its CPU time and its time runnable but waiting for a CPU per frame (its
+  threads' ``schedstat``) — which tells a noisy host from the graph's own processes competing.
 
     .venv/bin/python bench/latency_bench.py --checkpoint checkpoints/stack/policy.pt \\
         --annotation checkpoints/stack/annotation [--duration 30] [--repeats 3] [--bag BAG]
@@ -23,7 +26,8 @@ camera driver feeds the graph, without the simulator's physics and rendering on 
 machine's disturbances land in one run or another, so one run's p99 says little). ``--against KEY=VALUE`` (policy
 parameters, repeatable) measures a second configuration in the same session, its runs interleaved with the first's
 (A, B, A, B, …: this machine's load drifts by the hour, so only runs side by side compare), and adds a table of
-the two side by side.
+the two side by side; ``env:NAME=VALUE`` in ``--policy`` / ``--against`` sets an environment variable of every graph
+process instead (e.g. ``--against env:GROOT_ROS_EXECUTOR=single``).
 
 Arrival times are taken by this listener (one more DDS hop, ~0.5 ms). Results: bench/results/latency.{json,md}.
 """
@@ -33,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -44,6 +49,7 @@ from results_io import save_results
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 140
 PERIOD_S = 0.05
+ENV_PREFIX = "env:"   # --policy / --against env:NAME=VALUE: an environment variable of every graph process
 
 
 def percentiles(values_ms):
@@ -62,15 +68,17 @@ def main() -> None:
     parser.add_argument("--warmup", type=float, default=3.0, help="seconds ignored after the first command")
     parser.add_argument("--repeats", type=int, default=1, help="runs of the graph, one after the other")
     parser.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE",
-                        help="a policy_node parameter, e.g. trigger=frame or group_masking=masked")
+                        help="a policy_node parameter, e.g. trigger=frame or group_masking=masked; "
+                             "env:NAME=VALUE sets an environment variable of every graph process instead, e.g. "
+                             "env:GROOT_ROS_EXECUTOR=single")
     parser.add_argument("--bag", type=Path, default=None,
                         help="play this recorded episode as the live camera (looped) instead of the simulator")
     parser.add_argument("--stages", action="store_true",
                         help="also time camera stamp → rgbd output and → masks (this listener then receives the "
                              "images too, which loads the machine a little more)")
     parser.add_argument("--against", action="append", default=[], metavar="KEY=VALUE",
-                        help="also measure the configuration with these policy_node parameters on top of --policy, "
-                             "its runs interleaved with the first's (--repeats each)")
+                        help="also measure the configuration with these policy_node parameters (or env:NAME=VALUE) "
+                             "on top of --policy, its runs interleaved with the first's (--repeats each)")
     parser.add_argument("--name", default="latency", help="results file name (bench/results/NAME.{json,md})")
     args = parser.parse_args()
     if args.repeats < 1:
@@ -111,6 +119,35 @@ def main() -> None:
                                  for policy, r, rs in zip(configurations, rows, runs)],
                  rows=rows[0], duration_s=args.duration, repeats=args.repeats, policy_parameters=args.policy,
                  against=args.against, camera=camera)
+
+
+def host_cpu_jiffies() -> tuple:
+    """(steal, total) jiffies of all CPUs so far (/proc/stat): time the hypervisor ran something else."""
+    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    return fields[7], sum(fields)
+
+
+def node_schedstats(launcher_pid: int) -> dict:
+    """Each graph node's (CPU ns, runnable-but-waiting ns) so far, summed over its threads (schedstat)."""
+    out = {}
+    try:
+        children = Path(f"/proc/{launcher_pid}/task/{launcher_pid}/children").read_text().split()
+    except OSError:
+        return out
+    for pid in children:
+        try:
+            name = re.search(r"__node:=(\S+)", Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " "))
+            if name is None:
+                continue
+            totals = [0, 0]
+            for task in Path(f"/proc/{pid}/task").iterdir():
+                cpu, wait = Path(task, "schedstat").read_text().split()[:2]
+                totals[0] += int(cpu)
+                totals[1] += int(wait)
+        except (OSError, ValueError):   # the process or a thread ended meanwhile
+            continue
+        out[name.group(1)] = tuple(totals)
+    return out
 
 
 def describe(policy) -> str:
@@ -164,6 +201,8 @@ def measure(args, index: int, total: int, policy) -> dict:
     from groot_perception.runtime import resolve_executable, ros_child_environment
     from groot_policy.evaluation import TASK_OBJECT_IDS
 
+    environment = dict(kv[len(ENV_PREFIX):].split("=", 1) for kv in policy if kv.startswith(ENV_PREFIX))
+    parameters = [kv for kv in policy if not kv.startswith(ENV_PREFIX)]
     steps = int((args.duration + args.warmup + 30) * 20)
     log_path = REPO / "bench/results/latency_graph.log"
     graph_log = open(log_path, "w")
@@ -178,8 +217,8 @@ def measure(args, index: int, total: int, policy) -> dict:
          "-p", "policy_node.clock_mode=realtime", "-p", f"policy_node.checkpoint={args.checkpoint.resolve()}",
          "-p", f"vos_node.annotation={args.annotation.resolve()}",
          "-p", f"pointcloud_node.object_ids={json.dumps(TASK_OBJECT_IDS[args.task])}",
-         *[a for kv in policy for a in ("-p", f"policy_node.{kv}")]],
-        env=ros_child_environment(domain_id=DOMAIN_ID), stdout=graph_log, stderr=subprocess.STDOUT)
+         *[a for kv in parameters for a in ("-p", f"policy_node.{kv}")]],
+        env=ros_child_environment(domain_id=DOMAIN_ID, **environment), stdout=graph_log, stderr=subprocess.STDOUT)
     node = Node(f"latency_bench_{index}")
     clock = node.get_clock()
     points, commands, ticks = [], [], []
@@ -208,8 +247,12 @@ def measure(args, index: int, total: int, policy) -> dict:
         start = time.monotonic()
         print(f"run {index + 1}/{total} ({describe(policy)}): commands flowing; measuring {args.duration:.0f} s "
               f"after a {args.warmup:.0f} s warm-up ...", flush=True)
+        while time.monotonic() < start + args.warmup and graph.poll() is None:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        host_before, nodes_before = host_cpu_jiffies(), node_schedstats(graph.pid)
         while time.monotonic() < start + args.warmup + args.duration and graph.poll() is None:
             rclpy.spin_once(node, timeout_sec=0.01)
+        host_after, nodes_after = host_cpu_jiffies(), node_schedstats(graph.pid)
     finally:
         graph.send_signal(2)
         try:
@@ -232,10 +275,18 @@ def measure(args, index: int, total: int, policy) -> dict:
                                                      if arrivals.size > 1 else [])
     last = ticks[-1].status[0] if ticks else None
     values = {kv.key: kv.value for kv in last.values} if last else {}
+    frames_measured = max(1, len(samples["camera stamp → object points"]))
+    steal_pct = 100.0 * (host_after[0] - host_before[0]) / max(1, host_after[1] - host_before[1])
+    per_frame = {name: {"cpu_ms": (nodes_after[name][0] - nodes_before[name][0]) / 1e6 / frames_measured,
+                        "wait_ms": (nodes_after[name][1] - nodes_before[name][1]) / 1e6 / frames_measured}
+                 for name in sorted(nodes_after) if name in nodes_before}
     run = {"samples": {k: np.asarray(v, np.float64) for k, v in samples.items()}, "diagnostics": values,
+           "steal_pct": steal_pct, "per_frame": per_frame,
            "summary": f"{len(measured_cmd)} commands in {args.duration:.0f} s answering {len(first_answer)} distinct "
                       f"frames; stale commands: {values.get('stale_commands', '?')}, missing: "
-                      f"{values.get('missing_commands', '?')}"}
+                      f"{values.get('missing_commands', '?')}; host steal {steal_pct:.1f} % of CPU time; per frame, "
+                      "CPU / waiting for a CPU (ms): " +
+                      ", ".join(f"{n} {v['cpu_ms']:.1f} / {v['wait_ms']:.1f}" for n, v in per_frame.items())}
     for key in ("tick", "tick_cpu", "prepare"):
         if f"{key}_ms_p99" in values:
             run[key] = {"n": int(float(values.get("observations", 0))),

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from groot_bridge.launcher import NodeSpec, cpu_assignment, load_graph
-from groot_perception.runtime import fastdds_profile_path, resolve_executable
+from groot_perception.runtime import EXECUTOR_VAR, EXECUTORS, fastdds_profile_path, resolve_executable
 
 REPO = Path(__file__).resolve().parents[3]
 TALKER_LISTENER = REPO / "config" / "graphs" / "talker_listener.yaml"
@@ -49,8 +49,9 @@ def proc_environ(pid):
     return dict(item.decode().split("=", 1) for item in raw if b"=" in item)
 
 
-def test_talker_listener_graph_runs_to_completion(ros_env):
-    process = launch(TALKER_LISTENER, ros_env)
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_talker_listener_graph_runs_to_completion(ros_env, executor):
+    process = launch(TALKER_LISTENER, {**ros_env, EXECUTOR_VAR: executor})
     out, _ = process.communicate(timeout=60)
     text = out.decode()
     assert process.returncode == 0, text
@@ -66,8 +67,9 @@ def test_failing_required_node_fails_the_launch_naming_it(ros_env):
     assert re.search(r"required node 'listener' failed \(exit code [1-9]\d*\)", text)
 
 
-def test_sigint_is_forwarded_and_every_node_exits_cleanly(ros_env):
-    process = launch(TALKER_LISTENER, ros_env, "-p", "listener.expected_count=0")
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_sigint_is_forwarded_and_every_node_exits_cleanly(ros_env, executor):
+    process = launch(TALKER_LISTENER, {**ros_env, EXECUTOR_VAR: executor}, "-p", "listener.expected_count=0")
     text = read_until(process, r"\[listener\] .*heard")
     pids = [int(p) for p in re.findall(r"\(pid (\d+)\)", text)]
     assert len(pids) == 2, text
@@ -78,6 +80,13 @@ def test_sigint_is_forwarded_and_every_node_exits_cleanly(ros_env):
     assert "node 'talker' exited with code 0" in text and "node 'listener' exited with code 0" in text
     assert not any(Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text()
                    for pid in pids)
+
+
+def test_an_unknown_executor_is_refused_naming_the_variable(ros_env):
+    process = launch(TALKER_LISTENER, {**ros_env, EXECUTOR_VAR: "multi"})
+    out, _ = process.communicate(timeout=60)
+    assert process.returncode == 1, out.decode()
+    assert "GROOT_ROS_EXECUTOR='multi': expected one of events, single" in out.decode()
 
 
 def test_launched_nodes_get_localhost_discovery_and_the_profile(ros_env):

@@ -8,6 +8,9 @@ One place decides how a process of this project talks DDS:
   loopback-only UDP, quick discovery) unless the user named another profile file;
 * ``ROS_LOG_DIR`` gets a default, because rclpy cannot initialise logging without ``HOME`` or it.
 
+and how a node process runs: :func:`run_node` spins rclpy's EventsExecutor (``GROOT_ROS_EXECUTOR=single`` for the
+SingleThreadedExecutor) and every node package limits numpy's BLAS to one thread (:func:`single_threaded_blas`).
+
 Nodes call :func:`run_node`; tools, tests and the launcher call :func:`configure_ros_environment` (for this
 process) or :func:`ros_child_environment` (for a process they spawn).
 """
@@ -34,6 +37,15 @@ CONFIGURED_MARKER_VAR = "GROOT_ROS_ENV_CONFIGURED"
 #: baseline); any other value is a profile path used instead of the project's.
 PROFILE_OVERRIDE_VAR = "GROOT_FASTDDS_PROFILE"
 VALID_DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
+#: ``GROOT_ROS_EXECUTOR``: the executor every node process spins — ``events`` (the default: rclpy's
+#: EventsExecutor, callbacks dispatched from C++ as their events arrive) or ``single`` (rclpy's
+#: SingleThreadedExecutor, which rebuilds its wait set in Python on every wake-up: ~1-5 ms more CPU per frame
+#: per node, bench/results/latency_events_vs_single.md).
+EXECUTOR_VAR = "GROOT_ROS_EXECUTOR"
+EXECUTORS = ("events", "single")
+DEFAULT_EXECUTOR = "events"
+SPIN_SLICE_S = 1.0
+BLAS_THREADS_VAR = "OPENBLAS_NUM_THREADS"
 
 
 def fastdds_profile_path() -> Path:
@@ -159,6 +171,24 @@ def describe(description: str, *, min: Optional[float] = None, max: Optional[flo
     return descriptor
 
 
+def single_threaded_blas(env: Optional[MutableMapping[str, str]] = None) -> None:
+    """One OpenBLAS thread for this process unless the user chose a count (``OPENBLAS_NUM_THREADS``).
+
+    Must run before numpy loads OpenBLAS: the node packages' ``nodes/__init__.py`` call it. A node's numpy work is
+    per-frame arrays of ~50k elements; OpenBLAS's default thread per core then splits each product and its caller
+    spins waiting for a worker the other processes of the graph hold the CPU from (``vos_node`` on this 2-core
+    machine: 39 ms of CPU per frame against 10 with one thread, bench/latency_bench.py)."""
+    (os.environ if env is None else env).setdefault(BLAS_THREADS_VAR, "1")
+
+
+def executor_kind(env: Optional[Mapping[str, str]] = None) -> str:
+    """The executor a node process spins (:data:`EXECUTOR_VAR`): ``events`` or ``single``."""
+    kind = (os.environ if env is None else env).get(EXECUTOR_VAR, DEFAULT_EXECUTOR)
+    if kind not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_VAR}={kind!r}: expected one of {', '.join(EXECUTORS)}")
+    return kind
+
+
 def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]] = None) -> int:
     """Configure the environment, init rclpy, build the node, spin until shutdown, clean up.
 
@@ -166,23 +196,30 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
     int, becomes the exit code. SIGINT and SIGTERM end the spin cleanly (exit code 0).
     """
     configure_ros_environment()
+    events = executor_kind() == "events"
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.task import Future
 
     rclpy.init(args=list(args) if args is not None else None)
     node = None
     exit_code = 0
     try:
         node = node_factory()
-        executor = SingleThreadedExecutor()
+        if events:
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
         executor.add_node(node)
         finished = getattr(node, "finished", None)
-        if finished is not None:
-            executor.spin_until_future_complete(finished)
-            result = finished.result() if finished.done() else None
-            exit_code = result if isinstance(result, int) else 0
-        else:
-            executor.spin()
+        until = finished if finished is not None else Future()   # never done: spin until shutdown
+        # In slices: this rclpy's EventsExecutor (7.1.5) runs no callback at all in spin() or in an untimed
+        # spin_until_future_complete.
+        while not until.done() and rclpy.ok():
+            executor.spin_until_future_complete(until, timeout_sec=SPIN_SLICE_S)
+        result = finished.result() if finished is not None and finished.done() else None
+        exit_code = result if isinstance(result, int) else 0
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

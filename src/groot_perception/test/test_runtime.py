@@ -5,8 +5,9 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from groot_perception.runtime import (CONFIGURED_MARKER_VAR, configure_ros_environment, describe,
-                                      fastdds_profile_path, format_parameter, ros_child_environment)
+from groot_perception.runtime import (CONFIGURED_MARKER_VAR, DEFAULT_EXECUTOR, EXECUTOR_VAR, EXECUTORS,
+                                      configure_ros_environment, describe, executor_kind, fastdds_profile_path,
+                                      format_parameter, ros_child_environment, single_threaded_blas)
 
 
 def test_defaults_limit_discovery_to_localhost_and_load_the_profile():
@@ -83,3 +84,19 @@ def test_format_parameter_is_yaml_for_rcl():
     assert format_parameter(True) == "true"
     assert format_parameter("a'b") == "'a''b'"
     assert format_parameter([1, 2.5]) == "[1, 2.5]"
+
+
+def test_executor_is_chosen_by_environment_and_a_typo_is_refused():
+    assert executor_kind({}) == DEFAULT_EXECUTOR
+    assert [executor_kind({EXECUTOR_VAR: kind}) for kind in EXECUTORS] == list(EXECUTORS)
+    with pytest.raises(ValueError, match="GROOT_ROS_EXECUTOR='Events': expected one of events, single"):
+        executor_kind({EXECUTOR_VAR: "Events"})
+
+
+def test_blas_gets_one_thread_unless_the_user_chose_a_count():
+    env = {}
+    single_threaded_blas(env)
+    assert env == {"OPENBLAS_NUM_THREADS": "1"}
+    env = {"OPENBLAS_NUM_THREADS": "2"}
+    single_threaded_blas(env)
+    assert env == {"OPENBLAS_NUM_THREADS": "2"}
