@@ -8,8 +8,9 @@ One place decides how a process of this project talks DDS:
   loopback-only UDP, quick discovery) unless the user named another profile file;
 * ``ROS_LOG_DIR`` gets a default, because rclpy cannot initialise logging without ``HOME`` or it.
 
-and how a node process runs: :func:`run_node` spins rclpy's EventsExecutor (``GROOT_ROS_EXECUTOR=single`` for the
-SingleThreadedExecutor) and every node package limits numpy's BLAS to one thread (:func:`single_threaded_blas`).
+It also decides how a node process runs: :func:`run_node` spins rclpy's EventsExecutor (``GROOT_ROS_EXECUTOR=single``
+for the SingleThreadedExecutor; timer and subscription callbacks run on the spinning thread either way) and every
+node package limits numpy's BLAS to one thread (:func:`single_threaded_blas`).
 
 Nodes call :func:`run_node`; tools, tests and the launcher call :func:`configure_ros_environment` (for this
 process) or :func:`ros_child_environment` (for a process they spawn).
@@ -214,8 +215,8 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
         executor.add_node(node)
         finished = getattr(node, "finished", None)
         until = finished if finished is not None else Future()   # never done: spin until shutdown
-        # In slices: this rclpy's EventsExecutor (7.1.5) runs no callback at all in spin() or in an untimed
-        # spin_until_future_complete.
+        # In slices: this rclpy's EventsExecutor (7.1.5) runs no callback at all in spin() (which busy-loops a core)
+        # or in an untimed spin_until_future_complete.
         while not until.done() and rclpy.ok():
             executor.spin_until_future_complete(until, timeout_sec=SPIN_SLICE_S)
         result = finished.result() if finished is not None and finished.done() else None
