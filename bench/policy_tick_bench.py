@@ -104,8 +104,8 @@ def main() -> None:
                  f"{cell(r, 'window')} |" for r in rows) + "\n\nmedian / p99 ms")
     idle = f"{args.gap_ms:g} ms idle before each prepared act" if args.gap_ms else "back-to-back"
     save_results(args.name, f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
-                 f"torch threads, {idle}, configurations in turns of {args.turn} ticks", table, ticks=args.ticks, gap_ms=args.gap_ms, turn=args.turn,
-                 rows=rows)
+                 f"torch threads, {idle}, configurations in turns of {args.turn} ticks", table,
+                 ticks=args.ticks, gap_ms=args.gap_ms, turn=args.turn, rows=rows)
 
 
 if __name__ == "__main__":
