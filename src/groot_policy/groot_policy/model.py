@@ -125,9 +125,13 @@ class GroupEncoder(nn.Module):
     def forward(self, neighbourhoods: torch.Tensor) -> torch.Tensor:
         """(N, K, 3) → (N, E)."""
         x = self.lift2(torch.relu(self._per_point(self.norm1, self.lift1(neighbourhoods))))   # (N, K, c2)
-        pooled = x.max(dim=1, keepdim=True).values.expand(-1, x.shape[1], -1)
-        x = torch.cat([pooled, x], dim=-1)
-        x = self.lift4(torch.relu(self._per_point(self.norm2, self.lift3(x))))                # (N, K, E)
+        pooled = x.max(dim=1).values                                                          # (N, c2)
+        # lift3 of [pooled, x] per point, as the pooled half's product once per neighbourhood plus the per-point
+        # half's: the same numbers for half of lift3's per-point multiplications (the largest layer here)
+        c2 = x.shape[-1]
+        x = F.linear(x, self.lift3.weight[:, c2:]) + F.linear(pooled, self.lift3.weight[:, :c2],
+                                                              self.lift3.bias)[:, None, :]
+        x = self.lift4(torch.relu(self._per_point(self.norm2, x)))                            # (N, K, E)
         return x.max(dim=1).values
 
 
