@@ -163,9 +163,19 @@ def farthest_point_sample(points: np.ndarray, count: int) -> np.ndarray:
     rows = np.arange(batch)
     for i in range(1, count):
         last = points[rows, chosen[:, i - 1]]
-        distance = np.minimum(distance, np.sum((points - last[:, None, :]) ** 2, axis=-1))
+        np.minimum(distance, squared_distances(last[:, None, :], points)[:, 0], out=distance)
         chosen[:, i] = np.argmax(distance, axis=1)
     return chosen
+
+
+def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(B, M, N) squared distances between (B, M, 3) and (B, N, 3) points: the same numbers as
+    ``((a[:, :, None] - b[:, None]) ** 2).sum(-1)``, summed coordinate by coordinate in that order, ~10x faster
+    (no (B, M, N, 3) temporary; the policy groups every frame inside its tick)."""
+    total = (a[:, :, None, 0] - b[:, None, :, 0]) ** 2
+    total += (a[:, :, None, 1] - b[:, None, :, 1]) ** 2
+    total += (a[:, :, None, 2] - b[:, None, :, 2]) ** 2
+    return total
 
 
 def group_points(points: np.ndarray, num_groups: int = NUM_GROUPS, group_size: int = GROUP_SIZE
@@ -179,7 +189,7 @@ def group_points(points: np.ndarray, num_groups: int = NUM_GROUPS, group_size: i
     flat = p.reshape(-1, n, 3)
     rows = np.arange(flat.shape[0])[:, None]
     centres = flat[rows, farthest_point_sample(flat, num_groups)]                      # (B, G, 3)
-    d2 = np.sum((centres[:, :, None, :] - flat[:, None, :, :]) ** 2, axis=-1)          # (B, G, N)
+    d2 = squared_distances(centres, flat)                                              # (B, G, N)
     nearest = np.argpartition(d2, group_size - 1, axis=-1)[..., :group_size]           # (B, G, k) unordered
     order = np.take_along_axis(d2, nearest, axis=-1).argsort(axis=-1)
     nearest = np.take_along_axis(nearest, order, axis=-1)                               # nearest first

@@ -7,7 +7,8 @@ import pytest
 
 from groot_perception.camera import CameraIntrinsics
 from groot_perception.pointcloud import (ObjectCloudState, Workspace, backproject, extent_centre,
-                                         farthest_point_sample, group_points, load_workspace, object_points)
+                                         farthest_point_sample, group_points, load_workspace, object_points,
+                                         squared_distances)
 from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
 
 REPO = Path(__file__).resolve().parents[3]
@@ -107,6 +108,17 @@ def test_grouping_matches_brute_force_point_mae():
             distance = np.linalg.norm(points[b] - centres[b, g], axis=1)
             expected = points[b, np.argsort(distance)[:64]] - centres[b, g]
             assert np.allclose(neighbourhoods[b, g], expected, atol=1e-6)
+
+
+def test_squared_distances_are_the_broadcast_sums_bit_for_bit():
+    # the datasets' groups were made with the broadcast form: the same bits keep FPS and kNN ties (rounded
+    # coordinates have many) choosing the same points
+    rng = np.random.default_rng(2)
+    for points in (rng.standard_normal((3, 700, 3)).astype(np.float32),
+                   np.round(rng.uniform(0.4, 0.6, (2, 512, 3)), 2).astype(np.float32)):
+        centres = points[:, ::50]
+        assert np.array_equal(squared_distances(centres, points),
+                              np.sum((centres[:, :, None, :] - points[:, None, :, :]) ** 2, axis=-1))
 
 
 def test_grouping_keeps_leading_dimensions():
