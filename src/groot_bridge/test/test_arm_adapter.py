@@ -163,16 +163,21 @@ def test_the_stand_in_stays_inside_the_box_and_stops_when_commands_stop(ros_cont
     twist_pub = node.create_publisher(TwistStamped, "/test/cmd/twist", topics.CMD_TWIST.qos)
     assert spin_until(executor, lambda: len(poses) > 10 and commands, timeout=90), adapter.output()
 
-    started = time.monotonic()
+    started, reached_top = time.monotonic(), []
 
-    def push_up():   # 0.2 m/s up for 4 s: 0.6 s at the 0.1 m/s limit reaches the box's top
+    def push_up():
+        """0.2 m/s up until 2 s after the arm reached the box's top (~0.6 s at the 0.1 m/s limit on an idle
+        machine; a loaded one steps the realtime stand-in slower, so the push waits for the arm, up to 30 s)."""
         msg = TwistStamped()
         msg.header.frame_id = "panda_link0"
         msg.twist.linear.z = 0.2
         twist_pub.publish(msg)
-        return time.monotonic() - started > 4.0
+        now = time.monotonic()
+        if not reached_top and poses and poses[-1][1] > z_max - 0.01:
+            reached_top.append(now)
+        return (reached_top and now - reached_top[0] > 2.0) or now - started > 30.0
 
-    spin_until(executor, push_up, timeout=10)
+    spin_until(executor, push_up, timeout=35)
     stopped_pushing = time.monotonic()
     spin_until(executor, lambda: time.monotonic() - stopped_pushing > 1.0, timeout=5)
     z = np.array([p[1] for p in poses])
