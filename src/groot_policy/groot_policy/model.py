@@ -126,8 +126,8 @@ class GroupEncoder(nn.Module):
         """(N, K, 3) → (N, E)."""
         x = self.lift2(torch.relu(self._per_point(self.norm1, self.lift1(neighbourhoods))))   # (N, K, c2)
         pooled = x.max(dim=1).values                                                          # (N, c2)
-        # lift3 of [pooled, x] per point, as the pooled half's product once per neighbourhood plus the per-point
-        # half's: the same numbers for half of lift3's per-point multiplications (the largest layer here)
+        # lift3 of [pooled, x] per point, as its pooled half once per neighbourhood plus its per-point half: the
+        # same function (to float rounding) for half of lift3's per-point multiplications, the largest layer here
         c2 = x.shape[-1]
         x = F.linear(x, self.lift3.weight[:, c2:]) + F.linear(pooled, self.lift3.weight[:, :c2],
                                                               self.lift3.bias)[:, None, :]
