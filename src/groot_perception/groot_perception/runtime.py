@@ -18,6 +18,7 @@ process) or :func:`ros_child_environment` (for a process they spawn).
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import shutil
@@ -190,6 +191,15 @@ def executor_kind(env: Optional[Mapping[str, str]] = None) -> str:
     return kind
 
 
+def freeze_start_up_objects() -> None:
+    """Collect once, then exclude every object alive now (modules, torch, the weights, the node) from later
+    collections (``gc.freeze``). Else a full collection, which Python starts every so often, walks all of them
+    with the GIL held: 220–380 ms in a policy_node process (~200,000 objects), a pause of every thread of the
+    node, its control timer included (the latency benchmark saw one 243 ms command gap)."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]] = None) -> int:
     """Configure the environment, init rclpy, build the node, spin until shutdown, clean up.
 
@@ -213,6 +223,7 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
+        freeze_start_up_objects()
         finished = getattr(node, "finished", None)
         until = finished if finished is not None else Future()   # never done: spin until shutdown
         # In slices: this rclpy's EventsExecutor (7.1.5) runs no callback at all in spin() (which busy-loops a core)

@@ -100,3 +100,35 @@ def test_blas_gets_one_thread_unless_the_user_chose_a_count():
     env = {"OPENBLAS_NUM_THREADS": "2"}
     single_threaded_blas(env)
     assert env == {"OPENBLAS_NUM_THREADS": "2"}
+
+
+NODE_REPORTING_FROZEN_OBJECTS = """
+import gc, sys
+from rclpy.node import Node
+from rclpy.task import Future
+from groot_perception.runtime import run_node
+
+class Reporter(Node):
+    def __init__(self):
+        super().__init__("freeze_reporter")
+        self.finished = Future()
+        self.create_timer(0.01, self.report)
+
+    def report(self):
+        if not self.finished.done():
+            print("frozen", gc.get_freeze_count(), flush=True)
+            self.finished.set_result(0)
+
+sys.exit(run_node(Reporter, []))
+"""
+
+
+def test_a_node_spins_with_its_start_up_objects_frozen_out_of_garbage_collection(ros_env):
+    # A full collection over torch's and the node's objects would pause the node's threads for hundreds of ms.
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-c", NODE_REPORTING_FROZEN_OBJECTS], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    frozen = [int(line.split()[1]) for line in done.stdout.splitlines() if line.startswith("frozen")]
+    assert frozen and frozen[0] > 10_000, done.stdout   # rclpy alone brings tens of thousands of objects

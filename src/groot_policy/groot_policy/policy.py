@@ -92,20 +92,6 @@ class Policy:
         self.history.clear()
         self.prefix = None
 
-    def warm_up(self, observation: Observation, passes: Optional[int] = None) -> None:
-        """``act`` and ``prepare`` on ``observation`` ``passes`` times (default: the history length + 1), then a
-        reset, with the sampling generator left as it was: TorchScript's executor optimizes a trace on its second
-        run (~50 ms on the 2-core CPU), which one warm-up act left to the first real frames."""
-        passes = self.history.maxlen + 1 if passes is None else int(passes)
-        if passes < 1:
-            raise ValueError(f"warm-up passes {passes}: expected at least 1")
-        state = self.generator.get_state()
-        for _ in range(passes):
-            self.act(observation)
-            self.prepare()
-        self.generator.set_state(state)
-        self.reset()
-
     @torch.no_grad()
     def prepare(self) -> None:
         """Ahead of the next ``act``: the transformer's pass over the steps that will precede its frame (the

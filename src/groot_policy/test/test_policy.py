@@ -61,19 +61,6 @@ def test_reset_clears_the_history():
     assert len(policy.history) == 0 and policy.prefix is None and np.allclose(policy.act(stream[0]), first)
 
 
-def test_warming_up_leaves_no_history_and_no_trace_in_the_sampled_actions():
-    net = GrootPolicyNet(config_named("cpu-ee", group_size=16, gmm_hidden=(64, 64), history=4,
-                                      mask_at_inference=True)).eval()
-    stream = observations(6)
-    cold, warm = (Policy(net, WORKSPACE, seed=3, torchscript=True) for _ in range(2))
-    warm.warm_up(stream[5])
-    assert len(warm.history) == 0 and warm.prefix is None
-    for obs in stream:
-        assert np.allclose(cold.act(obs), warm.act(obs), atol=1e-5)
-    with pytest.raises(ValueError, match="warm-up passes 0"):
-        warm.warm_up(stream[0], passes=0)
-
-
 def test_preparing_between_frames_changes_no_action_even_with_sampling_and_masking():
     net = GrootPolicyNet(config_named("cpu-ee", group_size=16, gmm_hidden=(64, 64), history=4,
                                       mask_at_inference=True)).eval()

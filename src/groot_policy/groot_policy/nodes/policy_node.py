@@ -201,9 +201,9 @@ class PolicyNode(Node):
         self.get_logger().info(f"{what} thread at SCHED_FIFO priority {priority}")
 
     def warm_up_network(self, workspace) -> None:
-        """Forward passes on a synthetic observation, so the first real ticks pay neither torch's lazy
-        initialization (hundreds of ms, which would make the next observation stale) nor TorchScript's
-        optimization of its traces (the first real act took 68 ms after a single warm-up act)."""
+        """One act on a synthetic observation, so the first real tick does not pay torch's lazy initialization
+        (hundreds of ms, which would make the next observation stale); TracedInference has optimized its traces
+        for every prefix length already."""
         c = self.loop.policy.net.config
         centre = (np.asarray(workspace.minimum) + np.asarray(workspace.maximum)) / 2
         points = np.random.default_rng(0).normal(centre, 0.01, (c.num_objects, 2 * c.group_size, 3))
@@ -211,8 +211,7 @@ class PolicyNode(Node):
         synthetic = Observation(points.astype(np.float32), np.zeros(c.joint_dim), np.zeros(c.gripper_dim),
                                 ee_position=np.zeros(3), rgb=np.zeros((size, size, 3), np.uint8),
                                 depth=np.ones((size, size)))
-        self.loop.policy.act(synthetic)      # its draws stay in the seeded sequence, as before the passes below
-        self.loop.policy.warm_up(synthetic)  # which leave the generator as they found it
+        self.loop.policy.act(synthetic)   # its draws stay in the seeded sequence (the results were measured so)
         self.loop.reset()
 
     # --- inputs -------------------------------------------------------------------------------------------
