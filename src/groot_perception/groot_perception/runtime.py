@@ -194,8 +194,8 @@ def executor_kind(env: Optional[Mapping[str, str]] = None) -> str:
 def freeze_start_up_objects() -> None:
     """Collect once, then exclude every object alive now (modules, torch, the weights, the node) from later
     collections (``gc.freeze``). Else a full collection, which Python starts every so often, walks all of them
-    with the GIL held: 220–380 ms in a policy_node process (~200,000 objects), a pause of every thread of the
-    node, its control timer included (the latency benchmark saw one 243 ms command gap)."""
+    with the GIL held: 88–380 ms in a policy_node process (~200,000 objects), a pause of every thread of the
+    node, its control timer included (frozen: 0.1 ms; README, Benchmarks)."""
     gc.collect()
     gc.freeze()
 
