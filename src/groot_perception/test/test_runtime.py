@@ -1,6 +1,8 @@
 """The ROS runtime environment: localhost-only DDS by default, explicit user choices respected."""
 
 import logging
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -125,8 +127,6 @@ sys.exit(run_node(Reporter, []))
 
 def test_a_node_spins_with_its_start_up_objects_frozen_out_of_garbage_collection(ros_env):
     # A full collection over torch's and the node's objects would pause the node's threads for hundreds of ms.
-    import subprocess
-    import sys
     done = subprocess.run([sys.executable, "-c", NODE_REPORTING_FROZEN_OBJECTS], env=ros_env, capture_output=True,
                           text=True, timeout=60)
     assert done.returncode == 0, done.stderr

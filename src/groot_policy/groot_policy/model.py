@@ -473,29 +473,26 @@ class TracedInference:
         x = zeros(1, steps * n, c.embed_dim)
         allowed = block_causal_mask(steps, n, device=like.device)
         with torch.no_grad():
-            self._tokens = None
+            self._tokens, token_inputs = None, None
             if c.observation == "points":
                 kept = net.groups_kept()
-                self._tokens = _frozen_trace(_StepTokensPass(net), (
-                    zeros(1, 1, c.num_objects, kept, c.group_size, 3), zeros(1, 1, c.num_objects, kept, 3),
-                    zeros(1, 1, net.arm_dim), zeros(1, 1, c.gripper_dim)))
+                token_inputs = (zeros(1, 1, c.num_objects, kept, c.group_size, 3), zeros(1, 1, c.num_objects, kept, 3),
+                                zeros(1, 1, net.arm_dim), zeros(1, 1, c.gripper_dim))
+                self._tokens = _frozen_trace(_StepTokensPass(net), token_inputs)
             self._prefix = _frozen_trace(_PrefixPass(net), (x, allowed))
             self._newest = _frozen_trace(_NewestPass(net), (x[:, :n], *self._prefix(x, allowed)))
-            self._warm_up(zeros)
+            self._warm_up(token_inputs, zeros(1, 1, n, c.embed_dim))
 
-    def _warm_up(self, zeros) -> None:
-        """Each trace twice at every prefix length a policy can reach (0 … history − 1 steps): TorchScript's
-        executor optimizes a graph on its second run and again for each shape it has not seen, ~40–70 ms each on
-        the 2-core CPU, which the first frames of every episode would otherwise pay (README, Policy network)."""
-        c, n = self.net.config, self.net.tokens_per_step
-        step = zeros(1, 1, n, c.embed_dim)
+    def _warm_up(self, token_inputs: Optional[Tuple[torch.Tensor, ...]], step: torch.Tensor) -> None:
+        """Each trace twice — the step-token pass on the inputs it was traced with, the other two at every prefix
+        length a policy can reach (0 … history − 1 steps): TorchScript's executor optimizes a graph on its second
+        run and again for each shape it has not seen, ~40–70 ms each on the 2-core CPU, which the first frames of
+        every episode would otherwise pay (README, Policy network)."""
         for _ in range(2):
-            if self._tokens is not None:
-                kept = self.net.groups_kept()
-                self._tokens(zeros(1, 1, c.num_objects, kept, c.group_size, 3), zeros(1, 1, c.num_objects, kept, 3),
-                             zeros(1, 1, self.net.arm_dim), zeros(1, 1, c.gripper_dim))
-            for steps in range(c.history):
-                self.head_after(step, self.prefix_cache(zeros(1, steps, n, c.embed_dim)))
+            if token_inputs is not None:
+                self._tokens(*token_inputs)
+            for steps in range(self.net.config.history):
+                self.head_after(step, self.prefix_cache(step.new_zeros(1, steps, *step.shape[2:])))
 
     def encode_step_tokens(self, *observation: torch.Tensor, generator: Optional[torch.Generator] = None
                            ) -> torch.Tensor:
