@@ -12,8 +12,8 @@ the reported match was right or not).
 
     .venv/bin/python bench/correspond_bench.py [--scenes 60] [--seed 0] [--sets boxes mixed]
 
-Results: bench/results/correspondence.{json,md} and correspondence_scenes.png (reference | scene, a few scenes,
-failures first).
+Results: bench/results/correspondence/correspondence.{json,md} and correspondence_scenes.png (reference | scene,
+a few scenes, failures first).
 """
 
 from __future__ import annotations
@@ -27,13 +27,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2
 import numpy as np
-from results_io import RESULTS, save_results
+from results_io import results_dir, save_results
 from tqdm import tqdm
 
 from groot_bridge.settings import CAMERA_EASY_YAW_DEG, CAMERA_HARD_YAW_DEG, perturbation_for
 from groot_bridge.sim import SimTask
 from groot_perception.annotation import iou, load_annotation
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.correspondence import Correspondence, preview_image
 
 REPO = Path(__file__).resolve().parents[1]
@@ -162,8 +162,8 @@ def main() -> None:
     previews.sort(key=lambda p: (p[0], p[1], p[2]))
     if previews:
         shown = [p[3] for p in previews[:8]]
-        cv2.imwrite(str(RESULTS / f"{args.name}_scenes.png"), cv2.cvtColor(np.vstack(shown), cv2.COLOR_RGB2BGR))
-    save_results(args.name, f"Segmentation correspondence, stack, {args.scenes} scenes per distractor set, seed "
+        cv2.imwrite(str(results_dir("correspondence") / f"{args.name}_scenes.png"), cv2.cvtColor(np.vstack(shown), cv2.COLOR_RGB2BGR))
+    save_results("correspondence", args.name, f"Segmentation correspondence, stack, {args.scenes} scenes per distractor set, seed "
                  f"{args.seed}, reference {args.annotation}", "\n".join(lines), summary=summary, rows=rows,
                  annotation=str(args.annotation), seed=args.seed)
 

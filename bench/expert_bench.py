@@ -3,7 +3,7 @@
 
     .venv/bin/python bench/expert_bench.py [--episodes 20] [--tasks lift stack pick_place_can] [--seed 0]
 
-Prints a table (successes, mean/min/max steps, wall time per episode) and saves bench/results/expert.{json,md}.
+Prints a table (successes, mean/min/max steps, wall time per episode) and saves bench/results/expert/expert.{json,md}.
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ import numpy as np
 from results_io import save_results
 
 
-from groot_perception.runtime import resolve_executable, ros_child_environment
+from groot_common.runtime import resolve_executable, ros_child_environment
 
 REPO = Path(__file__).resolve().parents[1]
 ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
 
 
 def run_task(task: str, episodes: int, seed: int, domain_id: int) -> dict:
-    command = [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/sim_expert.yaml"),
+    command = [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/sim_expert.yaml"),
                "-p", f"sim_bridge.task={task}", "-p", f"expert_teleop.task={task}", "-p",
                f"sim_bridge.episodes={episodes}", "-p", f"sim_bridge.seed={seed}"]
     start = time.monotonic()
@@ -56,7 +56,7 @@ def main() -> None:
     table = ("| task | success | mean steps (min-max) | wall s / episode |\n|---|---|---|---|\n" + "\n".join(
         f"| {r['task']} | {r['successes']}/{r['episodes']} | {r['mean_steps']:.1f} ({r['min_steps']}-{r['max_steps']})"
         f" | {r['wall_per_episode_s']:.2f} |" for r in rows))
-    save_results("expert", "Scripted expert through the graph (lockstep, agentview 224x224 RGB-D)", table,
+    save_results("expert", "expert", "Scripted expert through the graph (lockstep, agentview 224x224 RGB-D)", table,
                  clock="lockstep", rows=rows)
 
 

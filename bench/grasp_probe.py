@@ -14,7 +14,7 @@ on the trained one) is what keeps the policy from lifting.
     .venv/bin/python bench/grasp_probe.py --task lift --setting new-object --seeds 101000-101019 [--masked]
         [--hold-width 0.042]
 
-Results: bench/results/grasp_probe_<task>_<setting>[_hold].{json,md}.
+Results: bench/results/grasp_probe/grasp_probe_<task>_<setting>[_hold].{json,md}.
 """
 
 from __future__ import annotations
@@ -33,11 +33,12 @@ from groot_bridge.expert import wrap, yaw_of
 from groot_bridge.settings import perturbation_for
 from groot_bridge.sim import SimTask
 from groot_perception.annotation import load_annotation
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.pointcloud import ObjectCloudState, frame_rng, object_points
 from groot_perception.vos.tabletop import tabletop_from_annotation
 from groot_policy.checkpoint import load_checkpoint
-from groot_policy.policy import Observation, Policy, gripper_opening
+from groot_policy.policy import Observation, Policy
+from groot_policy.processing import gripper_opening
 
 ROOT = Path(__file__).resolve().parents[1]
 HOLD_AFTER_STEPS = 4   # --hold-width applies this many steps after the first close command
@@ -138,7 +139,7 @@ def main() -> None:
     lines.append(f"\n{sum(e['success'] for e in episodes)} of {len(episodes)} succeeded.")
     name = args.name or (f"grasp_probe_{args.task}_{args.setting}" + ("_hold" if args.hold_width is not None else "")
                          + ("_tabletop" if args.vos == "tabletop" else "") + ("_masked" if args.masked else ""))
-    save_results(name, f"Grasp probe, {args.task} {args.setting}, {shown}, {'masked' if args.masked else 'unmasked'}, "
+    save_results("grasp_probe", name, f"Grasp probe, {args.task} {args.setting}, {shown}, {'masked' if args.masked else 'unmasked'}, "
                  f"{'tabletop VOS' if annotation else 'simulator masks'}, GMM mode" + (f", finger opening held at ≤ {args.hold_width} m" if
                                                   args.hold_width is not None else ""),
                  "\n".join(lines), task=args.task, setting=args.setting, masked=args.masked, vos=args.vos,

@@ -29,7 +29,7 @@ parameters, repeatable) measures a second configuration in the same session, its
 the two side by side; ``env:NAME=VALUE`` in ``--policy`` / ``--against`` sets an environment variable of every graph
 process instead (e.g. ``--against env:GROOT_ROS_EXECUTOR=single``).
 
-Arrival times are taken by this listener (one more DDS hop, ~0.5 ms). Results: bench/results/latency.{json,md}.
+Arrival times are taken by this listener (one more DDS hop, ~0.5 ms). Results: bench/results/latency/latency.{json,md}.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def main() -> None:
     parser.add_argument("--against", action="append", default=[], metavar="KEY=VALUE",
                         help="also measure the configuration with these policy_node parameters (or env:NAME=VALUE) "
                              "on top of --policy, its runs interleaved with the first's (--repeats each)")
-    parser.add_argument("--name", default="latency", help="results file name (bench/results/NAME.{json,md})")
+    parser.add_argument("--name", default="latency", help="results file name (bench/results/latency/NAME.{json,md})")
     args = parser.parse_args()
     if args.repeats < 1:
         raise SystemExit(f"--repeats {args.repeats}: expected at least 1")
@@ -90,7 +90,7 @@ def main() -> None:
         raise SystemExit(f"--bag {args.bag}: not a rosbag2 folder (no metadata.yaml); record one with "
                          f"`make collect TASK={args.task} N=1 OUT=bags/collected/latency`")
 
-    from groot_perception.runtime import configure_ros_environment
+    from groot_common.runtime import configure_ros_environment
     os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
     configure_ros_environment()
     import rclpy
@@ -110,7 +110,7 @@ def main() -> None:
                                                           for p, t in zip(configurations, tables)]
     camera = "simulated stand-in" if args.bag is None else f"recorded episode {args.bag.name} played live"
     compared = f", against {', '.join(args.against)} (runs interleaved)" if args.against else ""
-    save_results(args.name, f"Realtime closed loop, {args.task}, {camera}, tabletop VOS, checkpoint "
+    save_results("latency", args.name, f"Realtime closed loop, {args.task}, {camera}, tabletop VOS, checkpoint "
                  f"{args.checkpoint.name}{', policy ' + ', '.join(args.policy) if args.policy else ''}{compared}, "
                  f"{args.repeats} x {args.duration:.0f} s each",
                  "\n\n".join(tables),
@@ -196,15 +196,15 @@ def measure(args, index: int, total: int, policy) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
 
-    from groot_perception import topics
-    from groot_perception.messages import stamp_to_ns
-    from groot_perception.runtime import resolve_executable, ros_child_environment
-    from groot_policy.evaluation import TASK_OBJECT_IDS
+    from groot_common import topics
+    from groot_common.messages import stamp_to_ns
+    from groot_common.runtime import resolve_executable, ros_child_environment
+    from groot_common.tasks import TASKS
 
     environment = dict(kv[len(ENV_PREFIX):].split("=", 1) for kv in policy if kv.startswith(ENV_PREFIX))
     parameters = [kv for kv in policy if not kv.startswith(ENV_PREFIX)]
     steps = int((args.duration + args.warmup + 30) * 20)
-    log_path = REPO / "bench/results/latency_graph.log"
+    log_path = REPO / "bench/results/latency/latency_graph.log"
     graph_log = open(log_path, "w")
     if args.bag is None:
         source = ["config/graphs/closed_loop.yaml", "-p", f"sim_bridge.task={args.task}",
@@ -213,10 +213,10 @@ def measure(args, index: int, total: int, policy) -> dict:
     else:
         source = ["config/graphs/closed_loop_live.yaml", "-p", f"player.bag={args.bag.resolve()}"]
     graph = subprocess.Popen(
-        [resolve_executable("groot_bridge", "groot_launch"), str(REPO / source[0]), *source[1:],
+        [resolve_executable("groot_common", "groot_launch"), str(REPO / source[0]), *source[1:],
          "-p", "policy_node.clock_mode=realtime", "-p", f"policy_node.checkpoint={args.checkpoint.resolve()}",
          "-p", f"vos_node.annotation={args.annotation.resolve()}",
-         "-p", f"pointcloud_node.object_ids={json.dumps(TASK_OBJECT_IDS[args.task])}",
+         "-p", f"pointcloud_node.object_ids={json.dumps(TASKS[args.task].object_ids)}",
          *[a for kv in parameters for a in ("-p", f"policy_node.{kv}")]],
         env=ros_child_environment(domain_id=DOMAIN_ID, **environment), stdout=graph_log, stderr=subprocess.STDOUT)
     node = Node(f"latency_bench_{index}")

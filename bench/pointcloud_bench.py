@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 from results_io import save_results
 
-from groot_perception import topics
-from groot_perception.bags import deserialize, iter_messages
-from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, pose_to_matrix,
+from groot_common import topics
+from groot_common.bags import deserialize, iter_messages
+from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, pose_to_matrix,
                                        stamp_to_ns, transform_to_matrix)
 from groot_perception.pointcloud import ObjectCloudState, extent_centre, group_points, load_workspace, object_points
 
@@ -83,7 +83,7 @@ def main() -> None:
              "| extent centre: error median (p90) mm |\n|---|---|---|---|---|\n" + "\n".join(
                  f"| {r['setting']} | {r['frames']} | {r['median_ms']:.2f} / {r['p99_ms']:.2f} | "
                  f"{cell(r, 'centroid_error_mm')} | {cell(r, 'extent_centre_error_mm')} |" for r in rows))
-    save_results("pointcloud", "Point-cloud step (2 objects x 512 points + FPS/kNN grouping) and visible-surface "
+    save_results("pointcloud", "pointcloud", "Point-cloud step (2 objects x 512 points + FPS/kNN grouping) and visible-surface "
                  "centroid vs the simulator's object centre", table, rows=rows)
 
 

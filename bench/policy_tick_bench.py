@@ -8,7 +8,7 @@ configuration.
 
 Two objects × 512 points, a full 10-step history, CPU, torch threads as set by the environment. The
 configurations take turns of ``--turn`` ticks (20) each, so a shared machine's drift lands on all of them alike.
-Results: bench/results/policy_tick.{json,md} (--name to change). DESIGN §9 bar: p99 ≤ 10 ms.
+Results: bench/results/policy_tick/policy_tick.{json,md} (--name to change). The bar: p99 ≤ 10 ms.
 """
 
 from __future__ import annotations
@@ -22,8 +22,11 @@ from tqdm import tqdm
 from results_io import save_results
 
 from groot_perception.pointcloud import group_points, load_workspace
-from groot_policy.model import GrootPolicyNet, config_named, gmm_sample
-from groot_policy.policy import Observation, Policy, normalize_groups
+from groot_policy.factory import config_named
+from groot_policy.model import GrootPolicyNet
+from groot_policy.trunk import gmm_sample
+from groot_policy.policy import Observation, Policy
+from groot_policy.processing import normalize_groups
 
 
 def stream(count):
@@ -54,7 +57,7 @@ def main() -> None:
                         help="idle time before each prepared act, as between a graph's frames (0: back-to-back)")
     parser.add_argument("--turn", type=int, default=20,
                         help="ticks one configuration runs before the next takes its turn (all interleaved)")
-    parser.add_argument("--name", default="policy_tick", help="results file name (bench/results/NAME.{json,md})")
+    parser.add_argument("--name", default="policy_tick", help="results file name (bench/results/policy_tick/NAME.{json,md})")
     args = parser.parse_args()
     if args.ticks < 1 or args.turn < 1:
         raise SystemExit(f"--ticks {args.ticks} / --turn {args.turn}: expected at least 1 each")
@@ -103,7 +106,7 @@ def main() -> None:
                  f"| {r['config']} | {cell(r, 'prepared')} | {cell(r, 'prepare')} | {cell(r, 'cached')} | "
                  f"{cell(r, 'window')} |" for r in rows) + "\n\nmedian / p99 ms")
     idle = f"{args.gap_ms:g} ms idle before each prepared act" if args.gap_ms else "back-to-back"
-    save_results(args.name, f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
+    save_results("policy_tick", args.name, f"Policy tick, 2 objects x 512 points, 10-step history, {torch.get_num_threads()} "
                  f"torch threads, {idle}, configurations in turns of {args.turn} ticks", table,
                  ticks=args.ticks, gap_ms=args.gap_ms, turn=args.turn, rows=rows)
 

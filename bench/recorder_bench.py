@@ -5,7 +5,7 @@ A camera-like publisher process (sensor-data QoS for the camera, reliable joint 
 ``--duration`` seconds against (a) a bare raw subscriber that only counts — the baseline, DDS cost alone — and
 (b) the real ``recorder_node``, in the same invocation. Reports messages received/sent, the subscriber's CPU
 (cores, from /proc utime+stime over the publishing window) and, for the recorder, that the bag holds every
-message with its original stamp. Results: bench/results/recorder.{json,md}.
+message with its original stamp. Results: bench/results/recorder/recorder.{json,md}.
 
     .venv/bin/python bench/recorder_bench.py [--duration 60] [--rate 30]
 """
@@ -38,10 +38,10 @@ def publish(count: int, rate: float, marker: str) -> None:
     from rclpy.node import Node
     from sensor_msgs.msg import CameraInfo, Image, JointState
 
-    from groot_perception import topics
-    from groot_perception.camera import CameraIntrinsics
-    from groot_perception.messages import array_to_image, intrinsics_to_camera_info, make_joint_state
-    from groot_perception.runtime import configure_ros_environment
+    from groot_common import topics
+    from groot_common.camera import CameraIntrinsics
+    from groot_common.messages import array_to_image, intrinsics_to_camera_info, make_joint_state
+    from groot_common.runtime import configure_ros_environment
 
     configure_ros_environment()
     rclpy.init()
@@ -80,8 +80,8 @@ def count_raw(out_path: str) -> None:
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from groot_perception.runtime import configure_ros_environment
-    from groot_perception.topics import import_message_type
+    from groot_common.runtime import configure_ros_environment
+    from groot_common.topics import import_message_type
 
     configure_ros_environment()
     rclpy.init()
@@ -108,8 +108,8 @@ def cpu_seconds(pid: int) -> np.ndarray:
 
 
 def run(kind: str, count: int, rate: float, domain_id: int, work: Path) -> dict:
-    from groot_perception.bags import bag_topics, header_stamp_ns, iter_messages
-    from groot_perception.runtime import resolve_executable, ros_child_environment
+    from groot_common.bags import bag_topics, header_stamp_ns, iter_messages
+    from groot_common.runtime import resolve_executable, ros_child_environment
 
     env = ros_child_environment(domain_id=domain_id)
     marker, counts_path = work / f"{kind}.marker", work / f"{kind}.counts"
@@ -169,7 +169,7 @@ def main() -> None:
     table += "\n".join(f"| {r['subscriber']} | " + " | ".join(f"{r['received'].get(t, 0)}/{count}" for t in TOPICS)
                        + f" | {r['lost']} | {r['cpu_cores']:.3f} ({r['user_cores']:.3f} + {r['system_cores']:.3f}) |"
                        for r in rows)
-    save_results("recorder", f"Recorder benchmark (640x480 rgb8 + 16UC1 + camera_info + joint_states at "
+    save_results("recorder", "recorder", f"Recorder benchmark (640x480 rgb8 + 16UC1 + camera_info + joint_states at "
                  f"{args.rate:g} Hz for {args.duration:g} s)", table, rate_hz=args.rate, duration_s=args.duration,
                  rows=rows)
 

@@ -6,7 +6,7 @@ frame encoded ``history`` times), same model, same data loading path, same run.
     .venv/bin/python bench/train_bench.py --dataset data/stack.hdf5 [--model cpu] [--batches 8]
 
 Reports supervised targets per second, seconds per batch and the implied time for 100 epochs.
-Results: bench/results/train.{json,md}.
+Results: bench/results/train/train.{json,md}.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def main() -> None:
              f"{epoch_straight:.0f} | {epoch_straight * 100 / 3600:.1f} h |\n\n"
              f"speed-up in supervised targets per second: {rate_ours / rate_straight:.1f}x "
              f"({len(data.lengths)} demos, {frames} frames, model '{args.model}', batch {args.batch_size})")
-    save_results("train", "Training throughput, same model and data path", table, model=args.model,
+    save_results("train", "train", "Training throughput, same model and data path", table, model=args.model,
                  demos=len(data.lengths), frames=frames, ours_targets_per_s=rate_ours,
                  straightforward_targets_per_s=rate_straight, speedup=rate_ours / rate_straight)
 

@@ -3,7 +3,7 @@
 
 Runs the exchange twice in one invocation — with the project's Fast DDS profile and with Fast DDS' defaults
 (both with localhost-only discovery) — and prints received/sent and latency (median, p99, max; header stamp
-set just before ``publish()`` to callback entry, one host clock). Results go to ``bench/results/``.
+set just before ``publish()`` to callback entry, one host clock). Results go to ``bench/results/transport/``.
 
     .venv/bin/python bench/transport_bench.py [--duration 20] [--rate 30]
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from results_io import RESULTS, save_results
+from results_io import results_dir, save_results
 
 TOPICS = {"color": ("/bench/color", "rgb8"), "depth": ("/bench/depth", "16UC1")}
 SETTLE_S = 1.0
@@ -32,9 +32,9 @@ def run_publisher(count: int, rate: float) -> None:
     from rclpy.node import Node
     from sensor_msgs.msg import Image
 
-    from groot_perception.messages import array_to_image
-    from groot_perception.runtime import configure_ros_environment
-    from groot_perception.topics import SENSOR_DATA
+    from groot_common.messages import array_to_image
+    from groot_common.runtime import configure_ros_environment
+    from groot_common.topics import SENSOR_DATA
 
     configure_ros_environment()
     rclpy.init()
@@ -72,8 +72,8 @@ def run_subscriber(count: int, duration: float, out_path: str) -> None:
     from rclpy.node import Node
     from sensor_msgs.msg import Image
 
-    from groot_perception.runtime import configure_ros_environment
-    from groot_perception.topics import SENSOR_DATA
+    from groot_common.runtime import configure_ros_environment
+    from groot_common.topics import SENSOR_DATA
 
     configure_ros_environment()
     rclpy.init()
@@ -100,12 +100,12 @@ def run_subscriber(count: int, duration: float, out_path: str) -> None:
 
 
 def run_config(name: str, profile_override: str, count: int, rate: float, duration: float, domain_id: int) -> dict:
-    from groot_perception.runtime import ros_child_environment
+    from groot_common.runtime import ros_child_environment
 
     env = ros_child_environment(domain_id=domain_id, GROOT_FASTDDS_PROFILE=profile_override)
     if not profile_override:
         env.pop("GROOT_FASTDDS_PROFILE", None)
-    out_path = RESULTS / f"transport-{domain_id}.tmp"
+    out_path = results_dir("transport") / f"transport-{domain_id}.tmp"
     script = str(Path(__file__).resolve())
     sub = subprocess.Popen([sys.executable, script, "--role", "sub", "--count", str(count), "--duration",
                             str(duration), "--out", str(out_path)], env=env, stdout=subprocess.PIPE, text=True)
@@ -137,7 +137,6 @@ def main() -> None:
     if args.role == "sub":
         return run_subscriber(args.count, args.duration, args.out)
 
-    RESULTS.mkdir(exist_ok=True)
     count = int(round(args.duration * args.rate))
     rows = []
     for index, (name, override) in enumerate(CONFIGS.items()):
@@ -147,7 +146,7 @@ def main() -> None:
     lines = [f"| {r['config']} | {k} 640x480 {TOPICS[k][1]} | {r[k]['received']}/{r['sent']} | "
              f"{r[k]['median_ms']:.2f} | {r[k]['p99_ms']:.2f} | {r[k]['max_ms']:.2f} |" for r in rows for k in TOPICS]
     table = header + "\n".join(lines)
-    save_results("transport", "Transport benchmark", table, rate_hz=args.rate, duration_s=args.duration,
+    save_results("transport", "transport", "Transport benchmark", table, rate_hz=args.rate, duration_s=args.duration,
                  qos="sensor data (best effort, keep last 1)", rows=rows)
 
 

@@ -6,7 +6,7 @@ Episodes are collected through the real graph (``make collect``-style: bridge + 
 and its simulator mask (measuring the tracker itself), steps through the whole episode (grasp and carry
 included), and is scored per object by IoU against ``/sim/masks``: the mean over all frames, and over frames
 where the object shows at least 50 pixels. Speed: frames per second at 224×224 and at 640×480 (frames upscaled).
-Results: bench/results/vos.{json,md} and vos_overlays.png.
+Results: bench/results/vos/vos.{json,md} and vos_overlays.png.
 
 ``--prime annotation`` primes the tracker as every closed loop does instead: on the shipped training annotation
 (``checkpoints/<task>/annotation``, a canonical frame, no clutter), carried into the episode's camera pose, the
@@ -26,16 +26,16 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from results_io import RESULTS, save_results
+from results_io import results_dir, save_results
 from tqdm import tqdm
 
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.annotation import iou, load_annotation, palette_image
-from groot_perception.bags import deserialize, iter_messages
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, stamp_to_ns,
+from groot_common.bags import deserialize, iter_messages
+from groot_common.camera import CameraIntrinsics
+from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, stamp_to_ns,
                                        transform_to_matrix)
-from groot_perception.runtime import resolve_executable, ros_child_environment
+from groot_common.runtime import resolve_executable, ros_child_environment
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,7 +48,7 @@ def collect(task: str, setting: str, episodes: int, domain_id: int) -> Path:
     out = DATA / task / setting
     if out.is_dir() and len([p for p in out.iterdir() if (p / "metadata.yaml").is_file()]) >= episodes:
         return out
-    command = [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/collect.yaml"),
+    command = [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/collect.yaml"),
                "-p", f"sim_bridge.task={task}", "-p", f"expert_teleop.task={task}", "-p",
                f"sim_bridge.episodes={episodes}", "-p", f"sim_bridge.setting={setting}", "-p",
                f"sim_bridge.seed=500", "-p", f"recorder.output_dir={out}"]
@@ -183,14 +183,14 @@ def main() -> None:
     name = "vos" if args.prime == "first-frame" else "vos_annotation"
     primed = ("primed with the first frame's true mask" if args.prime == "first-frame" else
               "primed on the shipped training annotation, as in the closed loop")
-    save_results(name, f"Weight-free tabletop VOS vs simulator masks ({primed})", table, backend="tabletop",
+    save_results("vos", name, f"Weight-free tabletop VOS vs simulator masks ({primed})", table, backend="tabletop",
                  prime=args.prime, rows=rows, fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
     if overlays:
         width = max(o.shape[1] for _, o in overlays)
         canvas = [cv2.putText(np.pad(o, ((24, 0), (0, width - o.shape[1]), (0, 0))), title, (4, 17),
                               cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1) for title, o in overlays]
-        cv2.imwrite(str(RESULTS / f"{name}_overlays.png"), np.concatenate(canvas, 0)[:, :, ::-1])
-        print(f"overlays: {RESULTS / (name + '_overlays.png')}")
+        cv2.imwrite(str(results_dir("vos") / f"{name}_overlays.png"), np.concatenate(canvas, 0)[:, :, ::-1])
+        print(f"overlays: bench/results/vos/{name}_overlays.png")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-# arm_adapter_node limits (DESIGN §10): the end effector's box in the robot base frame and per-axis speeds.
+# arm_adapter_node limits (docs/architecture.md): the end effector's box in the robot base frame and per-axis speeds.
 # These suit the stand-in's table (top at z = -0.112 in panda_link0); measure your own cell before enabling a
 # real arm, and keep the box clear of the table, fixtures and the camera.
 workspace:

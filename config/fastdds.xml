@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
-  groot-ros Fast DDS profile (DESIGN §4, notes/ros2-from-pypi.md §3). Loaded by every process the project
+  groot-ros Fast DDS profile (docs/architecture.md). Loaded by every process the project
   starts through FASTRTPS_DEFAULT_PROFILES_FILE.
   - 16 MiB shared-memory segment: the default 512 KiB segment drops about 2/3 of best-effort 640x480 frames.
   - UDP bound to 127.0.0.1 only: discovery and data never leave this host.

@@ -1,4 +1,4 @@
-# sim_bridge_node defaults (DESIGN §5). Perturbation fields left out take the named setting's magnitudes.
+# sim_bridge_node defaults (docs/simulation.md). Perturbation fields left out take the named setting's magnitudes.
 sim_bridge:
   ros__parameters:
     task: "stack"

@@ -1,5 +1,5 @@
 # The workspace in the robot base frame (metres): the point-cloud crop and the policy's fixed normalization
-# (DESIGN §6-§7). One home, read by pointcloud_node, the dataset tools and the policy.
+# (docs/perception.md). One home, read by pointcloud_node, the dataset tools and the policy.
 # Sim stand-in: table top at z = -0.112; lift/stack objects at x 0.4-0.75; pick_place_can bins at y -0.4..0.65.
 workspace:
   min: [0.2, -0.5, -0.13]

@@ -8,12 +8,11 @@ cd "$(dirname "$0")/.."
 TASK=${TASK:-stack}
 N=${N:-50}
 SEED=${SEED:-0}
-MODEL=${MODEL:-}         # a configuration in groot_policy.model.CONFIGS; empty: config/train_cpu.yaml's
+MODEL=${MODEL:-}         # a configuration in groot_policy.factory.CONFIGS; empty: config/train_cpu.yaml's
 MODEL_SET=(); [ -n "$MODEL" ] && MODEL_SET=(--set model="$MODEL")
-# Per-task training defaults. EPOCHS: lift reached 60 % canonical after 200 epochs against 45 % after 100 (README);
-# the shipped stack checkpoint ran 150. TRAIN_SET: config keys set on top of config/train_cpu.yaml (groot_train
-# --set), space-separated KEY=VALUE; stack's adds the object-instance augmentation (stack new-object with the
-# simulator's masks 11 / 20 against 1-4 / 20 without it, README, Closed-loop results); on lift it changed nothing.
+# Per-task training defaults (the shipped checkpoints' recipes, docs/training.md). EPOCHS: lift 200, stack 150.
+# TRAIN_SET: config keys set on top of config/train_cpu.yaml (groot_train --set), space-separated KEY=VALUE;
+# stack's adds the object-instance augmentation, which its new-object setting needs.
 case "$TASK" in
   stack) EPOCHS=${EPOCHS:-150}; TRAIN_SET=${TRAIN_SET-"object_scale=[0.8,1.5]"} ;;
   *) EPOCHS=${EPOCHS:-200}; TRAIN_SET=${TRAIN_SET-} ;;
@@ -22,7 +21,7 @@ read -r -a TRAIN_KEYS <<< "$TRAIN_SET"   # split on spaces, no globbing of "[...
 EXTRA_SET=(); for kv in "${TRAIN_KEYS[@]}"; do EXTRA_SET+=(--set "$kv"); done
 IMAGES=${IMAGES:-84}   # also keep 84x84 RGB-D frames in the training set, for the end-to-end baseline
 # DART-style actuation noise while collecting (sim_bridge action_noise): the expert's recorded commands stay clean
-# while the executed motion is perturbed, so the demonstrations show recoveries (README, "Demonstrations").
+# while the executed motion is perturbed, so the demonstrations show recoveries (docs/simulation.md).
 ACTION_NOISE=${ACTION_NOISE:-0.0}
 WORK=${WORK:-work/reproduce/$TASK}
 OUT=${OUT:-checkpoints/$TASK}

@@ -35,9 +35,9 @@ fi
 # --- The workspace packages (reinstalled whenever a file under src/ or config/ changes) -----------------
 PKG_STAMP="$VENV/.groot-packages-installed"
 if [ ! -f "$PKG_STAMP" ] || [ -n "$(find src config -newer "$PKG_STAMP" -not -path '*/__pycache__*' -print -quit)" ]; then
-  echo "setup: installing src/groot_perception src/groot_policy src/groot_bridge"
+  echo "setup: installing src/groot_common src/groot_perception src/groot_policy src/groot_bridge"
   "$VENV/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall \
-    src/groot_perception src/groot_policy src/groot_bridge 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
+    src/groot_common src/groot_perception src/groot_policy src/groot_bridge 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
   rm -rf src/*/build src/*/*.egg-info
   touch "$PKG_STAMP"
 fi

@@ -3,7 +3,7 @@
 import subprocess
 from pathlib import Path
 
-from groot_perception.runtime import resolve_executable
+from groot_common.runtime import resolve_executable
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_BAGS = [REPO / "bags" / "sample" / "lift-canonical-seed7", REPO / "bags" / "sample" / "lift-canonical-seed8"]

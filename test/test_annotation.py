@@ -11,7 +11,7 @@ from groot_bridge.settings import SETTINGS
 from groot_bridge.sim import SimTask
 from groot_perception.annotation import (iou, load_annotation, load_scribbles, masks_from_scribbles,
                                          scribbles_from_masks, write_annotation)
-from groot_perception.runtime import resolve_executable
+from groot_common.runtime import resolve_executable
 
 SAMPLE = Path(__file__).resolve().parents[1] / "bags" / "sample" / "lift-canonical-seed7"
 

@@ -9,10 +9,10 @@ import h5py
 import numpy as np
 import pytest
 
-from groot_perception import topics
-from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
-from groot_perception.osc import twist_to_action
-from groot_perception.runtime import resolve_executable
+from groot_common import topics
+from groot_common.bags import deserialize, header_stamp_ns, iter_messages
+from groot_common.osc import twist_to_action
+from groot_common.runtime import resolve_executable
 
 from annotate import SAMPLE_BAGS as BAGS, annotate_sample
 
@@ -99,7 +99,7 @@ def test_a_truncated_bag_is_named_and_can_be_skipped(converted, tmp_path):
 def rewritten_bag(bag: Path, out: Path, edit) -> Path:
     """A copy of ``bag`` where ``edit(topic, type_name, bag_time, raw)`` gives each message's replacements, as a
     list of (bag_time, raw) (the same message untouched: ``[(bag_time, raw)]``)."""
-    from groot_perception.bags import BagWriter, bag_topics
+    from groot_common.bags import BagWriter, bag_topics
     writer = BagWriter(out)
     for topic in bag_topics(bag):
         writer.add_topic(topic.name, topic.type_name, topic.qos)
@@ -112,7 +112,7 @@ def rewritten_bag(bag: Path, out: Path, edit) -> Path:
 
 def failed_copy(bag: Path, out: Path) -> Path:
     """``bag`` rewritten with its /groot/episode end event reporting success=false."""
-    from groot_perception.bags import TYPESTORE
+    from groot_common.bags import TYPESTORE
 
     def edit(topic, type_name, bag_time, raw):
         if topic == topics.EPISODE.name:
@@ -146,8 +146,8 @@ def test_a_failed_demonstration_is_left_out_unless_kept(converted, tmp_path):
 def retimed_copy(bag, out):
     """``bag`` as a real robot would record it: joint states 3 ms and the end-effector pose 4 ms after each camera
     frame (plus 100 Hz joint states in between), teleop commands stamped 7 ms after the frame they follow."""
-    from groot_perception.bags import TYPESTORE
-    from groot_perception.messages import ns_to_stamp
+    from groot_common.bags import TYPESTORE
+    from groot_common.messages import ns_to_stamp
     shift = {topics.JOINT_STATES_TOPIC.name: 3, topics.EE_POSE.name: 4, topics.CMD_TWIST.name: 7}
 
     def edit(topic, type_name, bag_time, raw):

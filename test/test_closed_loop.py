@@ -10,7 +10,8 @@ import torch
 from groot_perception.pointcloud import load_workspace
 from groot_policy.checkpoint import save_checkpoint
 from groot_policy.evaluation import main as groot_eval, markdown_table, summarize
-from groot_policy.model import GrootPolicyNet, config_named
+from groot_policy.factory import build_network, config_named
+from groot_policy.model import GrootPolicyNet
 
 from annotate import annotate_sample
 
@@ -109,7 +110,6 @@ def test_summary_is_mean_and_std_over_seeds_in_the_paper_layout():
 
 def test_the_rgbd_baseline_runs_through_its_graph(tmp_path, ros_env, domain_id):
     """A tiny untrained RGB-D baseline checkpoint: groot_eval picks the rgbd graph (no VOS, no annotation)."""
-    from groot_policy.model import build_network
     torch.manual_seed(0)
     checkpoint = tmp_path / "rgbd.pt"
     save_checkpoint(checkpoint, build_network(config_named("rgbd-cpu", gmm_hidden=(64, 64))), load_workspace())
@@ -156,7 +156,7 @@ def test_terminating_groot_eval_stops_its_graph(tmp_path, tiny_lift_checkpoint, 
     import signal
     import subprocess
     import time
-    from groot_perception.runtime import resolve_executable
+    from groot_common.runtime import resolve_executable
     annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
     out = tmp_path / "eval"
     process = subprocess.Popen([resolve_executable("groot_policy", "groot_eval"), "--task", "lift", "--checkpoint",

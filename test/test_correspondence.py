@@ -11,14 +11,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.annotation import iou, load_annotation, write_annotation
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
+from groot_perception.matchers import make_matcher
 from groot_perception.correspondence import (Correspondence, GeometryMatcher, Segment, preview_image,
                                              write_correspondence)
-from groot_perception.messages import array_to_image, intrinsics_to_camera_info, stamp_to_ns
-from groot_perception.runtime import resolve_executable
-from groot_perception.testing import spin_until
+from groot_common.messages import array_to_image, intrinsics_to_camera_info, stamp_to_ns
+from groot_common.runtime import resolve_executable
+from groot_common.testing import spin_until
 
 REPO = Path(__file__).resolve().parents[1]
 NAMES = ["red cube", "green cube", "robot"]
@@ -186,7 +187,7 @@ def test_vos_node_correspond_service_reprimes_on_the_new_scene(scenes, ros_conte
             msg.header.stamp, msg.header.frame_id = stamp, "camera"
             publisher.publish(msg)
         assert spin_until(executor, lambda: stamp_ns in masks, timeout=15), vos.output()
-        from groot_perception.messages import image_to_array
+        from groot_common.messages import image_to_array
         return image_to_array(masks[stamp_ns])
 
     send(10**9)
@@ -224,7 +225,6 @@ def test_dinov2_matcher_loads_an_upstream_format_checkpoint_and_matches(scenes, 
     """Plumbing with a randomly initialised DINOv2 ViT-S/14 (2 blocks) saved in facebookresearch/dinov2's key names:
     loaded with weights_only, features attached to every segment, a one-to-one result; bad checkpoints refused."""
     import torch
-    from groot_perception.correspondence import make_matcher
     from groot_perception.dinov2 import save_random_checkpoint
     path = save_random_checkpoint(tmp_path / "dinov2_vits14_pretrain.pth", embed_dim=384, depth=2)
     keys = set(torch.load(path, weights_only=True))

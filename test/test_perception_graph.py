@@ -5,12 +5,12 @@ from pathlib import Path
 
 import numpy as np
 
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.annotation import iou
-from groot_perception.bags import bag_topics, deserialize, header_stamp_ns, iter_messages
-from groot_perception.messages import cloud_to_object_points, image_to_array, pose_to_matrix
+from groot_common.bags import bag_topics, deserialize, header_stamp_ns, iter_messages
+from groot_common.messages import cloud_to_object_points, image_to_array, pose_to_matrix
 from groot_perception.rgbd import crop_resize
-from groot_perception.runtime import resolve_executable
+from groot_common.runtime import resolve_executable
 
 from annotate import annotate_sample
 
@@ -23,7 +23,7 @@ def test_every_frame_becomes_object_points(tmp_path, ros_env):
     annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
     out = tmp_path / "perception"
     launch = subprocess.run(
-        [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),
+        [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),
          "-p", f"player.bag={SAMPLE}", "-p", f"vos_node.annotation={annotation}", "-p",
          "pointcloud_node.object_ids=[1]", "-p", f"recorder.output_dir={out}"], capture_output=True, text=True, timeout=300, env=ros_env)
     assert launch.returncode == 0, launch.stdout[-4000:]
@@ -58,7 +58,7 @@ def test_training_set_points_agree_with_the_live_pipeline(tmp_path, ros_env):
     annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
     out = tmp_path / "perception"
     launch = subprocess.run(
-        [resolve_executable("groot_bridge", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),
+        [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/perception_replay.yaml"),
          "-p", f"player.bag={SAMPLE}", "-p", f"vos_node.annotation={annotation}", "-p",
          "pointcloud_node.object_ids=[1]", "-p", f"recorder.output_dir={out}"], capture_output=True, text=True,
         timeout=300, env=ros_env)

@@ -3,8 +3,8 @@
 import json
 from pathlib import Path
 
-from groot_perception import topics
-from groot_perception.bags import bag_topics, deserialize, iter_messages
+from groot_common import topics
+from groot_common.bags import bag_topics, deserialize, iter_messages
 
 SAMPLES = Path(__file__).resolve().parents[1] / "bags" / "sample"
 

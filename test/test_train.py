@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from groot_policy.checkpoint import load_checkpoint
-from groot_policy.model import config_named
+from groot_policy.factory import config_named
 from groot_policy.train import load_train_config, scale_gripper_closure, scale_objects
-from groot_perception.runtime import resolve_executable
+from groot_common.runtime import resolve_executable
 
 from annotate import SAMPLE_BAGS as BAGS, annotate_sample
 

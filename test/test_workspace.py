@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from groot_perception.runtime import resolve_executable
+from groot_common.runtime import resolve_executable
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("groot_perception", "groot_policy", "groot_bridge")
+PACKAGES = ("groot_common", "groot_perception", "groot_policy", "groot_bridge")
 
 
 def console_scripts(package):
@@ -58,10 +58,10 @@ def test_colcon_built_node_runs_as_ros2_run_finds_it(colcon_install, ros_env):
     env = dict(ros_env)
     env["AMENT_PREFIX_PATH"] = os.pathsep.join([str(colcon_install / p) for p in PACKAGES] + [sys.prefix])
     env["PYTHONPATH"] = os.pathsep.join(str(colcon_install / p / site) for p in PACKAGES)
-    locate = ("from groot_perception.runtime import resolve_executable;"
-              "print(resolve_executable('groot_bridge', 'talker'))")
+    locate = ("from groot_common.runtime import resolve_executable;"
+              "print(resolve_executable('groot_common', 'talker'))")
     found = subprocess.run([sys.executable, "-c", locate], env=env, capture_output=True, text=True, timeout=60)
-    assert found.stdout.strip() == str(colcon_install / "groot_bridge" / "lib" / "groot_bridge" / "talker"), found.stderr
+    assert found.stdout.strip() == str(colcon_install / "groot_common" / "lib" / "groot_common" / "talker"), found.stderr
     run = subprocess.run([found.stdout.strip(), "--ros-args", "-p", "count:=3", "-p", "rate_hz:=50.0"], env=env,
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stdout + run.stderr
@@ -72,6 +72,6 @@ def test_colcon_built_node_runs_as_ros2_run_finds_it(colcon_install, ros_env):
 
 
 def test_executables_resolve_to_console_scripts_without_an_ament_index():
-    assert resolve_executable("groot_bridge", "talker") == str(Path(sys.executable).parent / "talker")
+    assert resolve_executable("groot_common", "talker") == str(Path(sys.executable).parent / "talker")
     with pytest.raises(FileNotFoundError, match="no executable 'nope' for package 'groot_bridge'"):
         resolve_executable("groot_bridge", "nope")

@@ -13,14 +13,11 @@ setup(
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="groot-ros developers",
-    description="GROOT bridge: robosuite stand-in, teleop, recorder, bag player, launcher, evaluation",
+    description="GROOT bridge: robosuite stand-in, expert teleop, recorder, bag player, arm adapter",
     license="MIT",
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "groot_launch = groot_bridge.launcher:main",
-            "talker = groot_bridge.nodes.talker:main",
-            "listener = groot_bridge.nodes.listener:main",
             "sim_bridge_node = groot_bridge.nodes.sim_bridge_node:main",
             "expert_teleop_node = groot_bridge.nodes.expert_teleop_node:main",
             "recorder_node = groot_bridge.nodes.recorder_node:main",

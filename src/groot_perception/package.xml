@@ -3,10 +3,11 @@
 <package format="3">
   <name>groot_perception</name>
   <version>0.1.0</version>
-  <description>GROOT perception: camera model, message conversion, ROS runtime set-up, VOS, back-projection and grouping.</description>
+  <description>GROOT perception: RGB-D preparation, calibration, annotation, VOS, correspondence, back-projection and grouping.</description>
   <maintainer email="dev@groot-ros.invalid">groot-ros developers</maintainer>
   <license>MIT</license>
 
+  <exec_depend>groot_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

@@ -6,7 +6,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["data/*.xml", "data/*.yaml"]},
+    package_data={PACKAGE: ["data/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -14,7 +14,7 @@ setup(
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="groot-ros developers",
-    description="GROOT perception: camera model, message conversion, runtime, VOS, point clouds",
+    description="GROOT perception: VOS, annotation, correspondence, calibration, point clouds",
     license="MIT",
     tests_require=["pytest"],
     entry_points={
@@ -26,7 +26,5 @@ setup(
             "groot_annotate = groot_perception.annotate_tool:main",
             "groot_correspond = groot_perception.correspond_tool:main",
         ],
-        # Test fixtures (fresh rclpy Context, unique domain id, node subprocesses) for every package's tests.
-        "pytest11": ["groot_ros = groot_perception.testing"],
     },
 )

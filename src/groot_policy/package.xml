@@ -7,6 +7,7 @@
   <maintainer email="dev@groot-ros.invalid">groot-ros developers</maintainer>
   <license>MIT</license>
 
+  <exec_depend>groot_common</exec_depend>
   <exec_depend>groot_perception</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -1,4 +1,4 @@
-"""From the policy's commands to a real arm's input, with the safety a person expects (DESIGN §10; no ROS).
+"""From the policy's commands to a real arm's input, with the safety a person expects (docs/architecture.md; no ROS).
 
 ``/groot/cmd/twist`` + ``/groot/cmd/gripper`` are what the policy (or a teleop) says; :class:`ArmAdapter` decides,
 once per control period, what the arm is told:
@@ -27,7 +27,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from groot_bridge.commands import check_twist_command
-from groot_perception.osc import CONTROL_HZ
+from groot_common.osc import CONTROL_HZ
 
 ACTIVE, DISABLED, DEADMAN, STALE, NO_POSE, REJECTED = "active", "disabled", "deadman", "stale", "no-pose", "rejected"
 

@@ -19,19 +19,18 @@ import json
 import logging
 import sys
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import Optional, Sequence
 
 import cv2
-import numpy as np
-import yaml
 
+from groot_bridge.calibration_capture import capture_samples
+from groot_bridge.calibration_sim import SIM_BOARD, simulate_hand_eye
 from groot_perception.calibration import (SETUPS, BoardSpec, CalibrationError, check_intrinsics, find_board,
                                           solve_hand_eye, write_calibration)
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.transforms import make_transform, matrix_to_quaternion
+from groot_perception.calibration_samples import load_samples
 
 LOG = logging.getLogger("groot.calibrate")
-#: The stand-in check's bounds (issue 8): extrinsic error against the simulator's truth.
+#: The stand-in check's bounds: extrinsic error against the simulator's truth.
 SIM_MAX_MM, SIM_MAX_DEG = 5.0, 0.5
 
 
@@ -45,43 +44,6 @@ def add_board_arguments(parser: argparse.ArgumentParser, default: BoardSpec = Bo
     parser.add_argument("--square", type=float, default=default.square_m, help="square side (m), as printed")
     parser.add_argument("--marker", type=float, default=default.marker_m, help="marker side (m), as printed")
     parser.add_argument("--dictionary", default=default.dictionary)
-
-
-# --- samples folder ---------------------------------------------------------------------------------------------
-def save_samples(folder: Path, intrinsics: CameraIntrinsics, frame_id: str, images: List[np.ndarray],
-                 poses: List[np.ndarray]) -> None:
-    folder.mkdir(parents=True, exist_ok=True)
-    entries = []
-    for i, (image, pose) in enumerate(zip(images, poses)):
-        name = f"sample_{i:03d}.png"
-        cv2.imwrite(str(folder / name), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-        entries.append({"image": name, "translation": [float(v) for v in pose[:3, 3]],
-                        "rotation": [float(v) for v in matrix_to_quaternion(pose[:3, :3])]})
-    (folder / "camera.yaml").write_text(yaml.safe_dump({
-        "width": intrinsics.width, "height": intrinsics.height, "k": intrinsics.k.tolist(),
-        "distortion_model": intrinsics.distortion_model, "d": list(intrinsics.d), "frame_id": frame_id}))
-    (folder / "samples.yaml").write_text(yaml.safe_dump({"samples": entries}))
-
-
-def load_samples(folder: Path):
-    from groot_perception.config_files import read_yaml
-    camera = read_yaml(folder / "camera.yaml", "calibration samples camera")
-    listing = read_yaml(folder / "samples.yaml", "calibration samples")
-    try:
-        intrinsics = CameraIntrinsics(camera["width"], camera["height"], np.asarray(camera["k"], float),
-                                      camera.get("distortion_model", "plumb_bob"), tuple(camera.get("d") or ()))
-        entries = listing["samples"]
-    except (KeyError, TypeError) as error:
-        raise ValueError(f"calibration samples {folder}: missing {error} (expected camera.yaml with width, height, k "
-                         "and samples.yaml with samples: [{image, translation, rotation}])") from None
-    images, poses = [], []
-    for i, entry in enumerate(entries):
-        image = cv2.imread(str(folder / entry["image"]), cv2.IMREAD_COLOR)
-        if image is None:
-            raise ValueError(f"calibration samples {folder}: sample {i} image {entry['image']} unreadable")
-        images.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
-        poses.append(make_transform(entry["translation"], entry["rotation"], name=f"{folder} sample {i}"))
-    return intrinsics, str(camera.get("frame_id") or "camera_color_optical_frame"), images, poses
 
 
 # --- commands ---------------------------------------------------------------------------------------------------
@@ -112,7 +74,6 @@ def command_solve(args) -> int:
 
 
 def command_sim(args) -> int:
-    from groot_bridge.calibration_sim import SIM_BOARD, simulate_hand_eye
     check = simulate_hand_eye(poses=args.poses, seed=args.seed, spec=SIM_BOARD)
     print("\n".join(check.result.summary_rows()))
     ok = check.error_mm <= SIM_MAX_MM and check.error_deg <= SIM_MAX_DEG
@@ -134,7 +95,6 @@ def command_sim(args) -> int:
 
 
 def command_capture(args) -> int:
-    from groot_bridge.calibration_capture import capture_samples
     count = capture_samples(Path(args.out), stdin=sys.stdin, timeout_s=args.timeout)
     print(f"{count} samples in {args.out}; solve with: groot_calibrate solve {args.out} --out calibration/camera.yaml")
     return 0 if count else 1

@@ -14,21 +14,21 @@ from typing import List, Optional, TextIO
 
 import numpy as np
 
-from groot_perception import topics
+from groot_common import topics
+from groot_common.messages import camera_info_to_intrinsics, color_image_to_rgb, pose_to_matrix, stamp_to_ns
+from groot_common.runtime import configure_ros_environment
+from groot_perception.calibration_samples import save_samples
 
 MAX_POSE_GAP_S = 0.05
 
 
 def capture_samples(folder: Path, stdin: TextIO, timeout_s: float = 30.0, log=print) -> int:
-    from groot_perception.runtime import configure_ros_environment
     configure_ros_environment()
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import CameraInfo, Image
 
-    from groot_bridge.calibrate_tool import save_samples
-    from groot_perception.messages import camera_info_to_intrinsics, color_image_to_rgb, pose_to_matrix, stamp_to_ns
 
     rclpy.init()
     node = rclpy.create_node("groot_calibrate_capture")

@@ -21,9 +21,9 @@ from groot_bridge.expert import rotation_to_axis_angle
 from groot_bridge.sim import HAND_BODY, HandBoard, SimTask
 from groot_perception.calibration import (BoardSpec, BoardView, HandEyeResult, check_intrinsics, find_board,
                                           pose_difference, solve_hand_eye)
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.osc import OSC_OUTPUT_MAX
-from groot_perception.transforms import matrix_to_quaternion, rotation_about_axis
+from groot_common.camera import CameraIntrinsics
+from groot_common.osc import OSC_OUTPUT_MAX
+from groot_common.transforms import matrix_to_quaternion, rotation_about_axis
 
 PIXELS_PER_SQUARE = 100
 #: The plate's centre relative to the hand at the home pose (world axes: towards the camera, and below the hand).

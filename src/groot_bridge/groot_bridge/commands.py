@@ -1,4 +1,4 @@
-"""Validation of incoming arm commands before they reach the (simulated or real) arm (DESIGN §10).
+"""Validation of incoming arm commands before they reach the (simulated or real) arm (docs/architecture.md).
 
 Plain functions, no ROS: a command is accepted, clamped to the limits, or rejected with a reason. A rejected
 command makes the arm hold still; it is never forwarded.
@@ -11,7 +11,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from groot_perception.osc import CONTROL_HZ, OSC_OUTPUT_MAX, twist_to_action
+from groot_common.osc import CONTROL_HZ, OSC_OUTPUT_MAX, twist_to_action
 
 #: Command magnitudes beyond this multiple of the controller's limit are treated as corrupt, not clamped.
 REJECT_FACTOR = 3.0

@@ -21,7 +21,8 @@ import sys
 import time
 from typing import Optional, Sequence
 
-from groot_perception import topics
+from groot_common import topics
+from groot_common.runtime import configure_ros_environment
 
 #: The id of the last started episode, so that ``end`` names the same one.
 STATE_FILE_NAME = ".groot_episode"
@@ -37,7 +38,6 @@ def event_message(event: str, episode_id: str, stamp_ns: int, *, task: str = "",
 
 
 def publish_event(info: dict, wait_s: float) -> None:
-    from groot_perception.runtime import configure_ros_environment
     configure_ros_environment()
     import rclpy
     from rclpy.duration import Duration

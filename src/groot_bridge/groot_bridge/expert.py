@@ -1,4 +1,4 @@
-"""A scripted expert that solves lift, stack and pick_place_can from privileged poses (notes/simulation.md §6).
+"""A scripted expert that solves lift, stack and pick_place_can from privileged poses (docs/simulation.md).
 
 Everything is in the robot base frame and in 7-D normalized OSC delta actions, exactly what a person's teleop
 produces: a waypoint state machine — above the object with the gripper open and yaw aligned to the object's
@@ -13,8 +13,8 @@ from typing import List, Optional
 
 import numpy as np
 
-from groot_perception.transforms import matrix_to_quaternion, rotation_about_axis
-from groot_perception.osc import OSC_OUTPUT_MAX
+from groot_common.transforms import matrix_to_quaternion, rotation_about_axis
+from groot_common.osc import OSC_OUTPUT_MAX
 
 OPEN, CLOSE = -1.0, 1.0
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Deque, Dict, List, Optional, Tuple
 
-from groot_perception.bags import BagError, BagWriter, deserialize, has_header, header_stamp_ns
-from groot_perception.messages import episode_event
+from groot_common.bags import BagError, BagWriter, deserialize, has_header, header_stamp_ns
+from groot_common.messages import episode_event
 
 LOG = logging.getLogger("groot.recorder")
 EPISODE_TOPIC = "/groot/episode"

@@ -12,9 +12,10 @@ from typing import Dict
 from groot_bridge.sim import Perturbation
 
 CAMERA_EASY_YAW_DEG = 15.0
-#: DESIGN §5: hard = 40° more than easy.
+#: hard = 40° more than easy, as in the paper.
 CAMERA_HARD_YAW_DEG = CAMERA_EASY_YAW_DEG + 40.0
 
+#: One magnitude set per name of :data:`groot_common.tasks.SETTING_NAMES`, in its order (tested).
 SETTINGS: Dict[str, Perturbation] = {
     "canonical": Perturbation(),
     "background-easy": Perturbation(table_rgba=(0.45, 0.55, 0.75, 1.0), floor_rgba=(0.55, 0.45, 0.35, 1.0),
@@ -28,7 +29,6 @@ SETTINGS: Dict[str, Perturbation] = {
     "new-object": Perturbation(object_scale=1.2, object_aspect=1.25,
                                object_rgba=((0.95, 0.6, 0.1, 1.0), (0.2, 0.4, 0.95, 1.0))),
 }
-
 
 def perturbation_for(setting: str, **overrides) -> Perturbation:
     if setting not in SETTINGS:

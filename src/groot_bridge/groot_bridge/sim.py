@@ -1,4 +1,4 @@
-"""The robosuite stand-in for a Franka + RGB-D camera, with no ROS in it (DESIGN §5, notes/simulation.md).
+"""The robosuite stand-in for a Franka + RGB-D camera, with no ROS in it (docs/simulation.md).
 
 :class:`SimTask` wraps one robosuite environment (Panda, OSC pose controller with delta input, 20 Hz) and
 returns everything in the project's conventions: images top-down (OpenCV), depth in metres, intrinsics,
@@ -19,8 +19,9 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from groot_perception.osc import ARM_JOINT_NAMES as ARM_JOINTS, CONTROL_HZ, FINGER_JOINT_NAMES as FINGER_JOINTS
-from groot_perception.transforms import invert_transform, matrix_to_quaternion, rotation_about_axis
+from groot_common.osc import ARM_JOINT_NAMES as ARM_JOINTS, CONTROL_HZ, FINGER_JOINT_NAMES as FINGER_JOINTS
+from groot_common.tasks import TASKS
+from groot_common.transforms import invert_transform, matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
 
 LOG = logging.getLogger("groot.sim")
 
@@ -28,20 +29,6 @@ BASE_FRAME = "panda_link0"
 CAMERA_FRAME = "camera_color_optical_frame"
 ROBOT_INSTANCES = ("Panda0", "PandaGripper0_right", "RethinkMount0")
 
-
-@dataclass(frozen=True)
-class TaskSpec:
-    env_name: str
-    objects: Tuple[str, ...]          # robosuite instance names, in annotation order (mask ids 1..K)
-    object_names: Tuple[str, ...]     # the names a person would give them
-    horizon: int                      # steps before an episode times out
-
-
-TASKS: Dict[str, TaskSpec] = {
-    "lift": TaskSpec("Lift", ("cube",), ("cube",), 150),
-    "stack": TaskSpec("Stack", ("cubeA", "cubeB"), ("red cube", "green cube"), 300),
-    "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400),
-}
 
 #: Textures robosuite ships that background perturbations may use (models/assets/textures/*.png).
 #: Background textures: MuJoCo cannot load a new texture into a compiled model, so a perturbation re-assigns
@@ -53,7 +40,7 @@ BACKGROUND_TEXTURES = {"wood-tiles": "texplane", "white-bricks": "tex-light-gray
 
 @dataclass(frozen=True)
 class Perturbation:
-    """Every generalization shift of DESIGN §5 as a parameter with a magnitude; all zero = canonical."""
+    """Every generalization shift of the paper (docs/simulation.md) as a parameter with a magnitude; all zero = canonical."""
 
     camera_yaw_deg: float = 0.0            # agentview rotated about the vertical axis through the workspace centre
     camera_pitch_deg: float = 0.0          # ... and about the horizontal axis (positive = looking more downward)
@@ -350,7 +337,6 @@ class SimTask:
         return tid
 
     def _rotated_camera(self, p: Perturbation) -> Tuple[np.ndarray, np.ndarray]:
-        from groot_perception.transforms import quaternion_to_matrix
         pos = self._canonical["cam_pos"].astype(np.float64)
         w, x, y, z = self._canonical["cam_quat"]
         rot = quaternion_to_matrix([x, y, z, w])
@@ -468,7 +454,6 @@ class SimTask:
         T_base_world = invert_transform(T_world_base)
         ee = np.eye(4)
         ee[:3, 3] = raw["robot0_eef_pos"]
-        from groot_perception.transforms import quaternion_to_matrix
         ee[:3, :3] = quaternion_to_matrix(raw["robot0_eef_quat"])
         objects = np.stack([T_base_world @ self._body_pose_world(b) for b in self._object_bodies])
         if self.render:

@@ -11,8 +11,8 @@ from rclpy.node import Node
 from groot_bridge.arm_adapter import (ACTIVE, DEADMAN, DISABLED, NO_POSE, REJECTED, STALE, AdapterLimits, ArmAdapter,
                                       osc_delta)
 from groot_bridge.nodes.arm_adapter_node import load_limits
-from groot_perception import topics
-from groot_perception.testing import spin_until
+from groot_common import topics
+from groot_common.testing import spin_until
 
 LIMITS = AdapterLimits((0.3, -0.3, 0.0), (0.7, 0.3, 0.4), max_linear=0.25, max_angular=1.0)
 PERIOD = 0.05

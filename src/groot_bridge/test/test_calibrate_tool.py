@@ -9,15 +9,16 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
-from groot_bridge.calibrate_tool import SIM_MAX_DEG, SIM_MAX_MM, save_samples
+from groot_bridge.calibrate_tool import SIM_MAX_DEG, SIM_MAX_MM
+from groot_perception.calibration_samples import save_samples
 from groot_bridge.calibration_sim import SIM_BOARD, simulate_hand_eye
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.calibration import pose_difference, render_board_view
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import array_to_image, intrinsics_to_camera_info, matrix_to_pose
+from groot_common.camera import CameraIntrinsics
+from groot_common.messages import array_to_image, intrinsics_to_camera_info, matrix_to_pose
 from groot_perception.rgbd import load_calibration
-from groot_perception.runtime import resolve_executable
-from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
+from groot_common.runtime import resolve_executable
+from groot_common.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
 
 INTRINSICS = CameraIntrinsics(640, 480, np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]]))
 T_BASE_CAMERA = make_transform([1.0, 0.0, 0.45], matrix_to_quaternion(

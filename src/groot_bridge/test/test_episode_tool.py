@@ -7,11 +7,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from groot_perception import topics
-from groot_perception.bags import bag_topics
-from groot_perception.messages import make_joint_state
-from groot_perception.runtime import resolve_executable, ros_child_environment
-from groot_perception.testing import spin_until
+from groot_common import topics
+from groot_common.bags import bag_topics
+from groot_common.messages import make_joint_state
+from groot_common.runtime import resolve_executable, ros_child_environment
+from groot_common.testing import spin_until
 from groot_policy.dataset import episode_outcome
 
 

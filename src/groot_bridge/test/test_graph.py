@@ -13,17 +13,17 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from groot_perception import topics
-from groot_perception.bags import bag_topics, deserialize, header_stamp_ns, iter_messages, open_bag
-from groot_perception.runtime import resolve_executable
-from groot_perception.testing import module_domain_id, spin_until
+from groot_common import topics
+from groot_common.bags import bag_topics, deserialize, header_stamp_ns, iter_messages, open_bag
+from groot_common.runtime import resolve_executable
+from groot_common.testing import module_domain_id, spin_until
 
 REPO = Path(__file__).resolve().parents[3]
 COLLECT = REPO / "config" / "graphs" / "collect.yaml"
 
 
 def run_launch(args, env, timeout):
-    command = [resolve_executable("groot_bridge", "groot_launch"), *map(str, args)]
+    command = [resolve_executable("groot_common", "groot_launch"), *map(str, args)]
     result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=timeout)
     return result.returncode, result.stdout + result.stderr
 
@@ -35,7 +35,7 @@ def episode_events(bag):
 @pytest.fixture(scope="module")
 def collected(tmp_path_factory, request):
     """Two stack episodes collected through the whole graph (bridge + expert + recorder, lockstep)."""
-    from groot_perception.runtime import ros_child_environment
+    from groot_common.runtime import ros_child_environment
     out = tmp_path_factory.mktemp("collected")
     env = ros_child_environment(domain_id=module_domain_id(request))
     code, text = run_launch([COLLECT, "-p", f"recorder.output_dir={out}", "-p", "sim_bridge.episodes=2",
@@ -97,7 +97,7 @@ def test_played_back_bag_records_identically(collected, tmp_path, ros_env):
 
 
 def test_sigint_mid_episode_leaves_a_readable_bag(tmp_path, ros_env):
-    command = [resolve_executable("groot_bridge", "groot_launch"), str(COLLECT), "-p",
+    command = [resolve_executable("groot_common", "groot_launch"), str(COLLECT), "-p",
                f"recorder.output_dir={tmp_path}", "-p", "sim_bridge.episodes=5"]
     process = subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline, seen = time.monotonic() + 120, ""

@@ -12,8 +12,8 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, String
 
 from groot_bridge.recording import EpisodeRecorder
-from groot_perception.bags import BagError, bag_qos, bag_topics, header_stamp_ns, iter_messages, with_header_stamp
-from groot_perception.messages import array_to_image, matrix_to_transform
+from groot_common.bags import BagError, bag_qos, bag_topics, header_stamp_ns, iter_messages, with_header_stamp
+from groot_common.messages import array_to_image, matrix_to_transform
 
 MS = 1_000_000
 

@@ -6,9 +6,10 @@ import pytest
 from groot_bridge.commands import check_twist_command, twist_limits
 from groot_bridge.expert import ScriptedExpert
 from groot_bridge.settings import SETTINGS, perturbation_for
+from groot_common.tasks import SETTING_NAMES
 from groot_bridge.sim import BASE_FRAME, Perturbation, SimTask
-from groot_perception.osc import action_to_twist, twist_to_action
-from groot_perception.transforms import apply_transform
+from groot_common.osc import action_to_twist, twist_to_action
+from groot_common.transforms import apply_transform
 
 TABLE_TOP_WORLD_Z = 0.8  # robosuite's table_offset for Lift/Stack
 BASE_WORLD_Z = 0.912
@@ -235,3 +236,7 @@ def test_action_noise_moves_the_arm_reproducibly_and_expert_still_succeeds():
         noisy.close()
     with pytest.raises(ValueError, match="action noise"):
         SimTask("lift", render=False, action_noise=1.5)
+
+
+def test_the_stand_in_has_magnitudes_for_every_named_setting_in_table_order():
+    assert tuple(SETTINGS) == SETTING_NAMES

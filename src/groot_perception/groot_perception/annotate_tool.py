@@ -22,13 +22,14 @@ from typing import Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.annotation import (iou, load_scribbles, masks_from_scribbles, save_scribbles,
                                          scribbles_from_masks, write_annotation)
-from groot_perception.bags import BagError, deserialize, iter_messages
-from groot_perception.camera import CameraIntrinsics
+from groot_common.bags import BagError, deserialize, iter_messages
+from groot_common.camera import CameraIntrinsics
 from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
-from groot_perception.messages import color_image_to_rgb, image_to_array, stamp_to_ns
+from groot_common.messages import color_image_to_rgb, image_to_array, stamp_to_ns
+from groot_common.messages import transform_to_matrix
 
 LOG = logging.getLogger("groot.annotate")
 SIM_MASKS_TOPIC = topics.SIM_MASKS.name
@@ -53,7 +54,6 @@ def frame_depth_and_k(bag: Path, stamp: int) -> Tuple[Optional[np.ndarray], Opti
 
 def bag_extrinsics(bag: Path) -> Optional[np.ndarray]:
     """The bag's latched ``T_base_camera`` (4x4), when it recorded one."""
-    from groot_perception.messages import transform_to_matrix
     names = [topics.SOURCE_EXTRINSICS.name, topics.CAMERA_EXTRINSICS.name]
     for topic, type_name, _, raw in iter_messages(bag, names):
         return transform_to_matrix(deserialize(raw, type_name), source=f"{bag}:{topic}")[0]

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import yaml
 
-from groot_perception.config_files import read_yaml
+from groot_common.config_files import read_yaml
 
 STROKE_THICKNESS = 3
 GRABCUT_ITERATIONS = 5

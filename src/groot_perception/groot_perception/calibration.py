@@ -18,7 +18,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
+from groot_common.transforms import matrix_to_quaternion
 
 METHODS = {"tsai": cv2.CALIB_HAND_EYE_TSAI, "park": cv2.CALIB_HAND_EYE_PARK, "horaud": cv2.CALIB_HAND_EYE_HORAUD,
            "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS, "andreff": cv2.CALIB_HAND_EYE_ANDREFF}
@@ -228,7 +229,6 @@ def check_intrinsics(views: Sequence[Optional[BoardView]], intrinsics: CameraInt
 def write_calibration(path: Path, T_base_camera: np.ndarray, parent_frame: str, child_frame: str,
                       result: Optional[HandEyeResult] = None) -> None:
     """The YAML ``rgbd_node``'s ``calibration_file`` reads (translation + quaternion), written atomically."""
-    from groot_perception.transforms import matrix_to_quaternion
     q = matrix_to_quaternion(T_base_camera[:3, :3])
     lines = []
     if result is not None:

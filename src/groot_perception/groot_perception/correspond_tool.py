@@ -24,11 +24,11 @@ from typing import Optional, Sequence
 
 from groot_perception.annotate_tool import bag_extrinsics, first_visible_frame, frame_depth_and_k
 from groot_perception.annotation import load_annotation
-from groot_perception.bags import BagError
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.correspondence import (MATCHERS, Correspondence, correspondence_folder, make_matcher,
-                                             save_preview, write_correspondence)
-from groot_perception.messages import depth_to_metres
+from groot_common.bags import BagError
+from groot_common.camera import CameraIntrinsics
+from groot_perception.correspondence import Correspondence, correspondence_folder, save_preview, write_correspondence
+from groot_perception.matchers import MATCHERS, make_matcher
+from groot_common.messages import depth_to_metres
 from groot_perception.rgbd import RgbdFrame, prepare_frame
 
 EXIT_AMBIGUOUS = 3

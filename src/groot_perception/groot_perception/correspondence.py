@@ -19,7 +19,7 @@ VOS can be primed on it. Two stages behind protocols (:class:`ProposalSource`, :
 
 A learned matcher, ``dinov2`` (:mod:`groot_perception.dinov2`), adds the authors' DINOv2 patch features from a
 local checkpoint. Learned proposals (SAM / MobileSAM) are not built: their packages need torchvision, which has
-no working CPU build for this project's torch (``../shared/notes/vision-models-offline.md`` §2).
+no working CPU build for this project's torch (docs/perception.md).
 """
 
 from __future__ import annotations
@@ -27,12 +27,15 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Dict, List, Optional, Protocol, Sequence, Tuple
 
 import cv2
 import numpy as np
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
+from groot_common.messages import depth_to_metres
+from groot_perception.annotation import palette_image, write_annotation
 from groot_perception.vos.tabletop import TableExtent, fit_plane
 
 ABOVE_TABLE_M = 0.004         # a segment's core stands at least this high over the fitted plane
@@ -496,7 +499,6 @@ class Correspondence:
 
     @classmethod
     def from_annotation(cls, annotation, **kwargs) -> "Correspondence":
-        from groot_perception.messages import depth_to_metres
         if annotation.depth_mm is None or annotation.camera_k is None:
             raise ValueError("annotation: no depth.png / camera_k (re-run groot_annotate on the bag)")
         frame = annotation.frame
@@ -531,29 +533,12 @@ class Correspondence:
                                      "total": 1e3 * (done - start)}, self.proposals.name, self.matcher.name)
 
 
-MATCHERS = ("geometry", "dinov2")
-
-
-def make_matcher(name: str, checkpoint: str = "") -> Matcher:
-    """``geometry`` (weight-free) or ``dinov2`` (geometry + DINOv2 features from a local checkpoint)."""
-    if name == "geometry":
-        return GeometryMatcher()
-    if name == "dinov2":
-        if not checkpoint:
-            raise ValueError("correspondence matcher 'dinov2': needs a local checkpoint path "
-                             "(dinov2_vit*14_pretrain.pth)")
-        from groot_perception.dinov2 import Dinov2Matcher
-        return Dinov2Matcher(checkpoint)
-    raise ValueError(f"correspondence matcher {name!r}: expected one of {', '.join(MATCHERS)}")
-
-
 # --- preview ------------------------------------------------------------------------------------------------
 
 def preview_image(reference_frame: np.ndarray, reference_labels: np.ndarray, result: CorrespondenceResult,
                   frame: np.ndarray) -> np.ndarray:
     """Reference annotation | new frame with every proposal outlined (grey) and the matches filled in the
     reference's colours (an ambiguous match outlined in red, its runner-up dashed in yellow)."""
-    from groot_perception.annotation import palette_image
     left = (0.5 * reference_frame + 0.5 * palette_image(reference_labels)).astype(np.uint8)
     right = (0.5 * frame + 0.5 * palette_image(result.labels)).astype(np.uint8)
     for segment in result.proposals:
@@ -574,7 +559,6 @@ def preview_image(reference_frame: np.ndarray, reference_labels: np.ndarray, res
 
 def correspondence_folder(reference_folder, stamp_ns: int):
     """Where a correspondence result for the frame ``stamp_ns`` goes: beside the reference annotation."""
-    from pathlib import Path
     reference_folder = Path(reference_folder)
     return reference_folder.parent / f"{reference_folder.name}_correspond_{stamp_ns}"
 
@@ -589,8 +573,6 @@ def write_correspondence(folder, reference_folder, reference, result: Correspond
                          stamp_ns: int = 0, T_base_camera: Optional[np.ndarray] = None):
     """The new scene's annotation folder (``groot_annotate``'s layout, the reference's ids and names, the frame's
     depth, camera matrix and extrinsics, so VOS primes on it as on any annotation) plus ``correspondence.png``."""
-    from pathlib import Path
-    from groot_perception.annotation import write_annotation
     depth_mm = np.round(np.nan_to_num(depth_m, nan=0.0) * 1000).clip(0, 65535).astype(np.uint16)
     extra = {"correspondence": {"reference": str(Path(reference_folder).resolve()), **result.summary()}}
     if T_base_camera is not None:

@@ -1,4 +1,4 @@
-"""Masks + depth → per-object point clouds in the robot base frame, and Point-MAE grouping (DESIGN §6).
+"""Masks + depth → per-object point clouds in the robot base frame, and Point-MAE grouping (docs/perception.md).
 
 The same functions serve the live ``pointcloud_node``, the bag → dataset conversion and the policy, so the
 points a policy is trained on and the points it sees at run time come from one code path.
@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.config_files import read_yaml
+from groot_common.camera import CameraIntrinsics
+from groot_common.config_files import read_yaml
 
 POINTS_PER_OBJECT = 512
 NUM_GROUPS = 10

@@ -1,6 +1,6 @@
 """An Intel RealSense read directly through ``pyrealsense2`` (no ROS): color + depth aligned to color, in mm.
 
-``realsense_node`` publishes what this reads on the DESIGN §3 camera topics, exactly as ``realsense2_camera``
+``realsense_node`` publishes what this reads on the docs/architecture.md camera topics, exactly as ``realsense2_camera``
 would, so ``rgbd_node``, the recorder and the rest of the graph do not know which driver runs.
 
 ``pyrealsense2`` is optional (``pip install pyrealsense2``); :class:`RealSenseCamera` takes the SDK module as an
@@ -15,7 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 
 
 class CameraError(RuntimeError):

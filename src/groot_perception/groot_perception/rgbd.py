@@ -14,9 +14,9 @@ from typing import Optional, Tuple
 
 import cv2
 import numpy as np
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.config_files import read_yaml
-from groot_perception.transforms import make_transform
+from groot_common.camera import CameraIntrinsics
+from groot_common.config_files import read_yaml
+from groot_common.transforms import make_transform
 
 
 @dataclass

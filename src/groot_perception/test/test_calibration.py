@@ -6,9 +6,9 @@ import pytest
 
 from groot_perception.calibration import (BoardSpec, BoardView, CalibrationError, check_intrinsics, find_board,
                                           pose_difference, render_board_view, solve_hand_eye, write_calibration)
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.rgbd import load_calibration
-from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
+from groot_common.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
 
 K = np.array([[600.0, 0, 320.0], [0, 600.0, 240.0], [0, 0, 1]])
 INTRINSICS = CameraIntrinsics(640, 480, K)

@@ -6,13 +6,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from groot_perception import topics
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, cloud_to_object_points,
+from groot_common import topics
+from groot_common.camera import CameraIntrinsics
+from groot_common.messages import (array_to_image, camera_info_to_intrinsics, cloud_to_object_points,
                                        image_to_array, intrinsics_to_camera_info, matrix_to_transform,
                                        stamp_to_ns, transform_to_matrix)
-from groot_perception.testing import spin_until
-from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
+from groot_common.testing import spin_until
+from groot_common.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
 
 K = np.array([[615.0, 0, 319.5], [0, 615.0, 239.5], [0, 0, 1]])
 T_BASE_CAMERA = make_transform([0.5, 0.0, 0.6], matrix_to_quaternion(rotation_about_axis([1, 0, 0], np.pi)))
@@ -129,8 +129,8 @@ def test_vos_node_streams_masks_with_the_color_stamp(ros_context, spawn_node, tm
     from pathlib import Path
 
     from groot_perception.annotation import iou
-    from groot_perception.bags import deserialize, iter_messages
-    from groot_perception.runtime import resolve_executable
+    from groot_common.bags import deserialize, iter_messages
+    from groot_common.runtime import resolve_executable
 
     bag = Path(__file__).resolve().parents[3] / "bags" / "sample" / "lift-canonical-seed7"
     annotation = tmp_path / "annotation"

@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.pointcloud import (ObjectCloudState, Workspace, backproject, extent_centre,
                                          farthest_point_sample, group_points, load_workspace, object_points,
                                          squared_distances)
-from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
+from groot_common.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
 
 REPO = Path(__file__).resolve().parents[3]
 K = np.array([[200.0, 0, 111.5], [0, 200.0, 111.5], [0, 0, 1]])

@@ -9,12 +9,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
-from groot_perception import topics
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, image_to_array,
+from groot_common import topics
+from groot_common.camera import CameraIntrinsics
+from groot_common.messages import (array_to_image, camera_info_to_intrinsics, image_to_array,
                                        intrinsics_to_camera_info, matrix_to_transform)
 from groot_perception.realsense import CameraError, RealSenseCamera, RealSenseSettings, import_sdk
-from groot_perception.testing import spin_until
+from groot_common.testing import spin_until
 
 W, H = 64, 48
 

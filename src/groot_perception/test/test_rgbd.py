@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.rgbd import RgbdFrame, StampGuard, check_frame, crop_box, load_calibration, prepare_frame
 
 K = np.array([[615.0, 0, 319.5], [0, 615.0, 239.5], [0, 0, 1]])

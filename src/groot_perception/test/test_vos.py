@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from groot_perception.annotation import iou
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.vos import VosNotPrimedError
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import TabletopVos
@@ -242,7 +242,7 @@ def test_oracle_keeps_a_mask_that_arrived_before_the_episode_reset():
 
 def test_a_moved_camera_keeps_the_table_and_the_objects():
     """Annotated from 1 m; the camera then comes 10 cm closer (and is rotated, for the plane algebra)."""
-    from groot_perception.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
+    from groot_common.transforms import make_transform, matrix_to_quaternion, rotation_about_axis
     rgb, depth, truth = scene((20, 50))
     moved, unmoved = TabletopVos(), TabletopVos()
     for vos in (moved, unmoved):

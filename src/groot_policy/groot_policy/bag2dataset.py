@@ -3,7 +3,7 @@
     groot_bag2dataset bags/collected/stack/* --annotation annotations/stack --out data/stack.hdf5
     groot_bag2dataset BAGS... --annotation DIR --out FILE --vos oracle      # the simulator's masks (ablation)
 
-Layout (DESIGN §8): ``data/demo_i/obs/{object_points, centres, neighbourhoods, joint_states, gripper_states,
+Layout (docs/training.md): ``data/demo_i/obs/{object_points, centres, neighbourhoods, joint_states, gripper_states,
 ee_pos, ee_quat}``, ``data/demo_i/actions``, ``num_samples`` per demo and ``total``; ``annotation/{frame, mask}``
 with the object names; the camera intrinsics and extrinsics; provenance (source bags with SHA-256, VOS backend,
 parameters, code version). The file is written under a temporary name and renamed: a failed conversion never
@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 import groot_policy
 from groot_perception.annotation import load_annotation
-from groot_perception.bags import BagError
+from groot_common.bags import BagError
 from groot_perception.pointcloud import load_workspace
 from groot_policy.dataset import Demo, demo_from_bag, episode_outcome
 

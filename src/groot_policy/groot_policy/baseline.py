@@ -1,4 +1,4 @@
-"""The end-to-end baseline: a policy on raw RGB-D images, for the generalization comparison (issue 6).
+"""The end-to-end baseline: a policy on raw RGB-D images, for the generalization comparison.
 
 What a user would otherwise pick: robomimic's visual BC recipe — a convolutional trunk trained from scratch (no
 pretrained weights exist offline, for either method) with a spatial-softmax keypoint head — feeding exactly the
@@ -9,16 +9,26 @@ frame, plus the same proprioception. Training adds a random shift of up to 4 px 
 
 from __future__ import annotations
 
-from typing import Optional
+from dataclasses import dataclass
+from typing import ClassVar, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from groot_policy.model import GrootPolicyNet, PolicyConfig
+from groot_policy.trunk import PolicyTrunk, TrunkConfig
 
 DEPTH_CENTRE_M, DEPTH_SCALE_M = 1.0, 0.5     # depth → (d − 1 m) / 0.5 m: the tabletop range to order one
 SHIFT_PX = 4
+
+
+@dataclass(frozen=True)
+class RgbdConfig(TrunkConfig):
+    observation: ClassVar[str] = "rgbd"
+    image_size: int = 84                              # square input resolution
+    image_channels: Tuple[int, ...] = (32, 64, 64, 128)   # conv trunk widths
+    image_keypoints: int = 32                         # spatial-softmax keypoints
+    image_tokens: int = 4                             # tokens per step the keypoints are projected to
 
 
 class SpatialSoftmax(nn.Module):
@@ -41,7 +51,7 @@ class SpatialSoftmax(nn.Module):
 class ImageEncoder(nn.Module):
     """4-channel (RGB + depth) image → ``tokens`` embeddings: conv trunk, spatial softmax, linear projection."""
 
-    def __init__(self, config: PolicyConfig) -> None:
+    def __init__(self, config: RgbdConfig) -> None:
         super().__init__()
         layers, width = [], 4
         for i, channels in enumerate(config.image_channels):
@@ -76,12 +86,10 @@ def random_shift(images: torch.Tensor, generator: Optional[torch.Generator] = No
         b, t, c, h, w)
 
 
-class RgbdPolicyNet(GrootPolicyNet):
+class RgbdPolicyNet(PolicyTrunk):
     observation_keys = ("rgb", "depth", "joints", "gripper")
 
-    def __init__(self, config: PolicyConfig) -> None:
-        super().__init__(config)
-        del self.group_encoder, self.centre_embedding      # the point encoder is replaced by the image encoder
+    def build_encoder(self, config: RgbdConfig) -> None:
         self.image_encoder = ImageEncoder(config)
 
     @property
@@ -100,7 +108,4 @@ class RgbdPolicyNet(GrootPolicyNet):
         if self.training:
             images = random_shift(images, generator)
         tokens = self.image_encoder(images.reshape(b * t, *images.shape[2:])).view(b, t, self.config.image_tokens, -1)
-        joints, gripper = self.normalized_proprio(joints, gripper)
-        action = self.action_token.expand(b, t, 1, -1)
-        return torch.cat([action, self.joint_token(joints)[:, :, None], self.gripper_token(gripper)[:, :, None],
-                          tokens], dim=2)
+        return self.step_tokens(joints, gripper, tokens)

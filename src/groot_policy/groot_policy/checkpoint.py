@@ -1,8 +1,8 @@
 """Policy checkpoints: the weights with the full model and normalization configuration, loaded safely.
 
 A checkpoint is a plain dict saved with ``torch.save`` and read with ``weights_only=True`` (no pickled code
-runs): ``format``, ``config`` (PolicyConfig fields), ``workspace`` (normalization bounds), ``state_dict`` and
-free-form ``metadata``. Loading into an expected configuration that differs is refused with the differing
+runs): ``format``, ``config`` (the family's configuration, :meth:`TrunkConfig.to_dict`), ``workspace``
+(normalization bounds), ``state_dict`` and free-form ``metadata``. Loading into an expected configuration that differs is refused with the differing
 fields named.
 """
 
@@ -16,12 +16,13 @@ from typing import Dict, Optional, Tuple
 import torch
 
 from groot_perception.pointcloud import Workspace
-from groot_policy.model import GrootPolicyNet, PolicyConfig, build_network
+from groot_policy.factory import build_network, config_from_dict
+from groot_policy.trunk import PolicyTrunk, TrunkConfig
 
 FORMAT = 2   # 2: point units of policy.normalize_groups v2 and proprioception statistics in the weights
 
 
-def save_checkpoint(path: Path, net: GrootPolicyNet, workspace: Workspace, metadata: Optional[Dict] = None) -> None:
+def save_checkpoint(path: Path, net: PolicyTrunk, workspace: Workspace, metadata: Optional[Dict] = None) -> None:
     """Atomic: written to a temporary file beside ``path`` and renamed into place."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -40,18 +41,15 @@ def save_checkpoint(path: Path, net: GrootPolicyNet, workspace: Workspace, metad
         raise
 
 
-def _config_from(document: Dict, path: Path) -> PolicyConfig:
-    fields = PolicyConfig.__dataclass_fields__
+def _config_from(document: Dict, path: Path) -> TrunkConfig:
     raw = document.get("config")
-    if not isinstance(raw, dict) or set(raw) - set(fields):
-        raise ValueError(f"checkpoint {path}: config fields {sorted(set(raw or {}) - set(fields))} are unknown to "
-                         f"this version of groot_policy")
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
-    return PolicyConfig(**values)
+    if not isinstance(raw, dict):
+        raise ValueError(f"checkpoint {path}: no config (expected the policy configuration's fields)")
+    return config_from_dict(raw, f"checkpoint {path}")
 
 
-def load_checkpoint(path: Path, expected: Optional[PolicyConfig] = None, map_location="cpu"
-                    ) -> Tuple[GrootPolicyNet, Workspace, Dict]:
+def load_checkpoint(path: Path, expected: Optional[TrunkConfig] = None, map_location="cpu"
+                    ) -> Tuple[PolicyTrunk, Workspace, Dict]:
     """(network in eval mode, workspace, metadata). ``expected``: refuse a checkpoint of another configuration."""
     path = Path(path)
     if not path.is_file():
@@ -66,8 +64,8 @@ def load_checkpoint(path: Path, expected: Optional[PolicyConfig] = None, map_loc
                          f"{found}; retrain with this version)")
     config = _config_from(document, path)
     if expected is not None and expected != config:
-        differing = {k: (getattr(config, k), getattr(expected, k)) for k in PolicyConfig.__dataclass_fields__
-                     if getattr(config, k) != getattr(expected, k)}
+        have, want = config.to_dict(), expected.to_dict()
+        differing = {k: (have.get(k), want.get(k)) for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k)}
         raise ValueError(f"checkpoint {path}: configuration differs from the expected one: " + ", ".join(
             f"{k} is {have!r}, expected {want!r}" for k, (have, want) in differing.items()))
     net = build_network(config)

@@ -27,7 +27,7 @@ from typing import Deque, Dict, Iterator, Optional, Tuple
 
 import numpy as np
 
-from groot_perception.osc import CONTROL_HZ, OSC_OUTPUT_MAX, action_to_twist
+from groot_common.osc import CONTROL_HZ, OSC_OUTPUT_MAX, action_to_twist
 from groot_policy.policy import Observation, Policy
 
 #: The fastest twist the stand-in's controller can execute: the OSC output limits per control period.

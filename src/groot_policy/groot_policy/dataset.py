@@ -16,19 +16,19 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.annotation import Annotation
-from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, episode_event, image_to_array,
+from groot_common.bags import deserialize, header_stamp_ns, iter_messages
+from groot_common.camera import CameraIntrinsics
+from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, episode_event, image_to_array,
                                        pose_to_matrix, transform_to_matrix)
-from groot_perception.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, twist_to_action
+from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, twist_to_action
 from groot_perception.pointcloud import ObjectCloudState, Workspace, group_points, object_points
 from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
-from groot_perception.transforms import matrix_to_quaternion
+from groot_common.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import tabletop_from_annotation
-from groot_policy.policy import gripper_opening
+from groot_policy.processing import baseline_images, gripper_opening
 
 ARM_JOINTS, FINGER_JOINTS = ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 IDLE_THRESHOLD = 1e-3   # |action[:6]| below this before the first motion: idle (the authors' rule)
@@ -240,20 +240,3 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
                 T_base_camera=T, skipped_idle=first_motion, reused_points=dict(state.reused),
                 bag_sha256=bag_digest(bag), **(baseline_images([frames[s] for s in stamps], image_size)
                                                if image_size else {}))
-
-
-def baseline_image(rgb: np.ndarray, depth_m: np.ndarray, image_size: int):
-    """One model-resolution frame → the RGB-D baseline's input: (S, S, 3) uint8 (area) and (S, S) float16 m
-    (nearest, so no depth is invented at edges). policy_node makes its input with this same function."""
-    import cv2
-    square = min(rgb.shape[:2])
-    if rgb.shape[0] != rgb.shape[1]:
-        rgb, depth_m = crop_resize(rgb, square, square), crop_resize(depth_m, square, square, nearest=True)
-    return (cv2.resize(rgb, (image_size, image_size), interpolation=cv2.INTER_AREA),
-            cv2.resize(np.nan_to_num(depth_m.astype(np.float32)), (image_size, image_size),
-                       interpolation=cv2.INTER_NEAREST).astype(np.float16))
-
-
-def baseline_images(frames: List[Dict], image_size: int) -> Dict[str, np.ndarray]:
-    pairs = [baseline_image(f["rgb"], f["depth"], image_size) for f in frames]
-    return {"rgb": np.stack([p[0] for p in pairs]), "depth": np.stack([p[1] for p in pairs])}

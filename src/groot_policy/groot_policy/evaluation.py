@@ -44,12 +44,13 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 from tqdm import tqdm
 
+from groot_common.tasks import SETTING_NAMES as SETTINGS, TASKS
 from groot_policy.provenance import sha256
+from groot_policy.media import episode_media
+from groot_common.runtime import resolve_executable, ros_child_environment
 
 LOG = logging.getLogger("groot.eval")
 
-SETTINGS = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard", "new-object")
-TASK_OBJECT_IDS = {"lift": [1], "stack": [1, 2], "pick_place_can": [1]}
 EVAL_SEED_BASE = 100_000
 CORRESPONDENCE = "correspondence"
 STALL_S = 120.0   # a cell whose graph prints nothing for this long is stopped and reported
@@ -63,6 +64,13 @@ def repository_root() -> Path:
         if (candidate / "config/graphs/closed_loop.yaml").is_file():
             return candidate
     raise ValueError("config/graphs/closed_loop.yaml not found: run groot_eval from the groot-ros checkout")
+
+
+def repo_relative(path: Path, root: Path) -> str:
+    """``path`` relative to the checkout when it lies inside it (saved results carry no machine paths), else
+    absolute."""
+    path = Path(path).resolve()
+    return str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
 
 
 def code_version(root: Path) -> str:
@@ -85,7 +93,7 @@ def code_version(root: Path) -> str:
 @dataclass
 class CellSpec:
     """Everything that defines one (setting, seed) cell; a saved cell is reused only when this is unchanged."""
-    method: str
+    method: str                  # paths below: relative to the checkout when inside it (repo_relative)
     task: str
     setting: str
     seed: int
@@ -103,17 +111,17 @@ class CellSpec:
         params = {"sim_bridge.task": self.task, "sim_bridge.setting": self.setting,
                   "sim_bridge.episodes": str(self.episodes),
                   "sim_bridge.seed": str(EVAL_SEED_BASE + 1000 * self.seed),
-                  "policy_node.checkpoint": self.checkpoint, "policy_node.seed": str(self.seed)}
+                  "policy_node.checkpoint": str(root / self.checkpoint), "policy_node.seed": str(self.seed)}
         if self.vos:   # the point-cloud graph (the RGB-D baseline's graph has no VOS)
             backend, _, priming = self.vos.partition("+")
-            params.update({"vos_node.backend": backend, "vos_node.annotation": self.annotation,
-                           "pointcloud_node.object_ids": json.dumps(TASK_OBJECT_IDS[self.task])})
+            params.update({"vos_node.backend": backend, "vos_node.annotation": str(root / self.annotation),
+                           "pointcloud_node.object_ids": json.dumps(TASKS[self.task].object_ids)})
             if priming == CORRESPONDENCE:
                 params["vos_node.correspond_on_episode"] = "true"
         params.update({f"sim_bridge.{k}": v for k, v in self.sim_parameters.items()})
         params.update({f"policy_node.{k}": v for k, v in self.policy_parameters.items()})
         if self.media_dir:
-            params["recorder.output_dir"] = self.media_dir
+            params["recorder.output_dir"] = str(root / self.media_dir)
         command = [launcher, str(root / self.graph)]
         for key, value in params.items():
             command += ["-p", f"{key}={value}"]
@@ -241,11 +249,12 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
                            f"{why if returncode is None else f'exited {returncode}'} after "
                            f"{len(episodes)}/{spec.episodes} episodes; see {log_path}")
     if spec.media_dir:
-        episodes = attach_media(Path(spec.media_dir), episodes)
+        episodes = attach_media(root / spec.media_dir, episodes, root)
     cell = {"spec": asdict(spec), "episodes": episodes, "successes": sum(e["success"] for e in episodes),
             "wall_s": round(wall, 1), "cpu_s": round((after.ru_utime - before.ru_utime) +
                                                     (after.ru_stime - before.ru_stime), 1),
-            "cpus": os.cpu_count(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command,
+            "cpus": os.cpu_count(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "command": [c.replace(f"{root}/", "") for c in command],
             "code": code_version(root)}
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_suffix(".tmp")
@@ -254,9 +263,9 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
     return cell
 
 
-def attach_media(bag_dir: Path, episodes: List[Dict]) -> List[Dict]:
-    """Render each recorded episode bag to an MP4 + PNG strip beside it; the paths go into the episode rows."""
-    from groot_policy.media import episode_media
+def attach_media(bag_dir: Path, episodes: List[Dict], root: Path) -> List[Dict]:
+    """Render each recorded episode bag to an MP4 + PNG strip beside it; the paths (repo_relative) go into the
+    episode rows."""
     bags = {p.name: p for p in bag_dir.iterdir() if (p / "metadata.yaml").is_file()} if bag_dir.is_dir() else {}
     for episode in episodes:
         bag = bags.get(episode["episode_id"])
@@ -267,7 +276,7 @@ def attach_media(bag_dir: Path, episodes: List[Dict]) -> List[Dict]:
         except ValueError as error:
             LOG.warning("%s", error)
             continue
-        episode.update(video=str(video), overlay=str(strip))
+        episode.update(video=repo_relative(video, root), overlay=repo_relative(strip, root))
     return episodes
 
 
@@ -374,7 +383,7 @@ def parse_assignments(values: Sequence[str], what: str) -> Dict[str, str]:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="groot_eval", description=__doc__.split("\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    parser.add_argument("--task", default="stack", choices=sorted(TASK_OBJECT_IDS))
+    parser.add_argument("--task", default="stack", choices=sorted(TASKS))
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--annotation", type=Path, help="groot_annotate folder the VOS primes on (not needed for "
                         "an RGB-D baseline checkpoint)")
@@ -401,7 +410,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # as SystemExit, so a running graph is stopped
-    from groot_perception.runtime import resolve_executable, ros_child_environment
     try:
         root = repository_root()
         if args.episodes < 1:
@@ -427,7 +435,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except ValueError as error:
         print(f"groot_eval: {error}", file=sys.stderr)
         return 2
-    launcher = resolve_executable("groot_bridge", "groot_launch")
+    launcher = resolve_executable("groot_common", "groot_launch")
     args.out.mkdir(parents=True, exist_ok=True)
     cells = [(setting, seed, False) for setting in args.settings for seed in args.seeds]
     if args.new_object_correspondence and not images:
@@ -437,14 +445,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for setting, seed, corresponded in progress:
         method = f"{args.method}+{CORRESPONDENCE}" if corresponded else args.method
         vos = f"{args.vos}+{CORRESPONDENCE}" if corresponded else args.vos
-        spec = CellSpec(method, args.task, setting, seed, args.episodes, str(args.checkpoint.resolve()),
-                        checkpoint_sha, "" if images else str(args.annotation.resolve()), "" if images else vos,
+        spec = CellSpec(method, args.task, setting, seed, args.episodes, repo_relative(args.checkpoint, root),
+                        checkpoint_sha, "" if images else repo_relative(args.annotation, root), "" if images else vos,
                         {**sim, **per_setting.get(setting, {})}, policy)
         if images:
             spec.graph = "config/graphs/closed_loop_rgbd.yaml"
         elif args.media:
             spec.graph = "config/graphs/closed_loop_recorded.yaml"
-            spec.media_dir = str((args.out / "recorded" / method / setting / f"seed{seed}" / "bags").resolve())
+            spec.media_dir = repo_relative(args.out / "recorded" / method / setting / f"seed{seed}" / "bags", root)
         progress.set_postfix_str(f"{method} {setting} seed {seed}")
         try:
             cell = run_cell(spec, args.out, ros_child_environment(domain_id=args.domain_id), launcher, root,

@@ -11,10 +11,10 @@ from typing import Dict, Tuple
 import cv2
 import numpy as np
 
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.annotation import palette_image
-from groot_perception.bags import deserialize, header_stamp_ns, iter_messages
-from groot_perception.messages import image_to_array
+from groot_common.bags import deserialize, header_stamp_ns, iter_messages
+from groot_common.messages import image_to_array
 
 STRIP_FRAMES = 8
 ALPHA = 0.45   # mask opacity over the camera image

@@ -22,41 +22,9 @@ import numpy as np
 import torch
 
 from groot_perception.pointcloud import Workspace, group_points
-from groot_policy.model import CENTRE_UNIT_M, NEIGHBOURHOOD_UNIT_M, GrootPolicyNet, TracedInference, gmm_sample
-
-
-def workspace_centre(workspace: Workspace) -> np.ndarray:
-    """(3,) metres: the origin of the normalized group centres."""
-    return (np.asarray(workspace.minimum, np.float32) + np.asarray(workspace.maximum, np.float32)) / 2
-
-
-def normalize_groups(centres: np.ndarray, neighbourhoods: np.ndarray, workspace: Workspace
-                     ) -> Tuple[np.ndarray, np.ndarray]:
-    """Centres → (c − workspace centre) / 10 cm; neighbourhood offsets → / 2 cm (the same for every axis, so
-    the geometry keeps its shape)."""
-    middle = workspace_centre(workspace)
-    return (((np.asarray(centres, np.float32) - middle) / CENTRE_UNIT_M).astype(np.float32),
-            (np.asarray(neighbourhoods, np.float32) / NEIGHBOURHOOD_UNIT_M).astype(np.float32))
-
-
-def gripper_opening(finger_positions) -> np.ndarray:
-    """The gripper observation: the opening between the fingers, (1,) metres. The Panda's two finger joints move
-    in opposite directions (joint1 ∈ [0, 0.04], joint2 ∈ [−0.04, 0]), so it is joint1 − joint2 (their sum is ~0)."""
-    first, second = np.asarray(finger_positions, np.float64).reshape(2)
-    return np.asarray([first - second], np.float32)
-
-
-def points_by_object(xyz: np.ndarray, ids: np.ndarray, num_objects: int, *, source: str = "object points"
-                     ) -> np.ndarray:
-    """A ``/groot/object_points`` cloud (xyz + object id per point) → (O, N, 3), objects in ascending id order
-    (the annotation's order), each with the same number of points."""
-    present = np.unique(ids)
-    if present.size != num_objects:
-        raise ValueError(f"{source}: objects {present.tolist()}, expected {num_objects} for this policy")
-    per_object = [xyz[ids == i] for i in present]
-    if len({len(p) for p in per_object}) != 1:
-        raise ValueError(f"{source}: {[len(p) for p in per_object]} points per object, expected equal counts")
-    return np.stack(per_object).astype(np.float32, copy=False)
+from groot_policy.inference import TracedInference
+from groot_policy.processing import normalize_groups
+from groot_policy.trunk import PolicyTrunk, gmm_sample
 
 
 @dataclass
@@ -65,12 +33,12 @@ class Observation:
     joints: np.ndarray          # (7,) arm joint positions, rad
     gripper: np.ndarray         # (1,) gripper opening (gripper_opening of the two finger positions), m
     ee_position: Optional[np.ndarray] = None   # (3,) base frame, m (configurations with ee_dim = 3)
-    rgb: Optional[np.ndarray] = None      # RGB-D baseline only: (S, S, 3) uint8 (dataset.baseline_image)
+    rgb: Optional[np.ndarray] = None      # RGB-D baseline only: (S, S, 3) uint8 (processing.baseline_image)
     depth: Optional[np.ndarray] = None    # ... and (S, S) metres
 
 
 class Policy:
-    def __init__(self, net: GrootPolicyNet, workspace: Workspace, *, sample: bool = True, seed: int = 0,
+    def __init__(self, net: PolicyTrunk, workspace: Workspace, *, sample: bool = True, seed: int = 0,
                  device: str = "cpu", history: Optional[int] = None, torchscript: bool = False) -> None:
         """``history``: steps of context kept (default and maximum: the network's training history).
         ``torchscript``: the per-frame network passes as frozen traces (:class:`TracedInference`; the same

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
-from groot_perception.config_files import read_yaml
+from groot_common.config_files import read_yaml
 from groot_policy.checkpoint import load_checkpoint
 
 

@@ -27,11 +27,11 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from groot_perception.config_files import read_yaml
+from groot_common.config_files import read_yaml
 from groot_perception.pointcloud import Workspace
 from groot_policy.checkpoint import save_checkpoint
-from groot_policy.model import build_network, config_named
-from groot_policy.policy import normalize_groups, workspace_centre
+from groot_policy.factory import build_network, config_named
+from groot_policy.processing import normalize_groups, workspace_centre
 from groot_policy.windows import Window, epoch_windows, gather, valid_mask
 
 LOG = logging.getLogger("groot.train")
@@ -39,7 +39,7 @@ LOG = logging.getLogger("groot.train")
 
 @dataclass(frozen=True)
 class TrainConfig:
-    model: str = "cpu"              # a name in groot_policy.model.CONFIGS
+    model: str = "cpu"              # a name in groot_policy.factory.CONFIGS
     epochs: int = 100
     batch_size: int = 16
     lr: float = 1e-4
@@ -149,13 +149,14 @@ def network_for(dataset_path: Path, model: str):
     named = config_named(model)
     images = named.observation == "rgbd"
     data = DemoSet(dataset_path, images=images, ee_position=named.ee_dim > 0)
-    model_config = config_named(model, num_objects=0 if images else data.num_objects, group_size=data.group_size)
-    if images and data.demos[0]["rgb"].shape[1] != model_config.image_size:
-        model_config = replace(model_config, image_size=int(data.demos[0]["rgb"].shape[1]))
+    if images:
+        model_config = config_named(model, image_size=int(data.demos[0]["rgb"].shape[1]))
+    else:
+        model_config = config_named(model, num_objects=data.num_objects, group_size=data.group_size)
     net = build_network(model_config)
     net.set_proprio_statistics(np.concatenate([d["joints"] for d in data.demos]),
                                np.concatenate([d["gripper"] for d in data.demos]))
-    if model_config.ee_relative_centres:
+    if getattr(model_config, "ee_relative_centres", False):   # GROOT's cpu-ee
         net.set_centre_origin(workspace_centre(data.workspace))
     return data, model_config, net
 

@@ -1,4 +1,4 @@
-"""Training windows over demos: non-overlapping, with a random offset each epoch (DESIGN §7).
+"""Training windows over demos: non-overlapping, with a random offset each epoch (docs/training.md).
 
 The windowed definition (the authors' SequenceDataset, seq_len H, loss on every step of the window) gives the
 target at step ``s + j`` of a window starting at ``s`` the context ``s .. s + j``. Overlapping windows (stride 1)

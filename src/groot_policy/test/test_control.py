@@ -10,8 +10,10 @@ import torch
 from groot_perception.pointcloud import load_workspace
 from groot_policy.control import (MAX_LINEAR_SPEED, MISSING, POLICY, STALE, WARMUP, BackgroundActing, ControlLoop,
                                   PhaseLock, SpeedLimits)
-from groot_policy.model import GrootPolicyNet, config_named
-from groot_policy.policy import Observation, Policy, points_by_object
+from groot_policy.factory import config_named
+from groot_policy.model import GrootPolicyNet
+from groot_policy.policy import Observation, Policy
+from groot_policy.processing import points_by_object
 
 CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
 

@@ -3,8 +3,9 @@
 import pytest
 import torch
 
-from groot_policy.model import (CONFIGS, GrootPolicyNet, block_causal_mask, config_named, gmm_log_prob,
-                                gmm_sample)
+from groot_policy.factory import CONFIGS, build_network, config_named
+from groot_policy.model import GrootPolicyNet
+from groot_policy.trunk import block_causal_mask, gmm_log_prob, gmm_sample
 
 SMALL = config_named("cpu", num_objects=2, group_size=16, gmm_hidden=(64, 64))
 
@@ -135,7 +136,6 @@ def test_checkpoint_round_trip_and_refusal(tmp_path):
 
 
 def test_rgbd_baseline_shapes_and_refused_sizes():
-    from groot_policy.model import build_network
     config = config_named("rgbd-cpu", gmm_hidden=(64, 64))
     net = build_network(config)
     b, t, s = 2, 3, config.image_size

@@ -5,8 +5,12 @@ import pytest
 import torch
 
 from groot_perception.pointcloud import group_points, load_workspace
-from groot_policy.model import GrootPolicyNet, TracedInference, config_named, gmm_sample
-from groot_policy.policy import Observation, Policy, normalize_groups
+from groot_policy.factory import build_network, config_named
+from groot_policy.inference import TracedInference
+from groot_policy.model import GrootPolicyNet
+from groot_policy.trunk import gmm_sample
+from groot_policy.policy import Observation, Policy
+from groot_policy.processing import gripper_opening, normalize_groups
 
 CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
 WORKSPACE = load_workspace()
@@ -93,7 +97,6 @@ def test_the_torchscript_temporal_pass_gives_the_eager_actions_for_every_prefix_
 
 
 def test_the_torchscript_passes_serve_the_rgbd_baseline_too():
-    from groot_policy.model import build_network
     torch.manual_seed(0)
     net = build_network(config_named("rgbd-cpu", gmm_hidden=(64, 64), history=3)).eval()
     eager, traced = Policy(net, WORKSPACE, seed=2), Policy(net, WORKSPACE, seed=2, torchscript=True)
@@ -141,7 +144,6 @@ def test_bad_observations_are_refused():
 
 
 def test_gripper_opening_is_the_distance_between_the_fingers():
-    from groot_policy.policy import gripper_opening
     assert gripper_opening([0.04, -0.04])[0] == pytest.approx(0.08)     # open (the sum would be 0)
     assert gripper_opening([0.0, 0.0])[0] == pytest.approx(0.0)         # closed
 

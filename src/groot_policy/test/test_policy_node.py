@@ -13,15 +13,16 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float32
 from std_srvs.srv import SetBool, Trigger
 
-from groot_perception import topics
+from groot_common import topics
 from geometry_msgs.msg import PoseStamped
 
-from groot_perception.messages import make_header, make_joint_state, object_points_to_cloud, stamp_to_ns
-from groot_perception.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
+from groot_common.messages import make_header, make_joint_state, object_points_to_cloud, stamp_to_ns
+from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from groot_perception.pointcloud import load_workspace
-from groot_perception.testing import spin_until
+from groot_common.testing import spin_until
 from groot_policy.checkpoint import save_checkpoint
-from groot_policy.model import GrootPolicyNet, config_named
+from groot_policy.factory import config_named
+from groot_policy.model import GrootPolicyNet
 
 CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
 PERIOD = 0.05

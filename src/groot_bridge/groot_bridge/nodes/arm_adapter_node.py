@@ -30,10 +30,10 @@ from std_msgs.msg import Bool, Float32, Float64, Float64MultiArray
 from std_srvs.srv import SetBool
 
 from groot_bridge.arm_adapter import ACTIVE, AdapterLimits, ArmAdapter, osc_delta
-from groot_perception import topics
-from groot_perception.config_files import read_yaml
-from groot_perception.osc import CONTROL_HZ
-from groot_perception.runtime import describe, node_main
+from groot_common import topics
+from groot_common.config_files import read_yaml
+from groot_common.osc import CONTROL_HZ
+from groot_common.runtime import describe, node_main
 
 THROTTLE_S = 2.0
 DIAGNOSTICS_TOPIC = "/diagnostics"

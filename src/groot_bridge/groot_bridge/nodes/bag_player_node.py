@@ -28,12 +28,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.task import Future
 
-from groot_perception import topics
-from groot_perception.bags import (BagError, bag_topics, has_header, header_stamp_ns, iter_messages,
+from groot_common import topics
+from groot_common.bags import (BagError, bag_topics, has_header, header_stamp_ns, iter_messages,
                                    qos_profile_from_bag, with_header_stamp)
-from groot_perception.messages import stamp_to_ns
-from groot_perception.runtime import describe, node_main
-from groot_perception.topics import import_message_type
+from groot_common.messages import stamp_to_ns
+from groot_common.runtime import describe, node_main
+from groot_common.topics import import_message_type
 
 
 SETTLE_S = 0.5

@@ -14,12 +14,12 @@ from std_msgs.msg import Float32, String
 
 from groot_bridge.expert import ScriptedExpert
 from groot_bridge.sim import BASE_FRAME, TASKS
-from groot_perception.osc import action_to_twist
-from groot_perception import topics
-from groot_perception.topics import SIM_OBJECT_POSES
-from groot_perception.messages import episode_event, pose_to_matrix, stamp_to_ns
-from groot_perception.runtime import describe, node_main
-from groot_perception.sync import StampSynchronizer
+from groot_common.osc import action_to_twist
+from groot_common import topics
+from groot_common.topics import SIM_OBJECT_POSES
+from groot_common.messages import episode_event, pose_to_matrix, stamp_to_ns
+from groot_common.runtime import describe, node_main
+from groot_common.sync import StampSynchronizer
 
 
 class ExpertTeleopNode(Node):

@@ -1,4 +1,4 @@
-"""``recorder_node``: records topics to rosbag2 MCAP bags, one bag per episode (DESIGN §1, §8).
+"""``recorder_node``: records topics to rosbag2 MCAP bags, one bag per episode (docs/architecture.md).
 
 Raw subscriptions (the CDR bytes DDS delivered, never re-serialized), QoS mirrored from each topic's
 publishers, a writer thread so callbacks stay short. Topics may appear late: the graph is polled and a topic is
@@ -19,11 +19,11 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
-from groot_perception import topics
+from groot_common import topics
 from groot_bridge.recording import EpisodeRecorder
-from groot_perception.bags import BagError, bag_qos
-from groot_perception.runtime import describe, node_main
-from groot_perception.topics import import_message_type
+from groot_common.bags import BagError, bag_qos
+from groot_common.runtime import describe, node_main
+from groot_common.topics import import_message_type
 
 #: What a training set needs, plus the episode events and the simulator's truth (absent on a real robot).
 DEFAULT_TOPICS = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,

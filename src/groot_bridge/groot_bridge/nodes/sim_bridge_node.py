@@ -1,4 +1,4 @@
-"""``sim_bridge_node``: the robosuite Panda stand-in behind the DESIGN §3 topic contract.
+"""``sim_bridge_node``: the robosuite Panda stand-in behind the docs/architecture.md topic contract.
 
 Publishes the camera (color rgb8, depth 16UC1 mm, camera_info), its true ``T_base_camera`` (latched, on
 ``/camera/extrinsics``: what rgbd_node takes from a source that knows its pose), ``/joint_states``,
@@ -6,7 +6,7 @@ Publishes the camera (color rgb8, depth 16UC1 mm, camera_info), its true ``T_bas
 ``/sim/object_poses`` (PoseArray: the task objects in annotation order, then the place target for stack and
 pick_place_can). Takes ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
 
-Clocks (DESIGN §5): ``lockstep`` publishes an observation and ``/clock`` and steps only when the twist stamped
+Clocks (docs/simulation.md): ``lockstep`` publishes an observation and ``/clock`` and steps only when the twist stamped
 with that observation's stamp arrives (deterministic under any load); ``realtime`` steps at 20 Hz of wall time
 with the newest command (zero-order hold) and holds still when no command arrived within ``watchdog_timeout``.
 """
@@ -31,15 +31,15 @@ from std_srvs.srv import Trigger
 
 from groot_bridge.commands import check_twist_command
 from groot_bridge.settings import SETTINGS, perturbation_for
-from groot_perception.osc import CONTROL_HZ
+from groot_common.osc import CONTROL_HZ
 from groot_bridge.sim import (ARM_JOINTS, BASE_FRAME, CAMERA_FRAME, FINGER_JOINTS, TASKS, Observation,
                               Perturbation, SimTask)
-from groot_perception import topics
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.messages import (array_to_image, intrinsics_to_camera_info, make_header, make_joint_state,
+from groot_common import topics
+from groot_common.camera import CameraIntrinsics
+from groot_common.messages import (array_to_image, intrinsics_to_camera_info, make_header, make_joint_state,
                                        matrix_to_pose, matrix_to_transform, ns_to_stamp, stamp_to_ns)
-from groot_perception.runtime import describe, node_main
-from groot_perception.topics import LATCHED, SENSOR_DATA, TopicSpec
+from groot_common.runtime import describe, node_main
+from groot_common.topics import LATCHED, SENSOR_DATA, TopicSpec
 
 #: How each Perturbation field travels as a ROS parameter.
 PERTURBATION_PARAMETERS = {

@@ -1,4 +1,4 @@
-"""``pointcloud_node``: depth + masks + intrinsics + extrinsics → ``/groot/object_points`` (DESIGN §3, §6).
+"""``pointcloud_node``: depth + masks + intrinsics + extrinsics → ``/groot/object_points`` (docs/architecture.md).
 
 Matches ``/groot/rgbd/depth``, ``/groot/rgbd/camera_info`` and ``/groot/masks`` by stamp, back-projects each
 annotated object's valid depth into the robot base frame with the latched ``/groot/camera_extrinsics``, crops
@@ -17,13 +17,13 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 
-from groot_perception import topics
-from groot_perception.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, new_episode_id,
+from groot_common import topics
+from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, new_episode_id,
                                        object_points_to_cloud, stamp_to_ns, transform_to_matrix)
 from groot_perception.pointcloud import (POINTS_PER_OBJECT, ObjectCloudState, frame_rng, load_workspace,
                                          object_points)
-from groot_perception.runtime import describe, node_main
-from groot_perception.sync import StampSynchronizer
+from groot_common.runtime import describe, node_main
+from groot_common.sync import StampSynchronizer
 
 THROTTLE_S = 2.0
 

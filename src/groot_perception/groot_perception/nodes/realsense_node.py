@@ -1,4 +1,4 @@
-"""``realsense_node``: an Intel RealSense through ``pyrealsense2`` onto the DESIGN §3 camera topics.
+"""``realsense_node``: an Intel RealSense through ``pyrealsense2`` onto the docs/architecture.md camera topics.
 
 Publishes ``/camera/color/image_raw`` (rgb8), ``/camera/aligned_depth_to_color/image_raw`` (16UC1 mm, aligned
 to color) and ``/camera/color/camera_info`` with one stamp per frameset (host receive time), in
@@ -17,10 +17,10 @@ import time
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
-from groot_perception import topics
-from groot_perception.messages import array_to_image, intrinsics_to_camera_info, make_header
+from groot_common import topics
+from groot_common.messages import array_to_image, intrinsics_to_camera_info, make_header
 from groot_perception.realsense import CameraError, RealSenseCamera, RealSenseSettings, frame_summary
-from groot_perception.runtime import describe, node_main
+from groot_common.runtime import describe, node_main
 
 THROTTLE_S = 2.0
 

@@ -14,13 +14,13 @@ from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
-from groot_perception import topics
-from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, color_image_to_rgb, image_to_array,
+from groot_common import topics
+from groot_common.messages import (array_to_image, camera_info_to_intrinsics, color_image_to_rgb, image_to_array,
                                        intrinsics_to_camera_info, matrix_to_transform, stamp_to_ns,
                                        transform_to_matrix)
 from groot_perception.rgbd import RgbdFrame, StampGuard, load_calibration, prepare_frame
-from groot_perception.runtime import describe, node_main
-from groot_perception.sync import StampSynchronizer
+from groot_common.runtime import describe, node_main
+from groot_common.sync import StampSynchronizer
 
 THROTTLE_S = 2.0
 

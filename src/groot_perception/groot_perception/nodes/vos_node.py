@@ -1,4 +1,4 @@
-"""``vos_node``: streams ``/groot/masks`` (mono8 ids, the color stamp) from ``/groot/rgbd/*`` (DESIGN §3, §6).
+"""``vos_node``: streams ``/groot/masks`` (mono8 ids, the color stamp) from ``/groot/rgbd/*`` (docs/architecture.md).
 
 Primed, as the authors do, with the annotation folder's frame, depth and mask at start, on ``~/reset`` and on every
 ``/groot/episode`` start (carried into the live camera pose from ``/groot/camera_extrinsics``); then
@@ -26,19 +26,20 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from groot_perception import topics
+from groot_common import topics
 from groot_perception.annotation import load_annotation
-from groot_perception.camera import CameraIntrinsics
-from groot_perception.correspondence import (MATCHERS, Correspondence, correspondence_folder, make_matcher,
-                                             write_correspondence)
-from groot_perception.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
+from groot_common.camera import CameraIntrinsics
+from groot_perception.correspondence import Correspondence, correspondence_folder, write_correspondence
+from groot_perception.matchers import MATCHERS, make_matcher
+from groot_common.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
                                        new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_perception.rgbd import crop_resize
-from groot_perception.runtime import describe, node_main
-from groot_perception.sync import StampSynchronizer
+from groot_common.runtime import describe, node_main
+from groot_common.sync import StampSynchronizer
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.cutie import MODELS as CUTIE_MODELS
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
+from groot_perception.vos.cutie import CutieVos
 
 SIM_MASKS = topics.SIM_MASKS
 BACKENDS = ("tabletop", "oracle", "cutie")
@@ -82,7 +83,6 @@ class VosNode(Node):
         cutie_model = p("cutie_model", "base", describe(f"backend cutie: {' | '.join(CUTIE_MODELS)}",
                                                         read_only=True)).value
         if self.backend_name == "cutie":
-            from groot_perception.vos.cutie import CutieVos
             if not cutie_checkpoint:
                 raise ValueError("vos_node backend cutie: parameter 'cutie_checkpoint' is required (a local file)")
             self.backend = CutieVos(cutie_checkpoint, model=cutie_model)

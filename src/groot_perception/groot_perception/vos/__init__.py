@@ -1,4 +1,4 @@
-"""Video object segmentation backends behind one streaming protocol (DESIGN §6)."""
+"""Video object segmentation backends behind one streaming protocol (docs/perception.md)."""
 
 from groot_perception.vos.protocol import VosBackend, VosNotPrimedError, check_reset_inputs
 

@@ -1,8 +1,8 @@
 """``cutie``: the learned VOS backend — Cutie (Cheng et al., CVPR 2024; XMem's successor) through its published
 package ``rf-cutie``, from a local checkpoint only.
 
-What real deployments on a GPU use (~0.3–0.5 s per 480×640 frame on this CPU, ``../shared/notes/
-vision-models-offline.md``). The network is built from the package's own ``eval_config.yaml`` and
+What real deployments on a GPU use (~0.3–0.5 s per 480×640 frame on a 2-core CPU, docs/perception.md). The
+network is built from the package's own ``eval_config.yaml`` and
 ``model/{base,small}.yaml`` (composed here with OmegaConf; no Hydra app), its ResNet encoders built with
 ``pretrained=False`` (Cutie otherwise fetches ImageNet weights from the torch model zoo) and its weights loaded with
 ``torch.load(..., weights_only=True)`` from ``checkpoint`` — never ``get_default_model()``, which downloads and calls
@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.vos.protocol import VosNotPrimedError, check_reset_inputs
 
 MODELS = ("base", "small")

@@ -10,7 +10,7 @@ from typing import Optional, Protocol, Sequence
 
 import numpy as np
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 
 
 class VosNotPrimedError(RuntimeError):

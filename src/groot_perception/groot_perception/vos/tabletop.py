@@ -5,19 +5,19 @@ chromaticity histogram (Lab a, b) is learned per annotated id, plus one for the 
 the table (distractors) and one for the table itself. Each step:
 
 1. **Depth**: pixels standing above the table plane whose foot on the plane lies on the table seen at reset
-   (an occupancy grid in plane coordinates) are foreground; everything else is background. Lighting and texture changes of the background cannot leak in.
+   (an occupancy grid in plane coordinates) are foreground; everything else is background. Lighting and texture
+   changes of the background cannot leak in.
 2. **Colour**: each foreground pixel is given to the class (object k, the robot, clutter) whose histogram
    explains it best, weighted by
 3. **Motion**: a 3-D Gaussian around each object's predicted position (last centroid + damped velocity).
    Pixels of object k are kept only within a gate around the prediction, as connected parts near it.
    The arm keeps what its colour wins only near where it was the frame before or joined to such a part (it
-   is one body): a can's silver rim or white label away from the gripper no longer goes to it (the can under
-   background-hard light, first eighth of each episode: IoU 0.83–0.86 → 0.90–0.97). And inside a visible
+   is one body), so a can's silver rim or white label away from the gripper does not go to it. And inside a visible
    object's own extent (its reset size about its predicted position) even a weak match of its colour
    (OWN_COLOUR_RATIO of the arm's likelihood) beats the arm's: the shaded side and rim of a can held between
-   the fingers (bench/vos_bench.py, the can: background-hard 0.86 → 0.93, camera-hard 0.87 → 0.93).
+   the fingers.
 4. **Rim**: each object's region grows 2 px into unclaimed foreground of continuous depth and takes what it
-   encloses: the shaded rim and pale label of a small object lose the colour vote (the can: IoU 0.79 → 0.88).
+   encloses, because the shaded rim and pale label of a small object lose the colour vote.
 
 An object with too few pixels is *hidden* (held by the gripper, behind the arm): its prediction stays put and the
 gate widens every frame until, when it reappears, its colour is found again anywhere on the table. Memory is
@@ -32,8 +32,9 @@ from typing import Dict, List, Optional
 import cv2
 import numpy as np
 
-from groot_perception.camera import CameraIntrinsics
+from groot_common.camera import CameraIntrinsics
 from groot_perception.vos.protocol import VosNotPrimedError, check_reset_inputs
+from groot_common.messages import depth_to_metres
 
 BINS = 32                     # per chroma axis
 L_BINS = 4                    # coarse lightness: tells a dark face of a coloured object from the black arm
@@ -444,7 +445,6 @@ def tabletop_from_annotation(annotation, T_base_camera: Optional[np.ndarray] = N
     live camera's pose; when the annotation recorded its own and they differ, the table and the objects are
     carried into the live view. ``new_scene``: the objects stand elsewhere now (another demo or episode), so they
     are first searched for by colour over the whole table."""
-    from groot_perception.messages import depth_to_metres
     if annotation.depth_mm is None or annotation.camera_k is None:
         raise ValueError("annotation: no depth.png / camera_k (re-run groot_annotate on the bag)")
     frame = annotation.frame

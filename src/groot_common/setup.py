@@ -1,0 +1,29 @@
+from setuptools import find_packages, setup
+
+PACKAGE = "groot_common"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={PACKAGE: ["data/*.xml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="groot-ros developers",
+    description="groot-ros plumbing: runtime, topic contract, messages, sync, bags, robot contract, launcher",
+    license="MIT",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "groot_launch = groot_common.launcher:main",
+            "talker = groot_common.nodes.talker:main",
+            "listener = groot_common.nodes.listener:main",
+        ],
+        # Test fixtures (fresh rclpy Context, unique domain id, node subprocesses) for every package's tests.
+        "pytest11": ["groot_ros = groot_common.testing"],
+    },
+)

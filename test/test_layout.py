@@ -1,0 +1,95 @@
+"""The repository's structure as a contract: no import circles between the project's modules, none dodged by an
+import inside a function, the packages' dependency direction, and nothing that points outside the repository."""
+
+import ast
+import re
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("groot_common", "groot_perception", "groot_policy", "groot_bridge")
+#: which packages each one may import (the dependency direction; nothing imports groot_bridge but its tests)
+MAY_IMPORT = {"groot_common": {"groot_common"},
+              "groot_perception": {"groot_common", "groot_perception"},
+              "groot_policy": {"groot_common", "groot_perception", "groot_policy"},
+              "groot_bridge": {"groot_common", "groot_perception", "groot_bridge"}}
+
+
+def project_modules():
+    """{module name: path} of every module under src/<package>/<package>/."""
+    modules = {}
+    for package in PACKAGES:
+        root = REPO / "src" / package
+        for path in (root / package).rglob("*.py"):
+            parts = path.relative_to(root).with_suffix("").parts
+            modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return modules
+
+
+def project_imports(path: Path, modules):
+    """(module imported, line, at module level?) for each import of a project module in ``path``."""
+    tree = ast.parse(path.read_text())
+    top_level = {id(node) for node in tree.body}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module
+                     for a in node.names]
+        else:
+            continue
+        for name in names:
+            if name.split(".")[0] in PACKAGES:
+                yield name, node.lineno, id(node) in top_level
+
+
+def test_no_project_module_is_imported_inside_a_function():
+    modules = project_modules()
+    inside = [f"{path.relative_to(REPO)}:{line} imports {name}" for path in modules.values()
+              for name, line, top in project_imports(path, modules) if not top]
+    assert not inside, "\n".join(inside)
+
+
+def test_the_project_modules_import_no_circle():
+    modules = project_modules()
+    graph = {m: {n for n, _, _ in project_imports(p, modules) if n in modules and n != m} for m, p in modules.items()}
+    circles, state = [], {}
+
+    def visit(module, trail):
+        state[module] = "open"
+        for other in sorted(graph[module]):
+            if state.get(other) == "open":
+                circles.append(" -> ".join(trail[trail.index(other):] + [other]))
+            elif other not in state:
+                visit(other, trail + [other])
+        state[module] = "done"
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert not circles, "\n".join(circles)
+
+
+def test_each_package_imports_only_the_packages_below_it():
+    modules = project_modules()
+    wrong = [f"{path.relative_to(REPO)}:{line} imports {name}" for module, path in modules.items()
+             for name, line, _ in project_imports(path, modules)
+             if name.split(".")[0] not in MAY_IMPORT[module.split(".")[0]]]
+    assert not wrong, "\n".join(wrong)
+
+
+def test_nothing_user_facing_points_outside_the_repository():
+    pattern = re.compile(r"DESIGN\.md|DESIGN §|\.\./shared|notes/[\w-]+\.md")
+    files = [REPO / "README.md", *(REPO / "docs").rglob("*.md"), *(REPO / "config").rglob("*.*"),
+             *(p for p in (REPO / "src").rglob("*") if p.suffix in (".py", ".yaml", ".xml", ".md", ".cfg"))]
+    found = [f"{p.relative_to(REPO)}:{i}" for p in files for i, line in enumerate(p.read_text().splitlines(), 1)
+             if pattern.search(line)]
+    assert not found, "\n".join(found)
+
+
+def test_no_committed_result_carries_an_absolute_machine_path():
+    pattern = re.compile(r"(?<![\w.])/(work|home|tmp|root|Users|mnt|opt)/")
+    roots = [REPO / "results", REPO / "bench" / "results", REPO / "checkpoints"]
+    found = [str(p.relative_to(REPO)) for root in roots for p in root.rglob("*")
+             if p.is_file() and p.suffix in (".json", ".md", ".csv", ".yaml", ".txt", ".log")
+             and pattern.search(p.read_text(errors="replace"))]
+    assert not found, "\n".join(found)
