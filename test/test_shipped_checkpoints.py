@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from groot_policy.checkpoint import load_checkpoint
-from groot_policy.provenance import sha256
+from groot_policy.checkpoint import file_sha256 as sha256
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "checkpoints").glob("*/policy.pt"))

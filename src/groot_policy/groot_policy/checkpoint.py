@@ -2,12 +2,16 @@
 
 A checkpoint is a plain dict saved with ``torch.save`` and read with ``weights_only=True`` (no pickled code
 runs): ``format``, ``config`` (the family's configuration, :meth:`TrunkConfig.to_dict`), ``workspace``
-(normalization bounds), ``state_dict`` and free-form ``metadata``. Loading into an expected configuration that differs is refused with the differing
+(normalization bounds), ``state_dict``, ``weights_sha256`` (a digest of every tensor, checked at load: a file
+whose bytes changed after training is refused, not run) and free-form ``metadata``. A checkpoint shipped with a
+``provenance.json`` beside it is also checked against the file hash recorded there. Loading into an expected configuration that differs is refused with the differing
 fields named.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -22,6 +26,42 @@ from groot_policy.trunk import PolicyTrunk, TrunkConfig
 FORMAT = 2   # 2: point units of policy.normalize_groups v2 and proprioception statistics in the weights
 
 
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for chunk in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def weights_sha256(state_dict: Dict[str, torch.Tensor]) -> str:
+    """A digest of every tensor (name, dtype, shape, bytes), independent of how the file was serialized."""
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        digest.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes() if tensor.numel() else b"")
+    return digest.hexdigest()
+
+
+def check_integrity(path: Path, document: Dict) -> None:
+    """Refuses a checkpoint whose weights or file changed since they were recorded (bit flips, a truncated copy,
+    a file replaced by hand): the weights digest stored at training, and a provenance.json file hash beside it."""
+    recorded = document.get("weights_sha256")
+    if recorded is not None and recorded != weights_sha256(document["state_dict"]):
+        raise ValueError(f"checkpoint {path}: its weights do not match the digest recorded when it was saved "
+                         "(the file is corrupt); restore it from where it was trained")
+    provenance = path.parent / "provenance.json"
+    if provenance.is_file():
+        try:
+            entry = json.loads(provenance.read_text()).get("checkpoint", {})
+        except (OSError, ValueError, AttributeError) as error:
+            raise ValueError(f"checkpoint {path}: {provenance} unreadable ({error})") from None
+        if entry.get("file") == path.name and entry.get("sha256") and entry["sha256"] != file_sha256(path):
+            raise ValueError(f"checkpoint {path}: its SHA-256 differs from the one recorded in {provenance} "
+                             "(the file is corrupt or was replaced); restore it, or ship it again")
+
+
 def save_checkpoint(path: Path, net: PolicyTrunk, workspace: Workspace, metadata: Optional[Dict] = None) -> None:
     """Atomic: written to a temporary file beside ``path`` and renamed into place."""
     path = Path(path)
@@ -30,7 +70,8 @@ def save_checkpoint(path: Path, net: PolicyTrunk, workspace: Workspace, metadata
     document = {"format": FORMAT, "config": config,
                 "workspace": {"min": [float(v) for v in workspace.minimum],
                               "max": [float(v) for v in workspace.maximum]},
-                "state_dict": net.state_dict(), "metadata": dict(metadata or {})}
+                "state_dict": net.state_dict(), "weights_sha256": weights_sha256(net.state_dict()),
+                "metadata": dict(metadata or {})}
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     os.close(handle)
     try:
@@ -62,6 +103,7 @@ def load_checkpoint(path: Path, expected: Optional[TrunkConfig] = None, map_loca
         found = document.get("format") if isinstance(document, dict) else None
         raise ValueError(f"checkpoint {path}: not a groot_policy checkpoint of format {FORMAT} (found format "
                          f"{found}; retrain with this version)")
+    check_integrity(path, document)
     config = _config_from(document, path)
     if expected is not None and expected != config:
         have, want = config.to_dict(), expected.to_dict()

@@ -5,10 +5,13 @@
 ROS graph:
 
 - disabled (the ``~/enable`` gate): no command at all, and the history is dropped, so enabling starts fresh;
-- no observation yet, or the newest one older than ``stale_after_s``: a zero twist with the gripper held, counted
-  and reported; the loop resumes by itself when fresh input arrives;
+- the safety rule (:mod:`groot_common.safety`, docs/safety.md) over every input stream the policy uses: nothing
+  valid received yet, a stream whose newest valid message is older than ``stale_after_s`` by receive time, or a
+  stream whose newest message was refused → a zero twist with the gripper held, counted by kind and reported; the
+  loop resumes by itself when every stream is valid and fresh again;
 - the first ``warmup_observations`` observations fill the history and answer with a zero twist;
-- otherwise the policy's action, clipped per axis to the configured speed limits.
+- otherwise the policy's action, checked finite (a non-finite action is a fault, :class:`NonFiniteCommand`, and
+  never becomes a command) and clipped per axis to the configured speed limits.
 
 For a realtime command stream, :class:`BackgroundActing` runs the network on a worker thread and
 :class:`PhaseLock` keeps the publishing tick a margin after commands are ready without a period off by more
@@ -28,14 +31,19 @@ from typing import Deque, Dict, Iterator, Optional, Tuple
 import numpy as np
 
 from groot_common.osc import CONTROL_HZ, OSC_OUTPUT_MAX, action_to_twist
+from groot_common.safety import INVALID, MISSING, STALE, NonFiniteCommand, StreamGuard, Violation, check_command
 from groot_policy.policy import Observation, Policy
 
 #: The fastest twist the stand-in's controller can execute: the OSC output limits per control period.
 MAX_LINEAR_SPEED = float(OSC_OUTPUT_MAX[0] * CONTROL_HZ)    # m/s
 MAX_ANGULAR_SPEED = float(OSC_OUTPUT_MAX[3] * CONTROL_HZ)   # rad/s
 
-#: Why a command is what it is (also the diagnostics' vocabulary).
-POLICY, WARMUP, STALE, MISSING = "policy", "warmup", "stale", "missing"
+#: Why a command is what it is (also the diagnostics' vocabulary): the policy's, warm-up, or a stop of the safety
+#: rule (MISSING, STALE, INVALID from groot_common.safety).
+POLICY, WARMUP = "policy", "warmup"
+STOPS = (MISSING, STALE, INVALID)
+__all__ = ["POLICY", "WARMUP", "MISSING", "STALE", "INVALID", "STOPS", "NonFiniteCommand", "Command", "SpeedLimits",
+           "ControlLoop", "BackgroundActing", "PhaseLock"]
 
 LOG = logging.getLogger(__name__)
 
@@ -45,7 +53,7 @@ class Command:
     linear: np.ndarray     # (3,) m/s, base frame
     angular: np.ndarray    # (3,) rad/s, base frame
     gripper: float         # -1 open .. +1 close
-    kind: str              # POLICY, WARMUP, STALE or MISSING
+    kind: str              # POLICY, WARMUP, or a stop: MISSING, STALE, INVALID
     stamp_ns: int          # the observation it answers (0 when there was none)
 
 
@@ -61,13 +69,17 @@ class SpeedLimits:
 
 
 class ControlLoop:
-    def __init__(self, policy: Policy, *, warmup_observations: int = 0, stale_after_s: float = 0.15,
-                 limits: SpeedLimits = SpeedLimits(), enabled: bool = False, mode: bool = True,
-                 prepare_ahead: bool = True) -> None:
+    def __init__(self, policy: Policy, *, streams=("points", "joint_states"), warmup_observations: int = 0,
+                 stale_after_s: float = 0.085, future_tolerance_s: float = 0.1, limits: SpeedLimits = SpeedLimits(),
+                 enabled: bool = False, mode: bool = True, prepare_ahead: bool = True) -> None:
+        """``streams``: the input streams the policy acts on, each kept by the safety rule's :attr:`guard` (the
+        caller reports their messages: ``guard.accept`` / ``guard.reject``)."""
         if warmup_observations < 0 or stale_after_s <= 0:
             raise ValueError(f"warm-up {warmup_observations} observations, stale limit {stale_after_s} s: "
                              f"expected ≥ 0 and > 0")
         self.policy = policy
+        self.guard = StreamGuard(streams, stale_after_s, future_tolerance_s)
+        self.observation_stream = self.guard.streams[0]   # the frames (points or images) the policy acts on
         self.warmup_observations = int(warmup_observations)
         self.stale_after_s = float(stale_after_s)
         self.limits = limits
@@ -77,7 +89,8 @@ class ControlLoop:
         self.gripper = -1.0             # held through stale periods; open until the policy says otherwise
         self.seen = 0                   # observations given to the policy since the last reset
         self.last_stamp_ns: Optional[int] = None
-        self.counts: Dict[str, int] = {POLICY: 0, WARMUP: 0, STALE: 0, MISSING: 0}
+        self.counts: Dict[str, int] = {POLICY: 0, WARMUP: 0, MISSING: 0, STALE: 0, INVALID: 0}
+        self.violation: Optional[Violation] = None   # why the arm stands still now (None while it may move)
         self.tick_ms: Deque[float] = deque(maxlen=2000)      # Policy.act: observation → action
         # ... the CPU time the acting thread spent in it: tick − tick_cpu is time spent waiting for a CPU (or the GIL)
         self.tick_cpu_ms: Deque[float] = deque(maxlen=2000)
@@ -86,7 +99,8 @@ class ControlLoop:
 
     # --- state --------------------------------------------------------------------------------------------
     def reset(self) -> None:
-        """A new episode: clear the history and the warm-up count; the gripper opens."""
+        """A new episode: clear the history and the warm-up count; the gripper opens. (The input streams' state
+        stays: their freshness is by receive time, and a refused stream stays refused until valid input.)"""
         self.policy.reset()
         self.seen = 0
         self.last_stamp_ns = None
@@ -98,22 +112,27 @@ class ControlLoop:
         self.enabled = bool(enabled)
 
     # --- one control tick ---------------------------------------------------------------------------------
-    def tick(self, observation: Optional[Observation], stamp_ns: int, age_s: float) -> Optional[Command]:
+    def tick(self, observation: Optional[Observation], stamp_ns: int, now_s: float, *, fresh: bool = True
+             ) -> Optional[Command]:
         """The command for this tick. ``observation`` is the newest one (None when none arrived yet), taken at
-        ``stamp_ns`` and ``age_s`` old now. An observation seen before is not given to the policy again (the
-        history holds one entry per camera frame): its command is held while it is fresh. None when disabled."""
+        ``stamp_ns``; ``now_s`` is the caller's monotonic clock (the one its ``guard`` receive times are on). An
+        observation seen before is not given to the policy again (the history holds one entry per camera frame):
+        its command is held while it is fresh. None when disabled. ``fresh=False``: no freshness check (lockstep)."""
         if not self.enabled:
             return None
-        held = self.watchdog(observation, stamp_ns, age_s)
+        held = self.watchdog(observation, stamp_ns, now_s, fresh=fresh)
         return held if held is not None else self.act(observation, stamp_ns)
 
-    def watchdog(self, observation: Optional[Observation], stamp_ns: int, age_s: float) -> Optional[Command]:
-        """A zero twist (gripper held) when there is no observation or the newest is stale; else None, and a
-        stale period ends."""
-        if observation is None:
-            return self._hold(MISSING, 0)
-        if age_s > self.stale_after_s:
-            return self._hold(STALE, stamp_ns)
+    def watchdog(self, observation: Optional[Observation], stamp_ns: int, now_s: float, *, fresh: bool = True
+                 ) -> Optional[Command]:
+        """A zero twist (gripper held) when the safety rule says the arm must stand still (:attr:`violation`
+        says why); else None, and a stop ends."""
+        violation = self.guard.violation(now_s, fresh=fresh)
+        if violation is None and observation is None:
+            violation = Violation("observation", MISSING, "no observation yet")
+        self.violation = violation
+        if violation is not None:
+            return self._hold(violation.kind, stamp_ns if violation.kind != MISSING else 0)
         self.stalled = False
         return None
 
@@ -130,11 +149,11 @@ class ControlLoop:
         self.seen += 1
         if self.seen <= self.warmup_observations:
             return self._hold(WARMUP, stamp_ns)
-        linear, angular, gripper = action_to_twist(action)
-        self.gripper = float(np.clip(gripper, -1.0, 1.0))
+        linear, angular, gripper = check_command(*action_to_twist(action), max_linear=self.limits.linear,
+                                                 max_angular=self.limits.angular)   # NonFiniteCommand: a fault
+        self.gripper = gripper
         self.counts[POLICY] += 1
-        return Command(np.clip(linear, -self.limits.linear, self.limits.linear),
-                       np.clip(angular, -self.limits.angular, self.limits.angular), self.gripper, POLICY, stamp_ns)
+        return Command(linear, angular, gripper, POLICY, stamp_ns)
 
     def prepare(self) -> None:
         """Between frames, once the command is out: the next act's work that does not need its frame
@@ -147,14 +166,15 @@ class ControlLoop:
 
     def _hold(self, kind: str, stamp_ns: int) -> Command:
         self.counts[kind] += 1
-        if kind in (STALE, MISSING):
+        if kind in STOPS:
             self.stalled = True
         return Command(np.zeros(3), np.zeros(3), self.gripper, kind, stamp_ns)
 
     # --- reporting ----------------------------------------------------------------------------------------
     def statistics(self) -> Dict[str, float]:
         stats = {"enabled": float(self.enabled), "observations": float(self.seen),
-                 **{f"{k}_commands": float(v) for k, v in self.counts.items()}}
+                 **{f"{k}_commands": float(v) for k, v in self.counts.items()},
+                 **{f"{k}_rejected": float(v) for k, v in self.guard.rejections.items()}}
         for name, times in (("tick", self.tick_ms), ("tick_cpu", self.tick_cpu_ms), ("prepare", self.prepare_ms)):
             ms = np.asarray(list(times), np.float64)   # list(): one atomic copy (a worker may append)
             stats.update({f"{name}_ms_median": float(np.median(ms)) if ms.size else float("nan"),
@@ -184,6 +204,7 @@ class BackgroundActing:
         self._generation = 0
         self._closed = False
         self.dropped = 0                      # observations replaced before the worker took them
+        self.fault: Optional[NonFiniteCommand] = None   # the policy produced a non-finite command: stop for good
         self._thread = threading.Thread(target=self._run, name="policy-act", daemon=True)
         self._thread.start()
 
@@ -231,8 +252,14 @@ class BackgroundActing:
                     continue   # queued before a reset, or the gate closed meanwhile
                 try:
                     command = self.loop.act(observation, stamp_ns)
+                except NonFiniteCommand as error:
+                    self.fault = error   # the publisher stops the arm and the node
+                    return
                 except Exception as error:  # noqa: BLE001 - one bad observation must not end the worker
-                    LOG.error("policy: %s: %s; observation dropped", type(error).__name__, error)
+                    # ... but the arm must not go on with the previous command: the frames are invalid until the
+                    # next one the policy can act on
+                    self.loop.guard.reject(self.loop.observation_stream, f"the policy could not act on the frame "
+                                           f"({type(error).__name__}: {error})")
                     continue
                 if command is not None:
                     with self._condition:

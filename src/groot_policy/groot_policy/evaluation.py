@@ -45,7 +45,7 @@ import numpy as np
 from tqdm import tqdm
 
 from groot_common.tasks import SETTING_NAMES as SETTINGS, TASKS
-from groot_policy.provenance import sha256
+from groot_policy.checkpoint import file_sha256 as sha256
 from groot_policy.media import episode_media
 from groot_common.runtime import resolve_executable, ros_child_environment
 

@@ -22,15 +22,7 @@ from pathlib import Path
 from typing import Dict, Optional, Sequence
 
 from groot_common.config_files import read_yaml
-from groot_policy.checkpoint import load_checkpoint
-
-
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as stream:
-        for chunk in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+from groot_policy.checkpoint import file_sha256 as sha256, load_checkpoint, weights_sha256
 
 
 def ship(run: Path, dataset: Path, annotation: Path, out: Path, command: str, seconds: Optional[float] = None,
@@ -46,6 +38,8 @@ def ship(run: Path, dataset: Path, annotation: Path, out: Path, command: str, se
     document = torch.load(source, map_location="cpu", weights_only=True)
     document["state_dict"] = {k: v.half() if v.is_floating_point() else v for k, v in document["state_dict"].items()}
     document["metadata"] = {**document.get("metadata", {}), "stored_as": "float16"}
+    document["weights_sha256"] = weights_sha256(document["state_dict"])
+    (out / "provenance.json").unlink(missing_ok=True)   # the previous shipping's record is replaced below
     torch.save(document, out / "policy.pt")
     load_checkpoint(out / "policy.pt")
     if (out / "annotation").exists():

@@ -1,4 +1,5 @@
-"""ControlLoop: the enable gate, warm-up, stale/missing input → zero twist and resume, speed limits, reset;
+"""ControlLoop: the enable gate, warm-up, the safety rule (missing, stale by receive time, refused input → zero twist
+at once, and resume), non-finite actions never becoming commands, speed limits, reset;
 BackgroundActing: the network on a worker thread (never blocks the taker, newest observation wins, reset discards)."""
 
 import threading
@@ -8,8 +9,8 @@ import pytest
 import torch
 
 from groot_perception.pointcloud import load_workspace
-from groot_policy.control import (MAX_LINEAR_SPEED, MISSING, POLICY, STALE, WARMUP, BackgroundActing, ControlLoop,
-                                  PhaseLock, SpeedLimits)
+from groot_policy.control import (INVALID, MAX_LINEAR_SPEED, MISSING, POLICY, STALE, WARMUP, BackgroundActing,
+                                  ControlLoop, NonFiniteCommand, PhaseLock, SpeedLimits)
 from groot_policy.factory import config_named
 from groot_policy.model import GrootPolicyNet
 from groot_policy.policy import Observation, Policy
@@ -18,14 +19,23 @@ from groot_policy.processing import points_by_object
 CONFIG = config_named("cpu", group_size=16, gmm_hidden=(64, 64), history=4)
 
 
-def make_loop(**kwargs):
+def make_loop(fed_at=0.0, **kwargs):
+    """A loop over the streams points and joint_states, both received at ``fed_at`` (None: nothing received)."""
     torch.manual_seed(0)
-    return ControlLoop(Policy(GrootPolicyNet(CONFIG), load_workspace(), sample=False), **kwargs)
+    loop = ControlLoop(Policy(GrootPolicyNet(CONFIG), load_workspace(), sample=False), **kwargs)
+    if fed_at is not None:
+        feed(loop, fed_at)
+    return loop
+
+
+def feed(loop, at):
+    for stream in loop.guard.streams:
+        loop.guard.accept(stream, at)
 
 
 def observation(seed=0):
     rng = np.random.default_rng(seed)
-    return Observation(rng.normal([0.5, 0.0, 0.85], 0.02, (2, 64, 3)).astype(np.float32),
+    return Observation(rng.normal([0.5, 0.0, 0.0], 0.02, (2, 64, 3)).astype(np.float32),
                        rng.normal(0, 0.5, 7), np.array([0.04]), ee_position=rng.normal([0.5, 0, 1.0], 0.05))
 
 
@@ -39,17 +49,48 @@ def test_disabled_loop_publishes_nothing_and_enabling_starts_fresh():
 
 
 def test_missing_and_stale_input_give_zero_twist_then_the_policy_resumes():
-    loop = make_loop(enabled=True, stale_after_s=0.15)
-    missing = loop.tick(None, 0, float("inf"))
+    loop = make_loop(fed_at=None, enabled=True, stale_after_s=0.15)
+    missing = loop.tick(observation(), 1, 0.0)
     assert missing.kind == MISSING and not missing.linear.any() and not missing.angular.any()
-    assert missing.gripper == -1.0 and loop.stalled
+    assert missing.gripper == -1.0 and loop.stalled and loop.violation.stream == "points"
+    feed(loop, 0.0)
     fresh = loop.tick(observation(), 1, 0.01)
     assert fresh.kind == POLICY and not loop.stalled
-    stale = loop.tick(observation(1), 2, 0.151)
+    stale = loop.tick(observation(1), 2, 0.151)   # received 151 ms ago
     assert stale.kind == STALE and not stale.linear.any() and stale.gripper == fresh.gripper  # gripper held
-    resumed = loop.tick(observation(2), 3, 0.02)
+    feed(loop, 0.16)
+    resumed = loop.tick(observation(2), 3, 0.17)
     assert resumed.kind == POLICY
-    assert loop.counts == {POLICY: 2, WARMUP: 0, STALE: 1, MISSING: 1}
+    assert loop.counts == {POLICY: 2, WARMUP: 0, MISSING: 1, STALE: 1, INVALID: 0}
+
+
+def test_freshness_is_by_receive_time_whatever_the_stamps_say():
+    loop = make_loop(fed_at=10.0, enabled=True, stale_after_s=0.1)
+    future_stamp = 10**18   # a frame stamped far ahead: its stamp keeps nothing alive
+    assert loop.tick(observation(), future_stamp, 10.05).kind == POLICY
+    assert loop.tick(observation(1), future_stamp + 1, 10.11).kind == STALE
+    assert loop.guard.stamp_problem(future_stamp, 0) is not None        # and a receiver refuses such a stamp
+    assert loop.guard.stamp_problem(50_000_000, 0) is None               # 50 ms ahead: within the tolerance
+
+
+def test_a_refused_stream_stops_the_arm_at_once_until_valid_input_arrives():
+    loop = make_loop(fed_at=0.0, enabled=True, stale_after_s=0.1)
+    assert loop.tick(observation(), 1, 0.01).kind == POLICY
+    loop.guard.reject("joint_states", "/joint_states: expected panda_joint1..7")
+    refused = loop.tick(observation(1), 2, 0.02)          # long before anything is stale
+    assert refused.kind == INVALID and not refused.linear.any()
+    assert "panda_joint" in str(loop.violation) and loop.violation.stream == "joint_states"
+    loop.guard.accept("joint_states", 0.03)
+    assert loop.tick(observation(2), 3, 0.04).kind == POLICY
+    assert loop.statistics()["joint_states_rejected"] == 1
+
+
+def test_a_non_finite_action_is_a_fault_never_a_command():
+    loop = make_loop(enabled=True)
+    loop.policy.act = lambda observation, mode=True: np.full(7, np.nan)
+    with pytest.raises(NonFiniteCommand, match="non-finite"):
+        loop.tick(observation(), 1, 0.0)
+    assert loop.counts[POLICY] == 0
 
 
 def test_an_observation_is_given_to_the_policy_once():

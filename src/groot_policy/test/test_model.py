@@ -188,3 +188,29 @@ def test_a_prefix_cache_plus_the_newest_step_is_the_full_temporal_pass():
         prefix = net.prefix_cache(tokens[:, :4])
         assert len(prefix) == net.config.layers and prefix[0][0].shape == (2, net.config.heads,
                                                                             4 * net.tokens_per_step, net.config.head_dim)
+
+
+def test_a_checkpoint_whose_weights_changed_after_saving_is_refused(tmp_path):
+    """Flipped bytes inside a tensor still load with torch.load; the weights digest recorded at saving refuses
+    them, and a provenance.json beside a shipped file refuses any change of the file."""
+    import json
+    from groot_perception.pointcloud import load_workspace
+    from groot_policy.checkpoint import file_sha256, load_checkpoint, save_checkpoint
+    path = tmp_path / "policy.pt"
+    save_checkpoint(path, GrootPolicyNet(SMALL), load_workspace())
+    document = torch.load(path, weights_only=True)
+    document["state_dict"]["head.means.weight"][0, :4] = float("nan")   # what a few flipped bytes do
+    torch.save(document, path)
+    with pytest.raises(ValueError, match="do not match the digest recorded when it was saved"):
+        load_checkpoint(path)
+    save_checkpoint(path, GrootPolicyNet(SMALL), load_workspace())
+    (tmp_path / "provenance.json").write_text(json.dumps({"checkpoint": {"file": "policy.pt",
+                                                                         "sha256": file_sha256(path)}}))
+    load_checkpoint(path)
+    with open(path, "r+b") as stream:   # one byte of the zip's padding: the tensors read the same
+        stream.seek(-1, 2)
+        last = stream.read(1)
+        stream.seek(-1, 2)
+        stream.write(bytes([last[0] ^ 0xFF]))
+    with pytest.raises(ValueError, match="differs from the one recorded in"):
+        load_checkpoint(path)

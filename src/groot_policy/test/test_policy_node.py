@@ -57,27 +57,34 @@ class Probe:
         self.rng = np.random.default_rng(0)
         self.stamps = []
 
-    def publish(self, stamp_ns=None):
+    def publish(self, stamp_ns=None, *, points_offset=0.0, joint_names=ARM_JOINT_NAMES + FINGER_JOINT_NAMES,
+                joint_value=0.0, ee_x=0.5, joints=True, points_stamp_offset_ns=0):
+        """One step: joint state, end-effector pose and object points stamped ``stamp_ns`` (now by default);
+        the keywords make one of them bad."""
         stamp_ns = stamp_ns or self.node.get_clock().now().nanoseconds
-        xyz = self.rng.normal([0.55, 0.0, 0.84], 0.02, (128, 3)).astype(np.float32)
+        xyz = (self.rng.normal([0.55, 0.0, 0.0], 0.02, (128, 3)) + points_offset).astype(np.float32)
         ids = np.repeat(np.array([1, 2], np.uint8), 64)
-        self.joints_pub.publish(make_joint_state(ARM_JOINT_NAMES + FINGER_JOINT_NAMES,
-                                                 [0.0] * 7 + [0.02, -0.02], stamp_ns=stamp_ns))
+        if joints:
+            self.joints_pub.publish(make_joint_state(joint_names, [joint_value] * (len(joint_names) - 2)
+                                                     + [0.02, -0.02], stamp_ns=stamp_ns))
         ee = PoseStamped(header=make_header(stamp_ns, "panda_link0"))
-        ee.pose.position.x, ee.pose.position.z, ee.pose.orientation.w = 0.5, 1.0, 1.0
+        ee.pose.position.x, ee.pose.position.z, ee.pose.orientation.w = ee_x, 1.0, 1.0
         self.ee_pub.publish(ee)
-        self.points_pub.publish(object_points_to_cloud(xyz, ids, stamp_ns=stamp_ns, frame_id="panda_link0"))
+        self.points_pub.publish(object_points_to_cloud(xyz, ids, stamp_ns=stamp_ns + points_stamp_offset_ns,
+                                                       frame_id="panda_link0"))
         self.stamps.append(stamp_ns)
 
-    def stream(self, seconds):
-        """Observations at 20 Hz for ``seconds`` while spinning."""
+    def stream(self, seconds, **bad):
+        """Observations at 20 Hz for ``seconds`` while spinning (``bad``: Probe.publish's keywords); the
+        monotonic time of the first one."""
         end = time.monotonic() + seconds
-        next_at = time.monotonic()
+        next_at = first = time.monotonic()
         while time.monotonic() < end:
             if time.monotonic() >= next_at:
-                self.publish()
+                self.publish(**bad)
                 next_at += PERIOD
             self.executor.spin_once(timeout_sec=0.005)
+        return first
 
     def spin(self, seconds):
         spin_until(self.executor, lambda: False, timeout=seconds, step=0.005)
@@ -177,7 +184,7 @@ def test_lockstep_waits_for_the_state_stamped_with_the_frame(ros_context, spawn_
     assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
     probe.publish(stamp_ns=50_000_000)
     assert spin_until(probe.executor, lambda: len(probe.twists) >= 1, timeout=10), node.output()
-    xyz = probe.rng.normal([0.55, 0.0, 0.84], 0.02, (128, 3)).astype(np.float32)
+    xyz = probe.rng.normal([0.55, 0.0, 0.0], 0.02, (128, 3)).astype(np.float32)
     ids = np.repeat(np.array([1, 2], np.uint8), 64)
     probe.points_pub.publish(object_points_to_cloud(xyz, ids, stamp_ns=100_000_000, frame_id="panda_link0"))
     probe.spin(1.0)
@@ -242,3 +249,81 @@ def test_realtime_priority_is_applied_or_refused_with_a_warning(ros_context, spa
     assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
     probe.stream(1.0)
     assert any(not is_zero(m) for _, m in probe.twists), node.output()   # the stream goes on either way
+
+
+def first_zero_after(probe, start):
+    """Monotonic arrival time of the first zero twist after ``start`` (None when none)."""
+    return next((t for t, m in probe.twists if t >= start and is_zero(m)), None)
+
+
+def test_every_bad_input_stops_the_arm_within_a_period_names_it_and_valid_input_resumes(ros_context, spawn_node,
+                                                                                        checkpoint):
+    """Fault injection, one node: each bad input below (after valid input that moves the arm) gives a zero twist
+    within one control period plus slack, a log line naming the input and why, and no moving command while it
+    lasts; valid input then resumes the policy by itself."""
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "enabled": True, "stale_after": STALE_AFTER})
+    probe = Probe(ros_context)
+    assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
+    hour_ns = 3600 * 10**9
+    cases = [   # (Probe.publish keywords, what the log names)
+        ({"stamp_ns": None, "points_stamp_offset_ns": hour_ns}, "ms ahead of this clock"),   # camera clock an hour ahead
+        ({"points_offset": np.nan}, "/groot/object_points: 384 non-finite values"),
+        ({"points_offset": 1e6}, "points outside the workspace"),
+        ({"joint_names": ("shoulder", "elbow") + FINGER_JOINT_NAMES}, "/joint_states"),
+        ({"joint_value": np.nan}, "/joint_states: non-finite joint positions"),
+        ({"ee_x": np.inf}, "/robot/ee_pose position: 1 non-finite"),
+    ]
+    for bad, named in cases:
+        bad = {k: v for k, v in bad.items() if v is not None}
+        probe.stream(0.8)
+        moving = [m for t, m in probe.twists[-8:] if not is_zero(m)]
+        assert moving, f"valid input did not move the arm before {bad}\n{node.output()}"
+        start = probe.stream(0.5, **bad)
+        zero = first_zero_after(probe, start)
+        assert zero is not None and zero - start <= PERIOD + SLACK, \
+            f"{bad}: zero twist {None if zero is None else round(1e3 * (zero - start))} ms after it\n{node.output()}"
+        assert not [m for t, m in probe.twists if t > zero + 0.01 and not is_zero(m)], f"{bad}: the arm moved on"
+        assert node.wait_for_output(named, timeout=5), f"{bad}: no log naming {named!r}\n{node.output()}"
+        probe.twists.clear()
+    probe.stream(0.8)
+    assert any(not is_zero(m) for _, m in probe.twists), f"valid input did not resume the policy\n{node.output()}"
+    assert node.process.poll() is None
+
+
+def test_stopped_joint_states_stop_the_arm_by_receive_time(ros_context, spawn_node, checkpoint):
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(checkpoint), "clock_mode": "realtime", "enabled": True, "stale_after": STALE_AFTER})
+    probe = Probe(ros_context)
+    assert spin_until(probe.executor, probe.matched, timeout=30), node.output()
+    probe.stream(1.0)
+    assert any(not is_zero(m) for _, m in probe.twists[-8:]), node.output()
+    last_joints = time.monotonic()
+    probe.stream(STALE_AFTER + 0.4, joints=False)   # the camera goes on, the arm's state stops
+    zero = first_zero_after(probe, last_joints)
+    # the frames that follow no longer match a joint state within max_stamp_skew (0.1 s), or the state goes stale
+    assert zero is not None and zero - last_joints <= STALE_AFTER + PERIOD + SLACK, node.output()
+    assert node.wait_for_output("joint_states", timeout=5), node.output()
+    probe.twists.clear()
+    probe.stream(0.3, joints=False)
+    assert probe.twists and all(is_zero(m) for _, m in probe.twists), "moved without joint states"
+
+
+def test_a_checkpoint_whose_weights_give_nan_stops_the_node_and_never_sends_nan(ros_context, spawn_node, tmp_path):
+    torch.manual_seed(0)
+    net = GrootPolicyNet(CONFIG)
+    with torch.no_grad():
+        net.head.means.weight.fill_(float("nan"))   # what flipped exponent bytes do to a layer
+    path = tmp_path / "nan.pt"
+    save_checkpoint(path, net, load_workspace(), {"epoch": 0})
+    node = spawn_node("groot_policy", "policy_node", parameters={
+        "checkpoint": str(path), "clock_mode": "realtime", "enabled": True, "stale_after": STALE_AFTER})
+    probe = Probe(ros_context)
+    # The start-up act already sees the NaN: the node refuses to start, or stops at the first frame.
+    if spin_until(probe.executor, probe.matched, timeout=30):
+        probe.stream(1.0)
+    assert node.process.wait(timeout=30) != 0, node.output()
+    assert "non-finite" in node.output(), node.output()
+    finite = lambda m: np.all(np.isfinite([m.twist.linear.x, m.twist.linear.y, m.twist.linear.z,
+                                           m.twist.angular.x, m.twist.angular.y, m.twist.angular.z]))
+    assert all(finite(m) for _, m in probe.twists) and all(np.isfinite(g.data) for g in probe.grippers)

@@ -16,6 +16,7 @@ and every ``/groot/episode`` start clear the history. Per-tick timing and comman
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -29,6 +30,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.task import Future
 from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import Float32, String
 from std_srvs.srv import SetBool, Trigger
@@ -40,12 +42,15 @@ from groot_common.osc import ARM_JOINT_NAMES, CONTROL_HZ, FINGER_JOINT_NAMES
 from groot_common.runtime import declare_parameters, node_main, parameter
 from groot_common.sync import StampSynchronizer
 from groot_policy.checkpoint import load_checkpoint
-from groot_policy.control import (MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, MISSING, POLICY, STALE, BackgroundActing,
+from groot_common.safety import INVALID, NonFiniteCommand, bounds_problem, check_command, finite_problem
+from groot_policy.control import (MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, POLICY, STOPS, BackgroundActing, Command,
                                   ControlLoop, PhaseLock, SpeedLimits)
 from groot_policy.policy import Observation, Policy
 from groot_policy.processing import baseline_image, gripper_opening, points_by_object
 
 THROTTLE_S = 2.0
+JOINTS, EE_POSE = "joint_states", "ee_pose"   # the state streams the safety rule keeps (with the frames')
+FAULT_EXIT = 3   # the node's exit code when the policy itself fails (a non-finite command)
 JOINT_BUFFER = 64   # joint states kept to match a frame's stamp (the arm publishes faster than the camera)
 DIAGNOSTICS_TOPIC = "/diagnostics"
 # The worker thread's inference holds the GIL between torch ops; at CPython's default 5 ms switch interval the
@@ -62,8 +67,19 @@ class PolicyNodeParameters:
     enabled: bool = parameter(False, "publish commands from the start (simulation); otherwise call ~/enable")
     warmup_observations: int = parameter(0, "observations that only fill the history (zero twist) before the first "
                                          "command", min=0, max=100, read_only=False)
-    stale_after: float = parameter(0.15, "an observation older than this (s) is stale: zero twist until fresh input "
-                                   "arrives", min=0.01, max=5.0, read_only=False)
+    stale_after: float = parameter(0.085, "realtime: an input stream whose newest valid message arrived longer ago "
+                                   "than this (s, by receive time) stops the arm (zero twist) until fresh input "
+                                   "arrives (docs/safety.md)", min=0.01, max=5.0)
+    future_tolerance: float = parameter(0.1, "a header stamp more than this (s) ahead of this node's clock is refused "
+                                        "(zero twist, logged): clocks are not synchronized", min=0.0, max=10.0)
+    max_stamp_skew: float = parameter(0.1, "realtime: a frame whose stamp is further than this (s) from the joint "
+                                      "state matched to it is refused (the camera's and the robot's clocks disagree)",
+                                      min=0.0, max=10.0)
+    workspace_margin: float = parameter(0.1, "object points further than this (m) outside the workspace bounds "
+                                        "(config/workspace.yaml) are refused as corrupt", min=0.0, max=10.0)
+    watchdog_hz: float = parameter(100.0, "realtime: how often the safety rule is checked between control ticks, so "
+                                   "a stop goes out within 1/watchdog_hz of an input going stale", min=1.0,
+                                   max=1000.0)
     trigger: str = parameter("timer", "realtime: timer = a steady rate_hz command stream, the network acting on a "
                              "worker thread as frames arrive; frame = act and publish as each frame arrives (the "
                              "timer then only holds the command or stops the arm when frames stop)",
@@ -119,20 +135,29 @@ class PolicyNodeParameters:
 
 # --- inputs: what the network observes, by checkpoint family -------------------------------------------------------
 class PointInput:
-    """GROOT: ``/groot/object_points``, one cloud per frame holding every task object."""
+    """GROOT: ``/groot/object_points``, one cloud per frame holding every task object: finite, inside the
+    workspace (pointcloud_node crops to it; a margin for rounding), the policy's objects."""
+    stream = "points"
 
-    def __init__(self, node: "PolicyNode", num_objects: int) -> None:
-        self.node, self.num_objects = node, num_objects
+    def __init__(self, node: "PolicyNode", num_objects: int, workspace, margin_m: float) -> None:
+        self.node, self.num_objects, self.workspace, self.margin_m = node, num_objects, workspace, margin_m
         node.create_subscription(PointCloud2, topics.OBJECT_POINTS.name, self.on_points, topics.OBJECT_POINTS.qos)
 
     def on_points(self, msg: PointCloud2) -> None:
+        received = time.monotonic()
+        source = topics.OBJECT_POINTS.name
         try:
-            xyz, ids = cloud_to_object_points(msg, source=topics.OBJECT_POINTS.name)
-            points = points_by_object(xyz, ids, self.num_objects, source=topics.OBJECT_POINTS.name)
+            xyz, ids = cloud_to_object_points(msg, source=source)
+            points = points_by_object(xyz, ids, self.num_objects, source=source)
         except ValueError as error:
-            self.node.get_logger().error(f"{error}; observation dropped", throttle_duration_sec=THROTTLE_S)
+            self.node.refuse(self.stream, str(error))
             return
-        self.node.observe(stamp_to_ns(msg.header.stamp), points=points)
+        problem = finite_problem(points, source) or bounds_problem(
+            points, self.workspace.minimum, self.workspace.maximum, self.margin_m, source)
+        if problem:
+            self.node.refuse(self.stream, problem)
+            return
+        self.node.observe(stamp_to_ns(msg.header.stamp), received, points=points)
 
     def synthetic(self, config, workspace) -> dict:
         centre = (np.asarray(workspace.minimum) + np.asarray(workspace.maximum)) / 2
@@ -141,7 +166,8 @@ class PointInput:
 
 
 class ImageInput:
-    """The RGB-D baseline: model-resolution color + depth, matched by stamp."""
+    """The RGB-D baseline: model-resolution color + depth, matched by stamp (invalid depth is 0 to the network)."""
+    stream = "images"
 
     def __init__(self, node: "PolicyNode", image_size: int) -> None:
         self.node, self.image_size = node, image_size
@@ -150,15 +176,16 @@ class ImageInput:
             node.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)
 
     def on_images(self, color_msg: Image, depth_msg: Image) -> None:
+        received = time.monotonic()
         try:
             rgb = image_to_array(color_msg, source=topics.RGBD_COLOR.name, expected_encodings=("rgb8",))
             depth = depth_to_metres(image_to_array(depth_msg, source=topics.RGBD_DEPTH.name,
                                                    expected_encodings=("16UC1", "32FC1")), depth_msg.encoding)
         except ValueError as error:
-            self.node.get_logger().error(f"{error}; observation dropped", throttle_duration_sec=THROTTLE_S)
+            self.node.refuse(self.stream, str(error))
             return
         rgb, depth = baseline_image(rgb, depth, self.image_size)
-        self.node.observe(stamp_to_ns(color_msg.header.stamp), rgb=rgb, depth=depth)
+        self.node.observe(stamp_to_ns(color_msg.header.stamp), received, rgb=rgb, depth=depth)
 
     def synthetic(self, config, workspace) -> dict:
         size = config.image_size
@@ -178,7 +205,7 @@ class LockstepMode:
         if node.last_command is not None and node.last_command.stamp_ns == stamp_ns:
             node.publish(node.last_command)   # the stand-in re-sent a frame whose command it missed
             return
-        node.run_tick(age_s=0.0)
+        node.run_tick()
 
     def on_timer(self) -> None:
         pass
@@ -192,12 +219,12 @@ class FrameMode:
         self.node = node
 
     def on_observation(self, stamp_ns: int) -> None:
-        self.node.run_tick(age_s=max(0.0, (self.node.get_clock().now().nanoseconds - stamp_ns) * 1e-9))
+        self.node.run_tick()
 
     def on_timer(self) -> None:
         node = self.node
         if time.monotonic() - node.published_at >= node.period_s:
-            node.run_tick(age_s=node.newest_age_s())   # no frame answered within the period: hold, or stop
+            node.run_tick()   # no frame answered within the period: hold, or stop
 
 
 class TimerMode:
@@ -216,14 +243,19 @@ class TimerMode:
 
     def on_timer(self) -> None:
         node = self.node
+        if node.acting.fault is not None:
+            node.fail(node.acting.fault)
+            return
         if not node.loop.enabled:
             return
-        now, age = time.monotonic(), node.newest_age_s()
+        now = time.monotonic()
         stamp_ns, observation = node.latest if node.latest else (0, None)
         was_stalled = node.loop.stalled
-        held = node.loop.watchdog(observation, stamp_ns, age)
-        node.log_transition(held.kind if held is not None else POLICY, was_stalled, age)
-        ready = node.acting.take() if held is None else None
+        held = node.loop.watchdog(observation, stamp_ns, now)
+        node.log_transition(held.kind if held is not None else POLICY, was_stalled)
+        ready = node.acting.take()   # when stopped, a command computed before the stop is dropped
+        if held is not None:
+            ready = None
         command = held or (ready[0] if ready else node.last_command)   # else hold the newest command
         if command is not None:
             node.tick_times.append(now)
@@ -245,11 +277,17 @@ class PolicyNode(Node):
         net, workspace, metadata = load_checkpoint(p.checkpoint)
         if p.group_masking != "checkpoint" and net.config.observation == "points":
             net.config = replace(net.config, mask_at_inference=p.group_masking == "masked")
+        self.needs_ee = net.config.ee_dim > 0
+        frames = ImageInput.stream if net.config.observation == "rgbd" else PointInput.stream
+        streams = (frames, JOINTS) + ((EE_POSE,) if self.needs_ee else ())
         self.loop = ControlLoop(Policy(net, workspace, sample=p.sampling == "sample", seed=p.seed,
                                        history=p.history or None, torchscript=p.torchscript),
-                                warmup_observations=p.warmup_observations, stale_after_s=p.stale_after,
+                                streams=streams, warmup_observations=p.warmup_observations,
+                                stale_after_s=p.stale_after, future_tolerance_s=p.future_tolerance,
                                 limits=SpeedLimits(p.max_linear_speed, p.max_angular_speed), enabled=p.enabled,
                                 mode=p.sampling == "mode", prepare_ahead=p.prepare_ahead)
+        self.max_stamp_skew_s = p.max_stamp_skew
+        self.finished = Future()   # done with an exit code on a fault (run_node ends the process with it)
         self.acting: Optional[BackgroundActing] = None
         self.phase: Optional[PhaseLock] = None
         if p.clock_mode == "lockstep":
@@ -269,7 +307,6 @@ class PolicyNode(Node):
         self.last_command = None
         self.episode_id = None
         self.waiting_frame = None
-        self.needs_ee = net.config.ee_dim > 0
 
         self.twist_pub = self.create_publisher(TwistStamped, topics.CMD_TWIST.name, topics.CMD_TWIST.qos)
         self.gripper_pub = self.create_publisher(Float32, topics.CMD_GRIPPER.name, topics.CMD_GRIPPER.qos)
@@ -281,7 +318,7 @@ class PolicyNode(Node):
         if net.config.observation == "rgbd":
             self.input = ImageInput(self, net.config.image_size)
         else:
-            self.input = PointInput(self, net.config.num_objects)
+            self.input = PointInput(self, net.config.num_objects, workspace, p.workspace_margin)
         self.warm_up_network(net.config, workspace)
         self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
         self.create_service(Trigger, "~/reset", self.on_reset)
@@ -289,6 +326,7 @@ class PolicyNode(Node):
         self.period_s, self.published_at = 1.0 / p.rate_hz, 0.0
         if self.mode.uses_timer:
             self.control_timer = self.create_timer(self.period_s, self.mode.on_timer)
+            self.create_timer(1.0 / p.watchdog_hz, self.on_watchdog)
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(f"policy from {p.checkpoint} ({net.config.name}, {net.config.observation}, "
                                f"{metadata.get('epoch', '?')} epochs), {p.clock_mode}, {p.sampling}, "
@@ -313,26 +351,50 @@ class PolicyNode(Node):
         self.loop.policy.act(synthetic)   # its draws stay in the seeded sequence (the published results ran so)
         self.loop.reset()
 
-    # --- state inputs ---------------------------------------------------------------------------------------------
+    # --- inputs: every message checked, its stream accepted or refused (the safety rule, docs/safety.md) ----------
+    def refuse(self, stream: str, reason: str) -> None:
+        """A message of ``stream`` failed its checks: the stream is invalid until its next valid message, and the
+        arm stops now (not at the next tick)."""
+        self.loop.guard.reject(stream, reason)
+        self.get_logger().error(f"{reason}; refused: zero twist until valid {stream} arrive",
+                                throttle_duration_sec=THROTTLE_S)
+        self.on_watchdog()
+
+    def stamp_ok(self, stream: str, stamp_ns: int) -> bool:
+        """Refuses a stamp too far in the future of this node's clock."""
+        problem = self.loop.guard.stamp_problem(stamp_ns, self.get_clock().now().nanoseconds)
+        if problem:
+            self.refuse(stream, f"{stream}: {problem}")
+        return problem is None
+
     def on_joints(self, msg: JointState) -> None:
+        received = time.monotonic()
+        source = topics.JOINT_STATES_TOPIC.name
         try:
-            arm = joint_positions(msg, ARM_JOINT_NAMES, source=topics.JOINT_STATES_TOPIC.name)
-            fingers = joint_positions(msg, FINGER_JOINT_NAMES, source=topics.JOINT_STATES_TOPIC.name)
-        except ValueError as error:
-            self.get_logger().error(f"{error}; ignored", throttle_duration_sec=THROTTLE_S)
+            arm = joint_positions(msg, ARM_JOINT_NAMES, source=source)
+            fingers = joint_positions(msg, FINGER_JOINT_NAMES, source=source)
+        except ValueError as error:   # names or count wrong, non-finite positions
+            self.refuse(JOINTS, str(error))
             return
+        if not self.stamp_ok(JOINTS, stamp_to_ns(msg.header.stamp)):
+            return
+        self.loop.guard.accept(JOINTS, received)
         self.joints[stamp_to_ns(msg.header.stamp)] = (arm, fingers)
         while len(self.joints) > JOINT_BUFFER:
             self.joints.popitem(last=False)
         self.retry_waiting_frame()
 
     def on_ee_pose(self, msg: PoseStamped) -> None:
+        received = time.monotonic()
         p = msg.pose.position
         position = np.array([p.x, p.y, p.z])
-        if not np.all(np.isfinite(position)):
-            self.get_logger().error(f"{topics.EE_POSE.name}: non-finite position; ignored",
-                                    throttle_duration_sec=THROTTLE_S)
+        problem = finite_problem(position, f"{topics.EE_POSE.name} position")
+        if problem:
+            self.refuse(EE_POSE, problem)
             return
+        if not self.stamp_ok(EE_POSE, stamp_to_ns(msg.header.stamp)):
+            return
+        self.loop.guard.accept(EE_POSE, received)
         self.ee_positions[stamp_to_ns(msg.header.stamp)] = position
         while len(self.ee_positions) > JOINT_BUFFER:
             self.ee_positions.popitem(last=False)
@@ -348,36 +410,45 @@ class PolicyNode(Node):
 
     def retry_waiting_frame(self) -> None:
         if self.waiting_frame is not None and not self.missing_states(self.waiting_frame[0]):
-            stamp_ns, frame = self.waiting_frame
-            self.observe(stamp_ns, **frame)
+            stamp_ns, received, frame = self.waiting_frame
+            self.observe(stamp_ns, received, **frame)
 
     @staticmethod
     def state_at(buffer: "OrderedDict", stamp_ns: int):
-        """The state with the frame's stamp, else the newest one not after it (else the newest)."""
+        """(stamp, state): the state with the frame's stamp, else the newest one not after it (else the newest)."""
         if stamp_ns in buffer:
-            return buffer[stamp_ns]
+            return stamp_ns, buffer[stamp_ns]
         earlier = [s for s in buffer if s <= stamp_ns]
-        return buffer[max(earlier)] if earlier else next(reversed(buffer.values()))
+        stamp = max(earlier) if earlier else next(reversed(buffer))
+        return stamp, buffer[stamp]
 
-    def observe(self, stamp_ns: int, **frame) -> None:
-        """A frame from the input strategy (points, or rgb + depth) joined with the state stamped with it."""
+    def observe(self, stamp_ns: int, received_s: float, **frame) -> None:
+        """A valid frame from the input strategy (points, or rgb + depth), received at ``received_s``, joined with
+        the state stamped with it."""
+        stream = self.input.stream
+        if not self.stamp_ok(stream, stamp_ns):
+            return
         missing = self.missing_states(stamp_ns)
         if missing:
             # Kept until the state arrives: a lockstep source re-sends its state with the frame's stamp, but the
             # re-sent frame itself stops at the first synchronizer, so this copy is the one that can be answered.
-            self.waiting_frame = (stamp_ns, frame)
+            self.waiting_frame = (stamp_ns, received_s, frame)
             self.get_logger().warning(f"no {' or '.join(missing)} for this frame yet; observation kept until it "
                                       f"arrives", throttle_duration_sec=THROTTLE_S)
             return
         self.waiting_frame = None
-        arm, fingers = self.state_at(self.joints, stamp_ns)
-        ee = self.state_at(self.ee_positions, stamp_ns) if self.needs_ee else None
+        joints_stamp, (arm, fingers) = self.state_at(self.joints, stamp_ns)
+        skew_s = abs(stamp_ns - joints_stamp) * 1e-9
+        if self.clock_mode == "realtime" and skew_s > self.max_stamp_skew_s:
+            self.refuse(stream, f"{stream} stamped {skew_s * 1e3:.0f} ms from the nearest joint_states message "
+                                f"(limit {self.max_stamp_skew_s * 1e3:.0f} ms): the joint states stopped, or the "
+                                "camera's and the robot's clocks disagree")
+            return
+        ee = self.state_at(self.ee_positions, stamp_ns)[1] if self.needs_ee else None
+        self.loop.guard.accept(stream, received_s)
         self.latest = (stamp_ns, Observation(frame.get("points"), arm, gripper_opening(fingers), ee_position=ee,
                                              rgb=frame.get("rgb"), depth=frame.get("depth")))
         self.mode.on_observation(stamp_ns)
-
-    def newest_age_s(self) -> float:
-        return (self.get_clock().now().nanoseconds - self.latest[0]) * 1e-9 if self.latest else float("inf")
 
     # --- episodes and services ------------------------------------------------------------------------------------
     def on_episode(self, msg: String) -> None:
@@ -414,32 +485,68 @@ class PolicyNode(Node):
         return response
 
     # --- control --------------------------------------------------------------------------------------------------
-    def run_tick(self, age_s: float) -> None:
+    def run_tick(self) -> None:
         stamp_ns, observation = self.latest if self.latest else (0, None)
         was_stalled = self.loop.stalled
         try:
-            command = self.loop.tick(observation, stamp_ns, age_s)
+            command = self.loop.tick(observation, stamp_ns, time.monotonic(), fresh=self.clock_mode == "realtime")
+        except NonFiniteCommand as error:
+            self.fail(error)
+            return
         except ValueError as error:
-            self.get_logger().error(f"policy: {error}; observation dropped", throttle_duration_sec=THROTTLE_S)
             self.latest = None
+            self.refuse(self.input.stream, f"the policy could not act on the frame ({error})")
             return
         if command is None:
             if self.clock_mode == "realtime" and self.loop.enabled and self.last_command is not None:
                 self.publish(self.last_command)   # a steady 20 Hz stream: hold the newest frame's command
             return
-        self.log_transition(command.kind, was_stalled, age_s)
+        self.log_transition(command.kind, was_stalled)
         self.publish(command)
         self.loop.prepare()   # the next frame's work that does not need it, while it is on its way
 
-    def log_transition(self, kind: str, was_stalled: bool, age_s: float) -> None:
-        if kind in (STALE, MISSING):
+    def on_watchdog(self) -> None:
+        """Between control ticks (and on every refused message): the moment the safety rule says stop, a zero twist
+        goes out, not at the next tick."""
+        if not self.loop.enabled or self.loop.stalled or self.finished.done():
+            return
+        stamp_ns, observation = self.latest if self.latest else (0, None)
+        held = self.loop.watchdog(observation, stamp_ns, time.monotonic(), fresh=self.clock_mode == "realtime")
+        if held is not None:
+            if self.acting is not None:
+                self.acting.take()   # a command computed before the stop must not go out after it
+            self.log_transition(held.kind, False)
+            self.publish(held)
+
+    def log_transition(self, kind: str, was_stalled: bool) -> None:
+        if kind in STOPS:
             if not was_stalled:
-                what = "no observation yet" if kind == MISSING else f"observation {age_s * 1e3:.0f} ms old"
-                self.get_logger().warning(f"{what} (limit {self.loop.stale_after_s * 1e3:.0f} ms): zero twist")
+                violation = self.loop.violation
+                self.get_logger().warning(f"{violation if violation else kind}: zero twist")
         elif was_stalled:
             self.get_logger().info("fresh observations again: policy resumed")
 
-    def publish(self, command) -> None:
+    def fail(self, error: Exception) -> None:
+        """The policy itself failed (a non-finite command): the arm stops and the node ends with FAULT_EXIT."""
+        if self.finished.done():
+            return
+        self.loop.set_enabled(False)
+        self.send(Command(np.zeros(3), np.zeros(3), self.loop.gripper, INVALID, 0))
+        self.get_logger().error(f"policy fault: {error}; zero twist sent and policy_node stops (is the checkpoint "
+                                f"{self.checkpoint} intact?)")
+        self.finished.set_result(FAULT_EXIT)
+
+    def publish(self, command: Command) -> None:
+        """``command`` out, after the last check of every command path: finite (else :meth:`fail`)."""
+        try:
+            check_command(command.linear, command.angular, command.gripper, max_linear=math.inf,
+                          max_angular=math.inf)
+        except NonFiniteCommand as error:
+            self.fail(error)
+            return
+        self.send(command)
+
+    def send(self, command: Command) -> None:
         self.last_command = command
         self.published_at = time.monotonic()
         self.gripper_pub.publish(Float32(data=float(command.gripper)))
