@@ -8,6 +8,7 @@ nodes:
       topics: ["/groot/episode", "/groot/rgbd/color", "/groot/masks", "/groot/object_points", "/groot/cmd/twist",
                "/groot/cmd/gripper", "/joint_states", "/robot/ee_pose"]
       output_dir: "bags/closed_loop"
+    required: true   # what is not recorded is lost: the graph stops without its recorder
   - name: rgbd_node
     package: groot_perception
     executable: rgbd_node

@@ -5,6 +5,7 @@ nodes:
     package: groot_bridge
     executable: recorder_node
     parameters: {output_dir: "bags/collected"}
+    required: true   # what is not recorded is lost: the graph stops without its recorder
   - name: expert_teleop
     package: groot_bridge
     executable: expert_teleop_node

@@ -12,6 +12,7 @@ nodes:
       topics: ["/groot/episode", "/groot/rgbd/color", "/groot/masks", "/groot/object_points",
                "/groot/camera_extrinsics", "/sim/masks"]
       output_dir: "bags/perception"
+    required: true   # what is not recorded is lost: the graph stops without its recorder
   - name: rgbd_node
     package: groot_perception
     executable: rgbd_node

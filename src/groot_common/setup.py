@@ -20,6 +20,7 @@ setup(
     entry_points={
         "console_scripts": [
             "groot_launch = groot_common.launcher:main",
+            "groot_bag = groot_common.bag_tool:main",
             "talker = groot_common.nodes.talker:main",
             "listener = groot_common.nodes.listener:main",
         ],

@@ -7,17 +7,24 @@ arrivals; messages stamped after the end wait in a bounded buffer for the next e
 (the gripper command, the events themselves) go to the bag open when they arrive, or else to the
 episode that just ended. The newest message of each
 latched topic (extrinsics) is written into every new bag, so each episode bag is complete on its own.
+
+Nothing is lost silently (docs/safety.md): open bags are flushed to their files every ``flush_period_s``, so a
+recorder killed outright leaves at most that much unwritten and ``groot_bag recover`` rebuilds the bag; a recorder
+stopped (SIGINT/SIGTERM) in the middle of an episode closes its bag with an end event marked ``interrupted``, which
+``groot_bag2dataset`` leaves out of training sets by default.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Deque, Dict, List, Optional, Tuple
 
-from groot_common.bags import BagError, BagWriter, deserialize, has_header, header_stamp_ns
+from groot_common.bags import BagError, BagWriter, deserialize, has_header, header_stamp_ns, serialize_string
 from groot_common.messages import episode_event
 
 LOG = logging.getLogger("groot.recorder")
@@ -46,7 +53,7 @@ class OpenBag:
 
 class EpisodeRecorder:
     def __init__(self, output_dir: Path, *, split_on_episode: bool = True, bag_name: str = "recording",
-                 close_grace_s: float = 0.3, buffer_size: int = 200) -> None:
+                 close_grace_s: float = 0.3, buffer_size: int = 200, flush_period_s: float = 0.5) -> None:
         self.output_dir = Path(output_dir)
         try:
             self.output_dir.mkdir(parents=True, exist_ok=True)
@@ -54,6 +61,8 @@ class EpisodeRecorder:
             raise BagError(f"recorder output folder {self.output_dir}: cannot create ({error})") from error
         self.split = split_on_episode
         self.close_grace_s = close_grace_s
+        self.flush_period_s = flush_period_s
+        self.flushed_at = 0.0
         self.topics: Dict[str, TopicInfo] = {}
         self.latched_cache: Dict[str, Tuple[int, bytes]] = {}
         self.pending: Deque[Tuple[str, int, bytes, Optional[int]]] = deque(maxlen=buffer_size)
@@ -153,10 +162,15 @@ class EpisodeRecorder:
         self.closing.append(bag)
 
     def expire(self, now_s: float) -> None:
-        """Close bags whose grace period is over (call periodically too, not only on messages)."""
+        """Close bags whose grace period is over, and flush the open ones every ``flush_period_s`` (call
+        periodically too, not only on messages)."""
         for bag in [b for b in self.closing if b.closing_at is not None and now_s >= b.closing_at]:
             self.closing.remove(bag)
             self._close(bag)
+        if now_s - self.flushed_at >= self.flush_period_s:
+            self.flushed_at = now_s
+            for bag in self._open_bags():
+                bag.writer.flush()
 
     def _close(self, bag: OpenBag) -> None:
         bag.writer.close()
@@ -166,8 +180,16 @@ class EpisodeRecorder:
             self.on_bag_closed(bag.writer.path, dict(bag.writer.counts))
 
     def close(self) -> None:
-        """Close every open bag now (shutdown, SIGINT/SIGTERM): each keeps what it received and stays readable."""
+        """Close every open bag now (shutdown, SIGINT/SIGTERM): each keeps what it received and stays readable;
+        an episode still open gets an end event marked interrupted (it did not end, so it is no demonstration)."""
         errors = []
+        if self.split and self.current is not None:
+            event = {"event": "end", "episode_id": self.current.episode_id, "interrupted": True,
+                     "reason": "the recorder stopped before the episode ended"}
+            try:
+                self.current.writer.write(EPISODE_TOPIC, time.time_ns(), serialize_string(json.dumps(event)))
+            except BagError as error:
+                errors.append(str(error))
         for bag in self._open_bags():
             try:
                 self._close(bag)

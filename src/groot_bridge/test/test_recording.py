@@ -155,3 +155,42 @@ def test_a_truncated_bag_is_named_in_the_error(tmp_path):
     mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
     with pytest.raises(BagError, match="bag .*trunc"):
         list(iter_messages(tmp_path / "bags" / "trunc"))
+
+
+def episode_events(bag):
+    from groot_common.bags import deserialize
+    return [json.loads(deserialize(raw, t).data) for _, t, _, raw in iter_messages(bag, ["/groot/episode"])]
+
+
+def test_a_recorder_stopped_mid_episode_marks_the_episode_interrupted(tmp_path):
+    recorder = make_recorder(tmp_path)
+    recorder.record("/groot/episode", 1, event("start", "ep0", 1000 * MS), now_s=0.0)
+    for k in range(5):
+        recorder.record("/camera", (1001 + k) * MS, image((1001 + k) * MS), now_s=0.01 * k)
+    recorder.close()   # SIGINT/SIGTERM while the episode runs
+    bag = tmp_path / "bags" / "ep0"
+    assert len(camera_stamps(bag)) == 5
+    end = episode_events(bag)[-1]
+    assert end["event"] == "end" and end["interrupted"] is True and end["episode_id"] == "ep0"
+
+
+def test_a_killed_recorders_bag_is_recovered_with_every_flushed_message(tmp_path):
+    import shutil
+    from groot_common.bags import open_bag, recover_bag
+    recorder = make_recorder(tmp_path)
+    recorder.flush_period_s = 0.05
+    recorder.record("/groot/episode", 1, event("start", "ep0", 1000 * MS), now_s=0.0)
+    for k in range(40):
+        recorder.record("/camera", (1001 + k) * MS, image((1001 + k) * MS), now_s=0.01 * k)
+    # SIGKILL: the bag stays as it is on disk at this moment (a copy, as the writer still holds the file open)
+    killed = tmp_path / "killed" / "ep0"
+    shutil.copytree(tmp_path / "bags" / "ep0", killed)
+    with pytest.raises(BagError, match="no metadata.yaml"):
+        open_bag(killed)
+    recovery = recover_bag(killed)
+    recovered = camera_stamps(killed)
+    assert len(recovered) >= 35 and recovered == sorted(recovered)   # all but the last flush period's
+    assert recovery.marked_interrupted and episode_events(killed)[-1]["interrupted"] is True
+    assert (killed / "ep0.mcap.partial").is_file()
+    with pytest.raises(BagError, match="complete already"):
+        recover_bag(killed)

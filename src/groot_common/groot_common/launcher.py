@@ -17,6 +17,11 @@ prefixed with ``[name]``. SIGINT/SIGTERM are forwarded as SIGINT; nodes still ru
 timeout get SIGTERM, then SIGKILL. When a required node exits the rest are stopped; the launcher exits
 non-zero, naming the node, if that exit was a failure.
 
+Supervision (docs/safety.md): every node dies with the launcher (SIGKILL of the launcher, or the OOM killer,
+leaves none running: ``runtime.die_with_parent``), and every node beats on a pipe from its executor
+(``runtime.start_heartbeat``); a required node whose beats stop for ``--heartbeat-timeout`` seconds (stopped,
+deadlocked, stuck in a callback) is reported as hung and the graph stops with exit code 1, naming it.
+
 ``isolated_cpus`` gives a node CPUs of its own, as ``isolcpus`` and ros2_control's ``cpu_affinity`` do for a
 control loop: indices into the CPUs the launcher may use (negative from the last), and the nodes without the key
 run on the CPUs no node isolates. Where that would leave them none, the graph runs unpinned, with a warning.
@@ -39,7 +44,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import yaml
 
 from groot_common.config_files import read_yaml
-from groot_common.runtime import format_parameter, resolve_executable, ros_child_environment
+from groot_common.runtime import (HEARTBEAT_FD_VAR, PARENT_PID_VAR, die_with_parent, format_parameter,
+                                  resolve_executable, ros_child_environment)
 
 LOG = logging.getLogger("groot.launch")
 NODE_KEYS = {"name", "package", "executable", "params_files", "parameters", "ros_args", "required", "env",
@@ -163,13 +169,33 @@ class RunningNode:
         self.spec = spec
         node_env = dict(env)
         node_env.update(spec.env)
-        self.process = subprocess.Popen(spec.command(), env=node_env, stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                        start_new_session=True)  # a terminal's Ctrl-C reaches only us
+        beats_read, beats_write = os.pipe()
+        node_env[HEARTBEAT_FD_VAR] = str(beats_write)
+        node_env[PARENT_PID_VAR] = str(os.getpid())
+        try:
+            self.process = subprocess.Popen(spec.command(), env=node_env, stdout=subprocess.PIPE,
+                                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                            pass_fds=(beats_write,),
+                                            start_new_session=True)  # a terminal's Ctrl-C reaches only us
+        finally:
+            os.close(beats_write)
         if cpus:   # right after exec, before the node's interpreter has started any thread of its own
             pin_process(self.process.pid, cpus)
+        self.last_beat: Optional[float] = None    # monotonic time of the newest heartbeat (None: none yet)
+        self.hung_reported = False
         self.reader = threading.Thread(target=self._forward, args=(out, lock), daemon=True)
         self.reader.start()
+        self.beats = threading.Thread(target=self._listen, args=(beats_read,), daemon=True)
+        self.beats.start()
+
+    def _listen(self, fd: int) -> None:
+        with os.fdopen(fd, "rb", buffering=0) as beats:
+            while beats.read(64):
+                self.last_beat = time.monotonic()
+
+    def silent_for(self, now: float) -> float:
+        """Seconds since the newest heartbeat (0 before the first: a node still starting is not hung)."""
+        return 0.0 if self.last_beat is None else now - self.last_beat
 
     def _forward(self, out, lock: threading.Lock) -> None:
         prefix = f"[{self.spec.name}] ".encode()
@@ -189,9 +215,10 @@ class RunningNode:
 
 class GraphLauncher:
     def __init__(self, specs: Sequence[NodeSpec], *, domain_id: Optional[int] = None,
-                 shutdown_timeout: float = 10.0, out=None) -> None:
+                 shutdown_timeout: float = 10.0, heartbeat_timeout: float = 5.0, out=None) -> None:
         self.specs = list(specs)
         self.shutdown_timeout = shutdown_timeout
+        self.heartbeat_timeout = heartbeat_timeout
         self.env = ros_child_environment(domain_id=domain_id, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
         self.out = out if out is not None else sys.stdout.buffer
         self.lock = threading.Lock()
@@ -237,6 +264,15 @@ class GraphLauncher:
                 code = node.process.poll()
                 if code is None:
                     running += 1
+                    silent = node.silent_for(time.monotonic())
+                    if silent > self.heartbeat_timeout and not node.hung_reported:
+                        node.hung_reported = True
+                        what = "required node" if node.spec.required else "node"
+                        self.say(f"{what} {node.spec.name!r} is hung: no heartbeat for {silent:.1f} s"
+                                 + (": stopping the graph" if node.spec.required else ""))
+                        if node.spec.required:
+                            exit_code = 1
+                            self._stop_requested.set()
                     continue
                 if not self._report_exit(node):
                     continue
@@ -254,8 +290,8 @@ class GraphLauncher:
         return exit_code
 
     def shutdown(self) -> None:
-        for node in self.nodes:
-            node.signal(signal.SIGINT)
+        for node in self.nodes:   # a hung node cannot stop cleanly (a stopped one would not even see SIGINT)
+            node.signal(signal.SIGKILL if node.hung_reported else signal.SIGINT)
         for escalation in (signal.SIGTERM, signal.SIGKILL):
             deadline = time.monotonic() + self.shutdown_timeout
             while time.monotonic() < deadline and any(n.process.poll() is None for n in self.nodes):
@@ -280,8 +316,11 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every node")
     parser.add_argument("--shutdown-timeout", type=float, default=10.0,
                         help="seconds to wait after SIGINT before escalating (default 10)")
+    parser.add_argument("--heartbeat-timeout", type=float, default=5.0,
+                        help="seconds without a node's heartbeat before it counts as hung (default 5)")
     parser.add_argument("--dry-run", action="store_true", help="print the node commands and exit")
     args = parser.parse_args(argv)
+    die_with_parent()   # under groot_eval: a killed evaluation takes its graph with it
     logging.basicConfig(level=logging.INFO, format="[launch] %(message)s")
     try:
         specs = load_graph(args.graph, args.param)
@@ -291,7 +330,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
             sys.exit(0)
     except (ValueError, FileNotFoundError) as error:
         sys.exit(f"groot_launch: {error}")
-    launcher = GraphLauncher(specs, domain_id=args.domain_id, shutdown_timeout=args.shutdown_timeout)
+    launcher = GraphLauncher(specs, domain_id=args.domain_id, shutdown_timeout=args.shutdown_timeout,
+                             heartbeat_timeout=args.heartbeat_timeout)
     signal.signal(signal.SIGINT, launcher.request_stop)
     signal.signal(signal.SIGTERM, launcher.request_stop)
     sys.exit(launcher.run())

@@ -48,6 +48,14 @@ EXECUTOR_VAR = "GROOT_ROS_EXECUTOR"
 EXECUTORS = ("events", "single")
 DEFAULT_EXECUTOR = "events"
 SPIN_SLICE_S = 1.0
+#: Set by a supervisor (groot_launch, groot_eval) for its children: its pid. The child dies with it
+#: (:func:`die_with_parent`), so a killed supervisor (SIGKILL, the OOM killer) leaves no node running.
+PARENT_PID_VAR = "GROOT_PARENT_PID"
+#: Set by groot_launch: a pipe's write end; run_node writes a beat to it every HEARTBEAT_PERIOD_S from the node's
+#: executor, so the launcher can tell a hung node (stopped, deadlocked, a callback that never returns) from a busy one.
+HEARTBEAT_FD_VAR = "GROOT_HEARTBEAT_FD"
+HEARTBEAT_PERIOD_S = 0.5
+PR_SET_PDEATHSIG = 1
 BLAS_THREADS_VAR = "OPENBLAS_NUM_THREADS"
 
 
@@ -230,6 +238,53 @@ def freeze_start_up_objects() -> None:
     gc.freeze()
 
 
+def exit_quietly_on_interrupt() -> None:
+    """SIGINT before rclpy has installed its own handler (a node still importing torch or loading its checkpoint)
+    ends the process with exit code 0 and no traceback, as SIGINT during spinning does. rclpy's handler, installed
+    by ``rclpy.init``, calls this one too."""
+    import signal
+
+    def stop(signum, frame):
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGINT, stop)
+
+
+def die_with_parent(env: Optional[Mapping[str, str]] = None) -> None:
+    """When a supervisor started this process (``GROOT_PARENT_PID``), end it with SIGTERM when the supervisor dies
+    (Linux ``PR_SET_PDEATHSIG``), and at once if it has died already. A no-op elsewhere."""
+    parent = (os.environ if env is None else env).get(PARENT_PID_VAR)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        LOG.warning("cannot ask to die with the supervisor (prctl errno %d)", ctypes.get_errno())
+    if os.getppid() != int(parent):   # the supervisor died before the request took effect
+        LOG.error("supervisor (pid %s) is gone: exiting", parent)
+        os._exit(1)
+
+
+def start_heartbeat(node, env: Optional[Mapping[str, str]] = None):
+    """A timer on ``node`` that writes a beat to the supervisor's pipe (``GROOT_HEARTBEAT_FD``); None without one.
+    It runs in the node's executor, so it stops when the executor is stuck."""
+    fd = (os.environ if env is None else env).get(HEARTBEAT_FD_VAR)
+    if not fd:
+        return None
+    fd = int(fd)
+    os.set_blocking(fd, False)
+
+    def beat() -> None:
+        try:
+            os.write(fd, b".")
+        except (BlockingIOError, BrokenPipeError, OSError):   # a full pipe or a gone supervisor: nothing to do
+            pass
+
+    beat()
+    return node.create_timer(HEARTBEAT_PERIOD_S, beat)
+
+
 def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]] = None) -> int:
     """Configure the environment, init rclpy, build the node, spin until shutdown, clean up.
 
@@ -237,6 +292,7 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
     int, becomes the exit code. SIGINT and SIGTERM end the spin cleanly (exit code 0).
     """
     configure_ros_environment()
+    die_with_parent()
     events = executor_kind() == "events"
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -253,6 +309,7 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
+        start_heartbeat(node)
         freeze_start_up_objects()
         finished = getattr(node, "finished", None)
         until = finished if finished is not None else Future()   # never done: spin until shutdown

@@ -5,6 +5,13 @@ a bag reader and calls ``on_match`` with one message per stream. A set is emitte
 holds a message within ``slop`` of the newest arrival (the closest one per stream is taken) and the whole set
 spans at most ``slop``; it never pairs across the slop. Each stream keeps at most ``queue_size`` messages,
 and a message older than the last one matched on its stream (out of order or stale) is dropped and counted.
+
+Given the receiver's ``clock``, a message stamped more than ``future_tolerance_s`` ahead of it is dropped before it
+enters (counted): one frame from a clock far ahead must not make every later, correctly stamped frame look out of
+order. A stamp more than ``jump_back_s`` older than the newest of its stream is a restarted source (a camera driver
+restarted, a clock stepped back): the synchronizer starts over from it (counted) instead of dropping the stream
+for as long as the jump. Every drop and restart is reported to ``on_drop(kind, stream, stamp_ns)`` (nodes log it,
+throttled); :class:`SyncStats` counts them for ``/diagnostics``.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ import threading
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Deque, List, Optional, Sequence, Tuple, Union
+
 from groot_common.messages import stamp_to_ns
 
 
@@ -22,11 +30,21 @@ class SyncStats:
     dropped_overflow: int = 0       # pushed out of a full queue
     dropped_out_of_order: int = 0   # stamp not newer than the newest queued or matched on its stream
     dropped_unmatched: int = 0      # passed over when a newer set was matched
+    dropped_future: int = 0         # stamped further ahead of the receiver's clock than the tolerance
+    restarts: int = 0               # a stream's stamps jumped back: started over
+
+    def as_dict(self):
+        return dict(self.__dict__)
+
+
+OUT_OF_ORDER, FUTURE, RESTART = "out of order", "future", "restart"
 
 
 class StampSynchronizer:
     def __init__(self, streams: Union[int, Sequence[str]], slop: float, queue_size: int = 4,
-                 on_match: Optional[Callable[..., None]] = None) -> None:
+                 on_match: Optional[Callable[..., None]] = None, *, clock: Optional[Callable[[], int]] = None,
+                 future_tolerance_s: float = 0.1, jump_back_s: float = 1.0,
+                 on_drop: Optional[Callable[[str, str, int], None]] = None) -> None:
         self.names: List[str] = ([str(i) for i in range(streams)] if isinstance(streams, int)
                                  else [str(s) for s in streams])
         if len(self.names) < 2:
@@ -38,6 +56,10 @@ class StampSynchronizer:
         self.slop_ns = int(round(slop * 1e9))
         self.queue_size = int(queue_size)
         self.on_match = on_match
+        self.clock = clock
+        self.future_tolerance_ns = int(round(future_tolerance_s * 1e9))
+        self.jump_back_ns = int(round(jump_back_s * 1e9))
+        self.on_drop = on_drop
         self.stats = SyncStats()
         self._queues: List[Deque[Tuple[int, Any]]] = [deque() for _ in self.names]
         self._last_matched = [-1] * len(self.names)
@@ -60,17 +82,28 @@ class StampSynchronizer:
         """Feed one message; returns the matched set (also passed to ``on_match``) or ``None``."""
         i = self._index(stream)
         stamp_ns = int(stamp_ns)
+        dropped, matched = None, None
         with self._lock:
             queue = self._queues[i]
             newest = queue[-1][0] if queue else self._last_matched[i]
-            if stamp_ns <= newest:
+            if self.clock is not None and stamp_ns - self.clock() > self.future_tolerance_ns:
+                self.stats.dropped_future += 1
+                dropped = FUTURE
+            elif 0 <= stamp_ns < newest - self.jump_back_ns:
+                self._clear()   # reported, and the message is kept: the stream starts over from it
+                self.stats.restarts += 1
+                dropped = RESTART
+            elif stamp_ns <= newest:
                 self.stats.dropped_out_of_order += 1
-                return None
-            queue.append((stamp_ns, message))
-            if len(queue) > self.queue_size:
-                queue.popleft()
-                self.stats.dropped_overflow += 1
-            matched = self._match(i, stamp_ns)
+                dropped = OUT_OF_ORDER
+            if dropped in (None, RESTART):
+                queue.append((stamp_ns, message))
+                if len(queue) > self.queue_size:
+                    queue.popleft()
+                    self.stats.dropped_overflow += 1
+                matched = self._match(i, stamp_ns)
+        if dropped is not None and self.on_drop is not None:
+            self.on_drop(dropped, self.names[i], stamp_ns)
         if matched is not None and self.on_match is not None:
             self.on_match(*matched)
         return matched
@@ -98,9 +131,12 @@ class StampSynchronizer:
 
     def reset(self) -> None:
         with self._lock:
-            for queue in self._queues:
-                queue.clear()
-            self._last_matched = [-1] * len(self.names)
+            self._clear()
+
+    def _clear(self) -> None:
+        for queue in self._queues:
+            queue.clear()
+        self._last_matched = [-1] * len(self.names)
 
     def header_callback(self, stream: Union[int, str]) -> Callable[[Any], None]:
         """A subscription callback that feeds messages with a ``header.stamp`` into ``stream``."""

@@ -196,3 +196,49 @@ def test_every_shipped_graph_loads_and_names_installed_executables(graph):
     assert specs, graph
     for spec in specs:
         assert os.access(spec.command()[0], os.X_OK), f"{graph.name}: {spec.name} runs {spec.command()[0]}"
+
+
+def node_pids(text):
+    return {name: int(pid) for name, pid in re.findall(r"started (\w+) \(pid (\d+)\)", text)}
+
+
+def alive(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def test_nodes_die_with_a_killed_launcher(ros_env, tmp_path):
+    """SIGKILL of the launcher (or the OOM killer) leaves no node running under PID 1."""
+    graph = write_graph(tmp_path, [
+        {"name": "talker", "package": "groot_common", "executable": "talker"},
+        {"name": "listener", "package": "groot_common", "executable": "listener", "parameters": {"expected_count": 0}}])
+    process = launch(graph, ros_env)
+    text = read_until(process, r"heard: hello", timeout=60)
+    pids = node_pids(text)
+    assert set(pids) == {"talker", "listener"} and all(alive(p) for p in pids.values()), text
+    process.kill()
+    process.wait(timeout=10)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and any(alive(p) for p in pids.values()):
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids.values()), f"nodes outlived their launcher: {pids}"
+
+
+def test_a_hung_required_node_stops_the_graph_with_a_failure_naming_it(ros_env, tmp_path):
+    graph = write_graph(tmp_path, [
+        {"name": "talker", "package": "groot_common", "executable": "talker", "required": True},
+        {"name": "listener", "package": "groot_common", "executable": "listener", "parameters": {"expected_count": 0}}])
+    process = launch(graph, ros_env, "--heartbeat-timeout", "2")
+    text = read_until(process, r"heard: hello", timeout=60)
+    pids = node_pids(text)
+    os.kill(pids["talker"], signal.SIGSTOP)   # hung: alive, but its executor runs nothing
+    stopped = time.monotonic()
+    out, _ = process.communicate(timeout=60)
+    text += out.decode(errors="replace")
+    assert process.returncode == 1, text
+    assert re.search(r"required node 'talker' is hung: no heartbeat for [\d.]+ s: stopping the graph", text), text
+    assert time.monotonic() - stopped < 2 + 10, "the hang took too long to detect and stop"
+    assert not any(alive(p) for p in pids.values())

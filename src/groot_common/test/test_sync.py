@@ -94,3 +94,34 @@ def test_bad_configuration_is_refused():
         StampSynchronizer(2, slop=-1)
     with pytest.raises(ValueError, match="unknown stream 'ir'"):
         StampSynchronizer(["color", "depth"], slop=0.01).add("ir", 0, None)
+
+
+def test_a_future_stamped_message_is_dropped_and_does_not_block_the_stream():
+    drops, matched = [], []
+    clock = [10 * 10**9]
+    sync = StampSynchronizer(["a", "b"], slop=0.0, clock=lambda: clock[0], future_tolerance_s=0.1,
+                             on_drop=lambda kind, stream, stamp: drops.append((kind, stream)),
+                             on_match=lambda *m: matched.append(m))
+    hour = 3600 * 10**9
+    assert sync.add("a", clock[0] + hour, "future") is None and sync.add("b", clock[0] + hour, "future") is None
+    assert drops == [("future", "a"), ("future", "b")] and sync.stats.dropped_future == 2
+    for k in range(1, 4):   # the correctly stamped frames after it all match
+        clock[0] += 50_000_000
+        sync.add("a", clock[0], k)
+        sync.add("b", clock[0], k)
+    assert [m[0] for m in matched] == [1, 2, 3]
+
+
+def test_stamps_that_jump_back_restart_the_matching_instead_of_dropping_the_stream():
+    drops, matched = [], []
+    sync = StampSynchronizer(["a", "b"], slop=0.0, jump_back_s=1.0, on_drop=lambda *d: drops.append(d[0]),
+                             on_match=lambda *m: matched.append(m))
+    for stamp in (100 * 10**9, 100 * 10**9 + 50_000_000):
+        sync.add("a", stamp, stamp)
+        sync.add("b", stamp, stamp)
+    sync.add("a", 100 * 10**9, "late")              # just out of order: dropped
+    assert drops == ["out of order"]
+    restarted = 5 * 10**9                            # the source restarted: its clock is 95 s back
+    sync.add("a", restarted, "new")
+    sync.add("b", restarted, "new")
+    assert "restart" in drops and sync.stats.restarts >= 1 and matched[-1] == ("new", "new")

@@ -100,6 +100,11 @@ def resample(points: np.ndarray, count: int, rng: np.random.Generator) -> np.nda
     return np.concatenate([points, points[rng.integers(0, n, count - n)]])
 
 
+#: The share of a depth image's pixels that must be valid for the frame to give points at all (a RealSense has
+#: holes at edges and on dark or shiny surfaces, but not over most of the image).
+MIN_VALID_DEPTH = 0.2
+
+
 def object_points(depth_m: np.ndarray, masks: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray,
                   object_ids: Sequence[int], *, points_per_object: int = POINTS_PER_OBJECT,
                   workspace: Optional[Workspace] = None, state: Optional[ObjectCloudState] = None,
@@ -107,8 +112,11 @@ def object_points(depth_m: np.ndarray, masks: np.ndarray, intrinsics: CameraIntr
     """(K, points_per_object, 3) float32 base-frame points, one row per id in ``object_ids``.
 
     Pixels with invalid depth (NaN, ≤ 0) are dropped, then points outside ``workspace``; ids not in
-    ``object_ids`` (the robot, by convention the last annotated id) are ignored. An object with no valid point
-    reuses its previous points from ``state`` (counted); with no previous points it is an error.
+    ``object_ids`` (the robot, by convention the last annotated id) are ignored. An object whose mask is empty
+    (hidden behind the gripper) reuses its previous points from ``state`` (counted); with no previous points it is
+    an error. Invalid depth is an error, never a reuse: a frame with less than ``MIN_VALID_DEPTH`` of its pixels
+    valid, or an object whose mask pixels all lack depth, gives no points (the policy's watchdog then stops the
+    arm), not the previous points under a new stamp.
     """
     if masks.shape != depth_m.shape:
         raise ValueError(f"mask {masks.shape[1]}x{masks.shape[0]} and depth {depth_m.shape[1]}x{depth_m.shape[0]}: "
@@ -118,9 +126,17 @@ def object_points(depth_m: np.ndarray, masks: np.ndarray, intrinsics: CameraIntr
     rotation = np.asarray(T_base_camera[:3, :3], np.float32)
     translation = np.asarray(T_base_camera[:3, 3], np.float32)
     valid_depth = np.isfinite(depth_m) & (depth_m > 0)
+    share = float(valid_depth.mean()) if valid_depth.size else 0.0
+    if share < MIN_VALID_DEPTH:
+        raise ValueError(f"depth: {100 * share:.0f} % of its pixels valid (NaN, inf or 0 elsewhere), expected at "
+                         f"least {100 * MIN_VALID_DEPTH:.0f} %: no points for this frame")
     out = np.empty((len(object_ids), points_per_object, 3), np.float32)
     for row, object_id in enumerate(object_ids):
-        pixels = np.nonzero((masks == object_id) & valid_depth)
+        in_mask = masks == object_id
+        pixels = np.nonzero(in_mask & valid_depth)
+        if not len(pixels[0]) and in_mask.any():
+            raise ValueError(f"object {object_id}: none of its {int(in_mask.sum())} mask pixels has valid depth: no "
+                             "points for this frame")
         points = backproject(depth_m, intrinsics, pixels) @ rotation.T + translation if len(pixels[0]) else None
         if points is not None and workspace is not None:
             points = points[workspace.contains(points)]

@@ -78,12 +78,15 @@ class StampGuard:
     is a re-send (a lockstep source repeats a frame nobody answered, e.g. when a downstream subscriber matched
     late) and passes, so the pipeline can recover; an older stamp is out of order."""
 
-    def __init__(self, max_age_ns: Optional[int] = None) -> None:
+    def __init__(self, max_age_ns: Optional[int] = None, jump_back_ns: int = 1_000_000_000) -> None:
         self.max_age_ns = max_age_ns
+        self.jump_back_ns = jump_back_ns   # further back than this: the source restarted, start over
         self.last_ns = -1
 
     def check(self, stamp_ns: int, now_ns: Optional[int] = None) -> str:
         """'' when accepted, else the reason it was dropped."""
+        if stamp_ns < self.last_ns - self.jump_back_ns:
+            self.last_ns = -1
         if stamp_ns < self.last_ns:
             return f"stamp {stamp_ns} is older than the previous frame's {self.last_ns} (out of order)"
         if self.max_age_ns is not None and now_ns is not None and now_ns - stamp_ns > self.max_age_ns:

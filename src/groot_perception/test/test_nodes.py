@@ -1,6 +1,7 @@
 """rgbd_node and pointcloud_node as real processes: the topic contract, and bad input answered by logs."""
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TransformStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -84,6 +85,23 @@ def test_rgbd_node_publishes_synchronized_model_resolution_frames(ros_context, s
     spin_until(executor, lambda: False, timeout=0.5)
     assert not bad_stamps & {stamp_to_ns(m.header.stamp) for m in got["color"]}
     assert rgbd.process.poll() is None  # still running
+    # One frame stamped an hour ahead (a clock gone wrong) is dropped with a log line, counted on /diagnostics,
+    # and does not block the correctly stamped frames after it.
+    diagnostics = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
+    now = node.get_clock().now().nanoseconds
+    for pub, msg in ((color_pub, array_to_image(color, "rgb8", stamp_ns=now + 3600 * 10**9, frame_id="cam")),
+                     (depth_pub, array_to_image(depth, "16UC1", stamp_ns=now + 3600 * 10**9, frame_id="cam")),
+                     (info_pub, intrinsics_to_camera_info(CameraIntrinsics(640, 480, K), stamp_ns=now + 3600 * 10**9,
+                                                          frame_id="cam"))):
+        pub.publish(msg)
+    assert spin_until(executor, lambda: "is ahead of this clock" in rgbd.output(), timeout=10), rgbd.output()
+    before = len(got["color"])
+    assert spin_until(executor, lambda: publish_frame() or len(got["color"]) >= before + 5, timeout=15), \
+        f"frames after a future-stamped one were blocked\n{rgbd.output()}"
+    assert spin_until(executor, lambda: any(
+        int({kv.key: kv.value for kv in a.status[0].values}.get("dropped_future", 0)) >= 1 for a in diagnostics),
+        timeout=5), "no dropped_future count on /diagnostics"
     executor.shutdown()
     node.destroy_node()
 
@@ -119,6 +137,20 @@ def test_pointcloud_node_publishes_fixed_size_base_frame_objects(ros_context, sp
     assert xyz.shape == (1024, 3) and np.array_equal(ids, np.repeat([1, 2], 512))
     assert np.allclose(xyz[:, 2], 0.0, atol=1e-3) and clouds[0].header.frame_id == "panda_link0"
     assert stamp_to_ns(clouds[0].header.stamp) in range(2_000_000_000, stamp[0] + 1)
+    # All-zero or all-NaN depth gives no points (and a log line), never the previous points under a new stamp.
+    for invalid, encoding in ((np.zeros((224, 224), np.uint16), "16UC1"),
+                              (np.full((224, 224), np.nan, np.float32), "32FC1")):
+        first_bad = stamp[0] + 50_000_000
+        for _ in range(5):
+            stamp[0] += 50_000_000
+            depth_pub.publish(array_to_image(invalid, encoding, stamp_ns=stamp[0], frame_id="cam"))
+            info_pub.publish(intrinsics_to_camera_info(CameraIntrinsics(224, 224, k224), stamp_ns=stamp[0],
+                                                       frame_id="cam"))
+            masks_pub.publish(array_to_image(masks, "mono8", stamp_ns=stamp[0], frame_id="cam"))
+            spin_until(executor, lambda: False, timeout=0.1)
+        assert spin_until(executor, lambda: "% of its pixels valid" in cloud_node.output(), timeout=5), \
+            cloud_node.output()
+        assert not [c for c in clouds if stamp_to_ns(c.header.stamp) >= first_bad], f"points for {encoding} depth"
     executor.shutdown()
     node.destroy_node()
 

@@ -156,3 +156,17 @@ def test_a_frames_subsample_depends_on_its_stamp_not_on_the_frames_before_it():
     assert not np.array_equal(resample(points, 512, frame_rng(1, 1_050_000_000)), first)
     with pytest.raises(ValueError, match="stamp"):
         frame_rng(0, -1)
+
+
+def test_invalid_depth_gives_no_points_not_the_previous_ones():
+    d, masks = plane_scene()
+    state = ObjectCloudState()
+    object_points(d, masks, CAMERA, np.eye(4), [1], state=state, rng=np.random.default_rng(0))
+    for invalid in (np.zeros_like(d), np.full_like(d, np.nan)):
+        with pytest.raises(ValueError, match="% of its pixels valid"):
+            object_points(invalid, masks, CAMERA, np.eye(4), [1], state=state)
+    holes = d.copy()
+    holes[masks == 1] = 0.0   # the object's own depth missing (a shiny surface), the rest of the frame fine
+    with pytest.raises(ValueError, match="object 1: none of its .* mask pixels has valid depth"):
+        object_points(holes, masks, CAMERA, np.eye(4), [1], state=state)
+    assert state.reused == {}

@@ -47,7 +47,7 @@ from tqdm import tqdm
 from groot_common.tasks import SETTING_NAMES as SETTINGS, TASKS
 from groot_policy.checkpoint import file_sha256 as sha256
 from groot_policy.media import episode_media
-from groot_common.runtime import resolve_executable, ros_child_environment
+from groot_common.runtime import PARENT_PID_VAR, resolve_executable, ros_child_environment
 
 LOG = logging.getLogger("groot.eval")
 
@@ -455,7 +455,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             spec.media_dir = repo_relative(args.out / "recorded" / method / setting / f"seed{seed}" / "bags", root)
         progress.set_postfix_str(f"{method} {setting} seed {seed}")
         try:
-            cell = run_cell(spec, args.out, ros_child_environment(domain_id=args.domain_id), launcher, root,
+            env = ros_child_environment(domain_id=args.domain_id, **{PARENT_PID_VAR: str(os.getpid())})
+            cell = run_cell(spec, args.out, env, launcher, root,
                             args.cell_timeout)
         except RuntimeError as error:
             tqdm.write(f"[ERROR] {error}", file=sys.stderr)   # on its own line, not behind the progress bar

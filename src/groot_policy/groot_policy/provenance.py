@@ -12,7 +12,6 @@ tell what they are running and make it again.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import platform

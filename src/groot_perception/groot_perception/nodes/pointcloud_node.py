@@ -23,7 +23,7 @@ from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, i
 from groot_perception.pointcloud import (POINTS_PER_OBJECT, ObjectCloudState, frame_rng, load_workspace,
                                          object_points)
 from groot_common.runtime import describe, node_main
-from groot_common.sync import StampSynchronizer
+from groot_common.diagnostics import SyncMonitor
 
 THROTTLE_S = 2.0
 
@@ -51,7 +51,8 @@ class PointCloudNode(Node):
                                  topics.CAMERA_EXTRINSICS.qos)
         self.create_subscription(String, topics.EPISODE.name, self.on_episode, topics.EPISODE.qos)
         self.episode_id = None
-        self.sync = StampSynchronizer(["depth", "info", "masks"], slop=0.0, queue_size=4, on_match=self.on_frame)
+        self.sync = SyncMonitor(self, ["depth", "info", "masks"], 0.0, self.on_frame, topics={
+            "depth": topics.RGBD_DEPTH.name, "info": topics.RGBD_CAMERA_INFO.name, "masks": topics.MASKS.name}).sync
         for stream, spec in (("depth", topics.RGBD_DEPTH), ("info", topics.RGBD_CAMERA_INFO), ("masks", topics.MASKS)):
             self.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)
 

@@ -20,7 +20,7 @@ from groot_common.messages import (array_to_image, camera_info_to_intrinsics, co
                                        transform_to_matrix)
 from groot_perception.rgbd import RgbdFrame, StampGuard, load_calibration, prepare_frame
 from groot_common.runtime import describe, node_main
-from groot_common.sync import StampSynchronizer
+from groot_common.diagnostics import SyncMonitor
 
 THROTTLE_S = 2.0
 
@@ -55,7 +55,8 @@ class RgbdNode(Node):
         else:
             self.create_subscription(TransformStamped, topics.SOURCE_EXTRINSICS.name, self.on_source_extrinsics,
                                      topics.SOURCE_EXTRINSICS.qos)
-        self.sync = StampSynchronizer(["color", "depth", "info"], slop=slop, queue_size=4, on_match=self.on_frame)
+        self.sync = SyncMonitor(self, ["color", "depth", "info"], slop, self.on_frame, topics={
+            "color": topics.CAMERA_COLOR.name, "depth": topics.CAMERA_DEPTH.name, "info": topics.CAMERA_INFO.name}).sync
         for stream, spec in (("color", topics.CAMERA_COLOR), ("depth", topics.CAMERA_DEPTH),
                              ("info", topics.CAMERA_INFO)):
             self.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)

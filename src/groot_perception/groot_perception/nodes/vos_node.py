@@ -35,7 +35,7 @@ from groot_common.messages import (array_to_image, camera_info_to_intrinsics, de
                                        new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_perception.rgbd import crop_resize
 from groot_common.runtime import describe, node_main
-from groot_common.sync import StampSynchronizer
+from groot_common.diagnostics import SyncMonitor
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.cutie import MODELS as CUTIE_MODELS
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
@@ -91,7 +91,8 @@ class VosNode(Node):
         self.primed = False
         self.frame_ms = deque(maxlen=1000)
         self.publisher = self.create_publisher(Image, topics.MASKS.name, topics.MASKS.qos)
-        self.sync = StampSynchronizer(["color", "depth", "info"], slop=0.0, queue_size=4, on_match=self.on_frame)
+        self.sync = SyncMonitor(self, ["color", "depth", "info"], 0.0, self.on_frame, topics={
+            "color": topics.RGBD_COLOR.name, "depth": topics.RGBD_DEPTH.name, "info": topics.RGBD_CAMERA_INFO.name}).sync
         for stream, spec in (("color", topics.RGBD_COLOR), ("depth", topics.RGBD_DEPTH),
                              ("info", topics.RGBD_CAMERA_INFO)):
             self.create_subscription(spec.msg_type, spec.name, self.sync.header_callback(stream), spec.qos)
