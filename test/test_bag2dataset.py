@@ -199,3 +199,55 @@ def test_streams_are_taken_at_the_control_rate_with_the_nearest_state():
     sparse[502 * ms] = {"joints": 1, "fingers": 1, "ee": 1}
     kept, _ = align_streams(sparse, actions)
     assert sorted(kept) and all(abs(s - 500 * ms) <= 25 * ms for s in kept)
+
+
+def interrupted_copy(bag: Path, out: Path) -> Path:
+    """``bag`` whose end event is the one a recorder stopped mid-episode writes (interrupted, no success)."""
+    from groot_common.bags import TYPESTORE
+
+    def edit(topic, type_name, bag_time, raw):
+        if topic == topics.EPISODE.name:
+            msg = deserialize(raw, type_name)
+            event = json.loads(msg.data)
+            if event.get("event") == "end":
+                msg.data = json.dumps({"event": "end", "episode_id": event.get("episode_id"), "interrupted": True,
+                                       "reason": "the recorder stopped before the episode ended"})
+                raw = TYPESTORE.serialize_cdr(msg, type_name)
+        return [(bag_time, raw)]
+
+    return rewritten_bag(bag, out, edit)
+
+
+def nan_command_copy(bag: Path, out: Path) -> Path:
+    """``bag`` with one teleop twist made NaN (a broken teleop device)."""
+    from groot_common.bags import TYPESTORE
+    done = []
+
+    def edit(topic, type_name, bag_time, raw):
+        if topic == topics.CMD_TWIST.name and not done:
+            msg = deserialize(raw, type_name)
+            msg.twist.linear.x = float("nan")
+            raw = TYPESTORE.serialize_cdr(msg, type_name)
+            done.append(True)
+        return [(bag_time, raw)]
+
+    return rewritten_bag(bag, out, edit)
+
+
+def test_an_interrupted_episode_is_left_out_unless_kept_and_a_nan_command_refused(converted, tmp_path):
+    _, annotation, _ = converted
+    interrupted = interrupted_copy(BAGS[1], tmp_path / "interrupted")
+    convert = resolve_executable("groot_policy", "groot_bag2dataset")
+    for extra, demos in (([], 1), (["--keep-interrupted"], 2)):
+        out = tmp_path / f"out{len(extra)}.hdf5"
+        run = subprocess.run([convert, str(BAGS[0]), str(interrupted), "--annotation", str(annotation), "--out",
+                              str(out), *extra], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr + run.stdout
+        assert ("interrupted episode" in run.stdout) == (not extra)
+        with h5py.File(out) as f:
+            assert f["data"].attrs["num_demos"] == demos
+    broken = nan_command_copy(BAGS[1], tmp_path / "nan")
+    run = subprocess.run([convert, str(broken), "--annotation", str(annotation), "--out", str(tmp_path / "nan.hdf5")],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode != 0 and "non-finite command" in run.stderr and "/groot/cmd/twist" in run.stderr
+    assert not (tmp_path / "nan.hdf5").exists()

@@ -57,8 +57,8 @@ def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsy
     assert groot_eval(["--checkpoint", str(tmp_path / "missing.pt"), "--annotation", str(tmp_path),
                        "--out", str(tmp_path / "o")]) == 2
     assert "missing.pt: not found" in capsys.readouterr().err
-    assert groot_eval(["--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(tmp_path), "--out",
-                       str(tmp_path / "o")]) == 2
+    assert groot_eval(["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(tmp_path),
+                       "--out", str(tmp_path / "o")]) == 2
     assert "annotation.yaml: not found" in capsys.readouterr().err
 
 
@@ -80,6 +80,7 @@ def test_a_cell_another_run_holds_is_not_run_twice(tmp_path, tiny_lift_checkpoin
         assert groot_eval(argv) == 1
         assert f"being run by groot_eval process {holder.pid}" in capsys.readouterr().err
         assert lock.read_text() == str(holder.pid) and not (out / "logs").exists()   # its log left alone
+        assert not lock.with_name("seed0.failed.json").exists()   # busy elsewhere is no failure of the cell
     finally:
         holder.kill()
         holder.wait()
@@ -196,3 +197,25 @@ def test_a_cell_calls_the_code_dirty_for_changed_code_not_for_rewritten_results(
     (tmp_path / "src/node.py").write_text("v2\n")
     assert code_version(tmp_path) == clean + "+dirty"
     assert code_version(tmp_path / "not-a-checkout") == "unknown"
+
+
+def test_faults_are_recorded_as_faults_not_as_results(tmp_path, tiny_lift_checkpoint, ros_env, domain_id, capsys):
+    """A checkpoint of another task is refused before any graph runs; a cell whose graph fails is recorded as
+    failed to run (not 0/N), shown so in the table, rerun on resume, and the run exits non-zero."""
+    stack = groot_eval(["--task", "stack", "--checkpoint", str(tiny_lift_checkpoint), "--annotation",
+                        str(tmp_path), "--out", str(tmp_path / "wrong")])
+    assert stack == 2 and "trained for 1 object(s), task 'stack' has 2" in capsys.readouterr().err
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
+    out = tmp_path / "eval"
+    argv = ["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+            "--episodes", "1", "--sim", f"horizon={HORIZON}", "--out", str(out), "--domain-id", str(domain_id),
+            "--cell-timeout", "240", "--policy", "trigger=sometimes"]   # policy_node refuses to start
+    assert groot_eval(argv) == 1
+    cell = out / "cells" / "groot" / "canonical" / "seed0.json"
+    failed = out / "cells" / "groot" / "canonical" / "seed0.failed.json"
+    assert not cell.exists() and failed.is_file()
+    assert "failed to run (seed 0)" in (out / "table.md").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rows"] == [] and summary["failed_to_run"][0]["setting"] == "canonical"
+    before = failed.stat().st_mtime_ns
+    assert groot_eval(argv) == 1 and failed.stat().st_mtime_ns != before   # not reused: run again

@@ -109,3 +109,26 @@ def test_grasp_size_augmentation_keeps_open_fingers_open_and_widens_a_closed_gra
     same = {"gripper": closing.repeat(64, 1)[..., None].clone()}
     scale_gripper_closure(same, open_width, 1.0, 1.0, torch.Generator().manual_seed(0))
     assert torch.allclose(same["gripper"][..., 0], closing.repeat(64, 1))        # high = low = 1: no change
+
+
+def test_non_finite_data_or_loss_stops_training_with_a_named_error(dataset, tmp_path):
+    import h5py
+    import shutil
+    tool = resolve_executable("groot_policy", "groot_train")
+    broken = tmp_path / "nan.hdf5"
+    shutil.copyfile(dataset, broken)
+    with h5py.File(broken, "r+") as f:
+        f["data/demo_0/actions"][3, 0] = np.nan
+    out = tmp_path / "run"
+    run = subprocess.run([tool, "--config", str(REPO / "config" / "train_cpu.yaml"), "--dataset", str(broken),
+                          "--out", str(out), "--set", "epochs=2"], capture_output=True, text=True, timeout=600)
+    assert run.returncode != 0 and "demo_0 actions has 1 non-finite values" in run.stderr, run.stderr
+    assert not (out / "best.pt").exists()
+    # A learning rate that blows the loss up: stopped by name before NaN weights are saved as the best.
+    run = subprocess.run([tool, "--config", str(REPO / "config" / "train_cpu.yaml"), "--dataset", str(dataset),
+                          "--out", str(out), "--set", "epochs=3", "--set", "lr=1e30", "--set", "grad_clip=1e30"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode != 0 and "the loss is" in run.stderr and "training stopped" in run.stderr, run.stderr
+    if (out / "best.pt").exists():
+        net, _, _ = load_checkpoint(out / "best.pt")
+        assert all(torch.isfinite(p).all() for p in net.parameters())

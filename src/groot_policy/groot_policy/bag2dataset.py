@@ -31,7 +31,7 @@ import groot_policy
 from groot_perception.annotation import load_annotation
 from groot_common.bags import BagError
 from groot_perception.pointcloud import load_workspace
-from groot_policy.dataset import Demo, demo_from_bag, episode_outcome
+from groot_policy.dataset import Demo, demo_from_bag, episode_end
 
 LOG = logging.getLogger("groot.bag2dataset")
 
@@ -93,6 +93,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep-failed", action="store_true", help="also convert episodes whose /groot/episode "
                         "end event reports success=false (left out by default: behaviour cloning copies them)")
+    parser.add_argument("--keep-interrupted", action="store_true", help="also convert episodes whose recording "
+                        "stopped before they ended (an end event marked interrupted; left out by default)")
     parser.add_argument("--skip-bad", action="store_true", help="skip unreadable or unusable bags and report them")
     parser.add_argument("--width", type=int, default=0, help="model resolution: crop and resize frames as rgbd_node "
                         "does (default: as recorded; the annotation must be at this size)")
@@ -111,7 +113,12 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     demos, skipped, started = [], [], time.monotonic()
     for bag in tqdm(args.bags, desc="bags -> demos", unit="bag"):
         try:
-            if not args.keep_failed and episode_outcome(bag) is False:
+            end = episode_end(bag)
+            if not args.keep_interrupted and end is not None and end.get("interrupted"):
+                skipped.append((bag, f"interrupted episode ({end.get('reason', 'it never ended')}; "
+                                     "--keep-interrupted converts what it has)"))
+                continue
+            if not args.keep_failed and end is not None and end.get("success") is False:
                 skipped.append((bag, "failed demonstration (its episode end reports success=false; --keep-failed "
                                      "converts it)"))
                 continue

@@ -70,12 +70,19 @@ def bag_digest(bag: Path) -> str:
 def episode_outcome(bag: Path) -> Optional[bool]:
     """The ``success`` of the bag's ``/groot/episode`` end event; None when the bag records no outcome (a person's
     teleop without a success check)."""
-    outcome = None
+    end = episode_end(bag)
+    return bool(end["success"]) if end is not None and "success" in end else None
+
+
+def episode_end(bag: Path) -> Optional[Dict]:
+    """The bag's ``/groot/episode`` end event (its JSON), None when it has none. An end event with
+    ``interrupted: true`` is one the recorder (or ``groot_bag recover``) wrote for an episode that never ended."""
+    end = None
     for _, type_name, _, raw in iter_messages(bag, [topics.EPISODE.name]):
         event = episode_event(deserialize(raw, type_name).data)
-        if event is not None and event.get("event") == "end" and "success" in event:
-            outcome = bool(event["success"])
-    return outcome
+        if event is not None and event.get("event") == "end":
+            end = event
+    return end
 
 
 def read_episode(bag: Path):
@@ -97,7 +104,12 @@ def read_episode(bag: Path):
         stamp = header_stamp_ns(raw)
         if topic == topics.CMD_TWIST.name:
             lin, ang = msg.twist.linear, msg.twist.angular
-            actions[stamp] = twist_to_action([lin.x, lin.y, lin.z], [ang.x, ang.y, ang.z], gripper)
+            action = twist_to_action([lin.x, lin.y, lin.z], [ang.x, ang.y, ang.z], gripper)
+            if not np.all(np.isfinite(action)):
+                raise ValueError(f"{bag}:{topic}: non-finite command at stamp {stamp} (linear {[lin.x, lin.y, lin.z]}, "
+                                 f"angular {[ang.x, ang.y, ang.z]}, gripper {gripper}); a demonstration cannot teach "
+                                 "it (use --skip-bad to leave the bag out)")
+            actions[stamp] = action
             continue
         entry = frames.setdefault(stamp, {})
         where = f"{bag}:{topic}"
@@ -115,6 +127,8 @@ def read_episode(bag: Path):
             if missing:
                 raise ValueError(f"{where}: joints {missing} missing, expected {ARM_JOINTS + FINGER_JOINTS}")
             position = np.asarray(msg.position, dtype=np.float64)
+            if not np.all(np.isfinite(position)):
+                raise ValueError(f"{where}: non-finite joint positions at stamp {stamp}")
             entry["joints"] = position[[index[n] for n in ARM_JOINTS]]
             entry["fingers"] = position[[index[n] for n in FINGER_JOINTS]]
         elif topic == topics.EE_POSE.name:

@@ -45,7 +45,7 @@ import numpy as np
 from tqdm import tqdm
 
 from groot_common.tasks import SETTING_NAMES as SETTINGS, TASKS
-from groot_policy.checkpoint import file_sha256 as sha256
+from groot_policy.checkpoint import file_sha256 as sha256, load_checkpoint
 from groot_policy.media import episode_media
 from groot_common.runtime import PARENT_PID_VAR, resolve_executable, ros_child_environment
 
@@ -128,18 +128,26 @@ class CellSpec:
         return command
 
 
-def checkpoint_observation(path: Path) -> str:
-    """What a checkpoint's network observes ('points' or 'rgbd'), from its stored configuration."""
-    import torch
-    try:
-        document = torch.load(path, map_location="cpu", weights_only=True)
-        return str(document["config"].get("observation", "points"))
-    except Exception as error:
-        raise ValueError(f"checkpoint {path}: unreadable ({type(error).__name__}: {error})") from None
+def checkpoint_observation(path: Path, task: str) -> str:
+    """What a checkpoint's network observes ('points' or 'rgbd'); refuses a checkpoint that cannot run ``task``
+    (corrupt, or trained for another number of objects) before any graph starts."""
+    net, _, _ = load_checkpoint(path)   # integrity, format, configuration: refused by name
+    config = net.config
+    if config.observation == "points" and config.num_objects != len(TASKS[task].objects):
+        raise ValueError(f"checkpoint {path}: trained for {config.num_objects} object(s), task {task!r} has "
+                         f"{len(TASKS[task].objects)} ({', '.join(TASKS[task].object_names)}): a checkpoint of "
+                         "another task?")
+    return config.observation
 
 
 def cell_path(out: Path, method: str, setting: str, seed: int) -> Path:
     return out / "cells" / method / setting / f"seed{seed}.json"
+
+
+def failure_path(cell: Path) -> Path:
+    """Where a cell that failed to run (a graph that hung, crashed or stalled) is recorded: beside the cell, never
+    counted as results and never reused by a resume."""
+    return cell.with_name(cell.stem + ".failed.json")
 
 
 def stop_graph(process: subprocess.Popen) -> None:
@@ -167,6 +175,10 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
         return _run_unlocked(spec, path, out, env, launcher, root, timeout_s)
 
 
+class CellBusy(RuntimeError):
+    """Another groot_eval process is running this cell: not a failure of the cell."""
+
+
 @contextmanager
 def cell_lock(path: Path):
     """One process per cell: a second groot_eval on the same --out would overwrite the cell's log, from which the
@@ -185,7 +197,7 @@ def cell_lock(path: Path):
             except FileExistsError:
                 owner = lock.read_text().strip()
                 if owner.isdigit() and _alive(int(owner)):
-                    raise RuntimeError(f"{path.parent.name} seed {path.stem[4:]}: being run by groot_eval process "
+                    raise CellBusy(f"{path.parent.name} seed {path.stem[4:]}: being run by groot_eval process "
                                        f"{owner} ({lock}); use another --out for a concurrent run") from None
                 lock.unlink(missing_ok=True)
         else:
@@ -263,6 +275,15 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
     return cell
 
 
+def record_failure(spec: CellSpec, out: Path, error: str, root: Path) -> None:
+    """A cell whose graph hung, crashed or stalled: recorded as failed to run, with why, never as 0/N."""
+    path = failure_path(cell_path(out, spec.method, spec.setting, spec.seed))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"spec": asdict(spec), "error": error.replace(f"{root}/", ""),
+                                "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": code_version(root)},
+                               indent=2))
+
+
 def attach_media(bag_dir: Path, episodes: List[Dict], root: Path) -> List[Dict]:
     """Render each recorded episode bag to an MP4 + PNG strip beside it; the paths (repo_relative) go into the
     episode rows."""
@@ -283,7 +304,14 @@ def attach_media(bag_dir: Path, episodes: List[Dict], root: Path) -> List[Dict]:
 # --- aggregation ---------------------------------------------------------------------------------------------
 
 def load_cells(out: Path) -> List[Dict]:
-    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*/*/seed*.json"))]
+    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*/*/seed*.json"))
+            if not p.name.endswith(".failed.json")]
+
+
+def load_failures(out: Path) -> List[Dict]:
+    """The cells that failed to run and have no result since."""
+    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*/*/seed*.failed.json"))
+            if not p.with_name(p.name.replace(".failed", "")).is_file()]
 
 
 def summarize(cells: Sequence[Dict]) -> List[Dict]:
@@ -304,19 +332,26 @@ def summarize(cells: Sequence[Dict]) -> List[Dict]:
     return rows
 
 
-def markdown_table(rows: Sequence[Dict]) -> str:
-    settings = [s for s in SETTINGS if any(r["setting"] == s for r in rows)]
-    settings += sorted({r["setting"] for r in rows} - set(settings))
-    methods = sorted({r["method"] for r in rows})
+def markdown_table(rows: Sequence[Dict], failures: Sequence[Dict] = ()) -> str:
+    failed = {}
+    for f in failures:
+        failed.setdefault((f["spec"]["method"], f["spec"]["setting"]), []).append(f["spec"]["seed"])
+    present = {r["setting"] for r in rows} | {setting for _, setting in failed}
+    settings = [s for s in SETTINGS if s in present]
+    settings += sorted(present - set(settings))
+    methods = sorted({r["method"] for r in rows} | {method for method, _ in failed})
     lookup = {(r["method"], r["setting"]): r for r in rows}
     lines = ["| method | " + " | ".join(settings) + " |", "|---|" + "---|" * len(settings)]
     for method in methods:
         cells = []
         for s in settings:
             r = lookup.get((method, s))
-            cells.append("—" if r is None else
-                         f"{100 * r['mean']:.1f} ± {100 * r['std']:.1f} ({len(r['rates'])} seed"
-                         f"{'s' if len(r['rates']) > 1 else ''} × {r['episodes_per_seed'][0]})")
+            text = "—" if r is None else (f"{100 * r['mean']:.1f} ± {100 * r['std']:.1f} ({len(r['rates'])} seed"
+                                          f"{'s' if len(r['rates']) > 1 else ''} × {r['episodes_per_seed'][0]})")
+            if (method, s) in failed:
+                seeds = ", ".join(str(k) for k in sorted(failed[(method, s)]))
+                text = f"failed to run (seed {seeds})" if r is None else f"{text}; failed to run: seed {seeds}"
+            cells.append(text)
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     compute = sum(r["wall_s"] for r in rows)
     lines.append("")
@@ -362,9 +397,12 @@ def write_reports(out: Path) -> List[Dict]:
             for e in cell["episodes"]:
                 writer.writerow([s["method"], s["task"], s["setting"], s["seed"], e["episode"], e["episode_id"],
                                  int(e["success"]), e["steps"], s["vos"], s["checkpoint"]])
-    (out / "summary.json").write_text(json.dumps({"rows": rows, "cells": len(cells)}, indent=2))
-    (out / "table.md").write_text(markdown_table(rows) + "\n")
-    plot(rows, out / "success.png")
+    failures = load_failures(out)
+    (out / "summary.json").write_text(json.dumps({"rows": rows, "cells": len(cells), "failed_to_run": [
+        {**f["spec"], "error": f["error"]} for f in failures]}, indent=2))
+    (out / "table.md").write_text(markdown_table(rows, failures) + "\n")
+    if rows:
+        plot(rows, out / "success.png")
     return rows
 
 
@@ -416,7 +454,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             raise ValueError(f"--episodes {args.episodes}: expected ≥ 1")
         if not args.checkpoint.is_file():
             raise ValueError(f"checkpoint {args.checkpoint}: not found")
-        images = checkpoint_observation(args.checkpoint) == "rgbd"
+        images = checkpoint_observation(args.checkpoint, args.task) == "rgbd"
         if not images and (args.annotation is None or not (args.annotation / "annotation.yaml").is_file()):
             raise ValueError(f"annotation {args.annotation}/annotation.yaml: not found (--annotation is needed for "
                              f"a point-cloud policy)")
@@ -461,7 +499,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except RuntimeError as error:
             tqdm.write(f"[ERROR] {error}", file=sys.stderr)   # on its own line, not behind the progress bar
             failures += 1
+            if not isinstance(error, CellBusy):
+                record_failure(spec, args.out, str(error), root)
+                write_reports(args.out)
             continue
+        failure_path(cell_path(args.out, method, setting, seed)).unlink(missing_ok=True)
         tqdm.write(f"{method} {setting} seed {seed}: {cell['successes']}/{len(cell['episodes'])} "
                    f"({cell['wall_s']:.0f} s)")
         for e in cell["episodes"]:
@@ -469,8 +511,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 tqdm.write(f"  {e['episode_id']}: {'success' if e['success'] else 'failure'} after {e['steps']} "
                            f"steps; video {e['video']}, overlay {e['overlay']}")
         write_reports(args.out)
-    rows = write_reports(args.out) if load_cells(args.out) else []
-    print(markdown_table(rows))
+    rows = write_reports(args.out) if load_cells(args.out) or load_failures(args.out) else []
+    print(markdown_table(rows, load_failures(args.out)))
+    if failures:
+        print(f"groot_eval: {failures} cell(s) failed to run (recorded as such, run again on resume)",
+              file=sys.stderr)
     print(f"results: {args.out}/table.md, summary.json, episodes.csv, success.png")
     return 1 if failures else 0
 

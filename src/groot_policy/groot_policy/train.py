@@ -128,6 +128,12 @@ class DemoSet:
                         raise ValueError(f"dataset {path}: no obs/rgb in demo_{i}; the RGB-D baseline needs a set "
                                          f"made with groot_bag2dataset --images SIZE")
                     demo["rgb"], demo["depth"] = d["obs/rgb"][:], d["obs/depth"][:].astype(np.float32)
+                for key, values in demo.items():
+                    if key != "depth" and not np.all(np.isfinite(values)):   # (invalid depth is 0 to the network)
+                        bad = int(np.count_nonzero(~np.isfinite(values)))
+                        raise ValueError(f"dataset {path}: demo_{i} {key} has {bad} non-finite values; training on "
+                                         "them gives NaN weights (convert the bags again with this version of "
+                                         "groot_bag2dataset, which refuses them)")
                 self.demos.append(demo)
         self.lengths = [len(d["actions"]) for d in self.demos]
         self.widest_opening = float(max(d["gripper"].max() for d in self.demos))   # fully open, m
@@ -209,6 +215,11 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
             if config.gripper_closure_scale:
                 scale_gripper_closure(batch, data.widest_opening, *config.gripper_closure_scale, augment)
             loss = net.loss(batch)
+            if not torch.isfinite(loss):
+                raise ValueError(f"epoch {epoch}, batch {b}: the loss is {loss.item()}; training stopped before the "
+                                 f"weights took it (lower the learning rate, or check the dataset); "
+                                 + (f"{out / 'best.pt'} holds the best epoch so far ({best:.4f})"
+                                    if np.isfinite(best) else "no checkpoint was written"))
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
