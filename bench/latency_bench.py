@@ -235,7 +235,8 @@ def measure(args, index: int, total: int, policy) -> dict:
                              lambda m: points.append((now_ns(), stamp_to_ns(m.header.stamp))), topics.OBJECT_POINTS.qos)
     node.create_subscription(topics.CMD_TWIST.msg_type, topics.CMD_TWIST.name,
                              lambda m: commands.append((now_ns(), stamp_to_ns(m.header.stamp))), topics.CMD_TWIST.qos)
-    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: ticks.append(m), 10)
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: ticks.extend(   # policy_node's only: the
+        status for status in m.status if status.name.startswith("policy_node")), 10)   # perception nodes report too
     for name in stages:
         node.create_subscription(topics.TOPICS[name].msg_type, name, on_stage(name), topics.TOPICS[name].qos)
     try:
@@ -273,7 +274,7 @@ def measure(args, index: int, total: int, policy) -> dict:
     samples["camera stamp → command"] = [(a - s) / 1e6 for s, a in first_answer.items()]
     samples["command period jitter |Δt − 50 ms|"] = (np.abs(np.diff(arrivals) - PERIOD_S * 1e3).tolist()
                                                      if arrivals.size > 1 else [])
-    last = ticks[-1].status[0] if ticks else None
+    last = ticks[-1] if ticks else None
     values = {kv.key: kv.value for kv in last.values} if last else {}
     frames_measured = max(1, len(samples["camera stamp → object points"]))
     steal_pct = 100.0 * (host_after[0] - host_before[0]) / max(1, host_after[1] - host_before[1])

@@ -6,7 +6,12 @@ policy_node:
     rate_hz: 20.0
     enabled: false
     warmup_observations: 0
-    stale_after: 0.15
+    stale_after: 0.085        # realtime: an input stream (points, joint states, end-effector pose) whose newest valid
+                              # message arrived longer ago stops the arm (by receive time; docs/safety.md)
+    future_tolerance: 0.1     # a header stamp further ahead of this node's clock is refused (clocks not in sync)
+    max_stamp_skew: 0.15      # realtime: a frame stamped further than this from the newest joint state is refused
+    workspace_margin: 0.1     # object points further outside config/workspace.yaml's box are refused as corrupt
+    watchdog_hz: 200.0        # realtime: the safety rule is checked this often between control ticks
     sampling: "mode"
     history: 0                # 0 = the checkpoint's (10); fewer observations of context
     max_linear_speed: 1.0     # m/s per axis: the stand-in's OSC limit (0.05 m per 50 ms step)

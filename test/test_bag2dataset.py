@@ -110,8 +110,8 @@ def rewritten_bag(bag: Path, out: Path, edit) -> Path:
     return out
 
 
-def failed_copy(bag: Path, out: Path) -> Path:
-    """``bag`` rewritten with its /groot/episode end event reporting success=false."""
+def end_event_copy(bag: Path, out: Path, replace) -> Path:
+    """``bag`` rewritten with its /groot/episode end event replaced by ``replace(event)``."""
     from groot_common.bags import TYPESTORE
 
     def edit(topic, type_name, bag_time, raw):
@@ -119,12 +119,16 @@ def failed_copy(bag: Path, out: Path) -> Path:
             msg = deserialize(raw, type_name)
             event = json.loads(msg.data)
             if event.get("event") == "end":
-                event["success"] = False
-                msg.data = json.dumps(event)
+                msg.data = json.dumps(replace(event))
                 raw = TYPESTORE.serialize_cdr(msg, type_name)
         return [(bag_time, raw)]
 
     return rewritten_bag(bag, out, edit)
+
+
+def failed_copy(bag: Path, out: Path) -> Path:
+    """``bag`` with its end event reporting success=false."""
+    return end_event_copy(bag, out, lambda event: {**event, "success": False})
 
 
 def test_a_failed_demonstration_is_left_out_unless_kept(converted, tmp_path):
@@ -203,19 +207,9 @@ def test_streams_are_taken_at_the_control_rate_with_the_nearest_state():
 
 def interrupted_copy(bag: Path, out: Path) -> Path:
     """``bag`` whose end event is the one a recorder stopped mid-episode writes (interrupted, no success)."""
-    from groot_common.bags import TYPESTORE
-
-    def edit(topic, type_name, bag_time, raw):
-        if topic == topics.EPISODE.name:
-            msg = deserialize(raw, type_name)
-            event = json.loads(msg.data)
-            if event.get("event") == "end":
-                msg.data = json.dumps({"event": "end", "episode_id": event.get("episode_id"), "interrupted": True,
-                                       "reason": "the recorder stopped before the episode ended"})
-                raw = TYPESTORE.serialize_cdr(msg, type_name)
-        return [(bag_time, raw)]
-
-    return rewritten_bag(bag, out, edit)
+    return end_event_copy(bag, out, lambda event: {"event": "end", "episode_id": event.get("episode_id"),
+                                                   "interrupted": True,
+                                                   "reason": "the recorder stopped before the episode ended"})
 
 
 def nan_command_copy(bag: Path, out: Path) -> Path:

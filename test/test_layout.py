@@ -86,10 +86,18 @@ def test_nothing_user_facing_points_outside_the_repository():
     assert not found, "\n".join(found)
 
 
+def committed_files(*roots):
+    """The files git tracks under ``roots`` (every file there outside a git checkout)."""
+    import subprocess
+    listed = subprocess.run(["git", "-C", str(REPO), "ls-files", "-z", *roots], capture_output=True)
+    if listed.returncode == 0:
+        return [REPO / name for name in listed.stdout.decode().split("\0") if name]
+    return [p for root in roots for p in (REPO / root).rglob("*") if p.is_file()]
+
+
 def test_no_committed_result_carries_an_absolute_machine_path():
     pattern = re.compile(r"(?<![\w.])/(work|home|tmp|root|Users|mnt|opt)/")
-    roots = [REPO / "results", REPO / "bench" / "results", REPO / "checkpoints"]
-    found = [str(p.relative_to(REPO)) for root in roots for p in root.rglob("*")
-             if p.is_file() and p.suffix in (".json", ".md", ".csv", ".yaml", ".txt", ".log")
+    found = [str(p.relative_to(REPO)) for p in committed_files("results", "bench/results", "checkpoints")
+             if p.suffix in (".json", ".md", ".csv", ".yaml", ".txt", ".log") and p.is_file()
              and pattern.search(p.read_text(errors="replace"))]
     assert not found, "\n".join(found)

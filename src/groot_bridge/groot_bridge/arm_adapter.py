@@ -4,9 +4,11 @@
 once per control period, what the arm is told:
 
 - **gate**: disabled (the default until a person enables it), or a dead-man signal that is not held → stop;
-- **stale**: no command newer than ``stale_after_s`` → stop (checked every tick, so the arm stops within one
-  control period of the input going quiet), resumed by the next fresh command;
-- **bad commands** (non-finite, wrong frame, far out of range) → stop, with the reason;
+- the project's safety rule (:mod:`groot_common.safety`, docs/safety.md) over the command and end-effector pose
+  streams: **stale** (no command received within ``stale_after_s``, no pose within ``pose_stale_after_s``; by
+  receive time, checked every tick, so the arm stops within one control period of the input going quiet) or
+  **refused** (a non-finite, wrong-frame or far out-of-range command, a non-finite pose) → stop, with the reason;
+  resumed by the next valid input;
 - **speed limits** per axis (clamped);
 - **workspace bounds**: the end effector may not leave a box in the base frame. A velocity component is clamped
   so that one period of it ends inside the box; outside the box (after a manual move) only motion back towards
@@ -28,6 +30,9 @@ import numpy as np
 
 from groot_bridge.commands import check_twist_command
 from groot_common.osc import CONTROL_HZ
+from groot_common.safety import INVALID, StreamGuard, finite_problem
+
+COMMAND, POSE = "command", "pose"   # the streams the safety rule keeps
 
 ACTIVE, DISABLED, DEADMAN, STALE, NO_POSE, REJECTED = "active", "disabled", "deadman", "stale", "no-pose", "rejected"
 
@@ -86,9 +91,9 @@ class ArmAdapter:
         self.deadman_timeout_s = deadman_timeout_s
         self.enabled = bool(enabled)
         self.gripper = -1.0
-        self._twist: Optional[tuple] = None        # (linear, angular, received_s)
-        self._rejected = ""                        # reason of the newest command when it was refused
-        self._position: Optional[tuple] = None     # (xyz, received_s)
+        self.guard = StreamGuard((COMMAND, POSE), {COMMAND: stale_after_s, POSE: pose_stale_after_s})
+        self._twist: Optional[tuple] = None        # (linear, angular) of the newest valid command
+        self._position: Optional[np.ndarray] = None   # the newest valid end-effector position
         self._deadman: Optional[tuple] = None      # (held, received_s)
 
     # --- inputs ---------------------------------------------------------------------------------------------
@@ -96,15 +101,18 @@ class ArmAdapter:
         """The gate. Enabling never replays a command that arrived while disabled."""
         if bool(enabled) and not self.enabled:
             self._twist = None
+            self.guard.forget(COMMAND)
         self.enabled = bool(enabled)
 
     def command(self, linear, angular, frame_id: str, now_s: float) -> str:
         """A twist command; returns "" or why it was refused (a refused command stops the arm)."""
         check = check_twist_command(linear, angular, 0.0, frame_id, base_frame=self.base_frame, period=self.period_s)
         if check.action is None:
-            self._twist, self._rejected = None, check.reason
+            self._twist = None
+            self.guard.reject(COMMAND, check.reason)
             return check.reason
-        self._twist, self._rejected = (np.asarray(linear, float), np.asarray(angular, float), float(now_s)), ""
+        self._twist = (np.asarray(linear, float), np.asarray(angular, float))
+        self.guard.accept(COMMAND, now_s)
         return ""
 
     def set_gripper(self, value: float) -> str:
@@ -113,10 +121,17 @@ class ArmAdapter:
         self.gripper = float(np.clip(value, -1.0, 1.0))
         return ""
 
-    def end_effector(self, position, now_s: float) -> None:
+    def end_effector(self, position, now_s: float) -> str:
+        """The end-effector position; returns "" or why it was refused (the bounds cannot be kept: stop)."""
         xyz = np.asarray(position, float)
-        if xyz.shape == (3,) and np.all(np.isfinite(xyz)):
-            self._position = (xyz, float(now_s))
+        problem = (f"end-effector position: expected [x, y, z], got shape {xyz.shape}" if xyz.shape != (3,)
+                   else finite_problem(xyz, "end-effector position"))
+        if problem:
+            self.guard.reject(POSE, problem)
+            return problem
+        self._position = xyz
+        self.guard.accept(POSE, now_s)
+        return ""
 
     def deadman(self, held: bool, now_s: float) -> None:
         self._deadman = (bool(held), float(now_s))
@@ -128,19 +143,18 @@ class ArmAdapter:
         if self.deadman_timeout_s is not None and (
                 self._deadman is None or not self._deadman[0] or now_s - self._deadman[1] > self.deadman_timeout_s):
             return self._stop(DEADMAN, "dead-man signal not held")
-        if self._rejected:
-            return self._stop(REJECTED, self._rejected)
-        if self._twist is None or now_s - self._twist[2] > self.stale_after_s:
-            return self._stop(STALE, "no command" if self._twist is None else
-                              f"command {1e3 * (now_s - self._twist[2]):.0f} ms old (limit {1e3 * self.stale_after_s:.0f} ms)")
-        if self._position is None or now_s - self._position[1] > self.pose_stale_after_s:
-            return self._stop(NO_POSE, "no fresh end-effector pose: workspace bounds cannot be enforced")
-        linear, angular, _ = self._twist
+        violation = self.guard.violation(now_s)
+        if violation is not None:
+            if violation.stream == POSE:
+                return self._stop(NO_POSE, f"no valid, fresh end-effector pose ({violation}): workspace bounds "
+                                           "cannot be enforced")
+            return self._stop(REJECTED if violation.kind == INVALID else STALE, str(violation))
+        linear, angular = self._twist
         limited_linear = np.clip(linear, -self.limits.max_linear, self.limits.max_linear)
         limited_angular = np.clip(angular, -self.limits.max_angular, self.limits.max_angular)
         reasons = [] if (np.array_equal(limited_linear, linear) and np.array_equal(limited_angular, angular)) else \
             ["speed limited"]
-        bounded = self.bound(limited_linear, self._position[0])
+        bounded = self.bound(limited_linear, self._position)
         if not np.array_equal(bounded, limited_linear):
             reasons.append("held at the workspace bounds")
         return ArmCommand(bounded, limited_angular, self.gripper, ACTIVE, "; ".join(reasons))

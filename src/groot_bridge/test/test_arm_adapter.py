@@ -119,6 +119,18 @@ def test_no_fresh_pose_no_motion():
     assert adapter.tick(0.15).state == NO_POSE          # the pose is 150 ms old
 
 
+def test_a_non_finite_pose_stops_the_arm_at_once_and_a_valid_one_resumes():
+    adapter = enabled_adapter()
+    adapter.command([0.1, 0, 0], [0, 0, 0], "panda_link0", 0.0)
+    assert adapter.tick(0.01).state == ACTIVE
+    assert "non-finite" in adapter.end_effector([np.nan, 0.0, 0.2], 0.02)
+    out = adapter.tick(0.02)                             # well within the pose's staleness limit
+    assert out.state == NO_POSE and not out.moving and "non-finite" in out.reason
+    adapter.end_effector([0.5, 0.0, 0.2], 0.03)
+    adapter.command([0.1, 0, 0], [0, 0, 0], "panda_link0", 0.03)
+    assert adapter.tick(0.04).state == ACTIVE
+
+
 def test_osc_delta_is_normalized_the_deoxys_way():
     adapter = enabled_adapter()
     adapter.command([0.2, -0.1, 0.0], [0.0, 0.0, 0.5], "panda_link0", 0.0)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -46,22 +46,27 @@ class Violation:
 class StreamGuard:
     """Presence, freshness (by receive time) and validity of named input streams."""
 
-    def __init__(self, streams: Sequence[str], stale_after_s: float,
+    def __init__(self, streams: Sequence[str], stale_after_s: Union[float, Mapping[str, float]],
                  future_tolerance_s: float = FUTURE_TOLERANCE_S) -> None:
-        if not streams or stale_after_s <= 0 or future_tolerance_s < 0:
-            raise ValueError(f"stream guard over {list(streams)}: expected streams, stale_after_s > 0 (got "
+        """``stale_after_s``: one limit for every stream, or one per stream."""
+        limits = (dict(stale_after_s) if isinstance(stale_after_s, Mapping)
+                  else {s: stale_after_s for s in streams})
+        if not streams or set(limits) != set(streams) or min(limits.values()) <= 0 or future_tolerance_s < 0:
+            raise ValueError(f"stream guard over {list(streams)}: expected streams, stale limits > 0 for each (got "
                              f"{stale_after_s}) and future_tolerance_s ≥ 0 (got {future_tolerance_s})")
         self.streams: Tuple[str, ...] = tuple(streams)
-        self.stale_after_s = float(stale_after_s)
+        self.limits: Dict[str, float] = {s: float(v) for s, v in limits.items()}
+        self.stale_after_s = max(self.limits.values())
         self.future_tolerance_s = float(future_tolerance_s)
         self._received: Dict[str, float] = {}       # stream → receive time of its newest valid message
         self._rejected: Dict[str, str] = {}         # stream → why its newest message was refused
         self.rejections: Dict[str, int] = {s: 0 for s in self.streams}
 
-    def reset(self) -> None:
-        """Forget every stream (a new episode, the gate closing): the arm waits for fresh valid input."""
-        self._received.clear()
-        self._rejected.clear()
+    def forget(self, stream: str) -> None:
+        """As if nothing of ``stream`` had arrived (an enable gate opening must not act on a command from before)."""
+        self._check_name(stream)
+        self._received.pop(stream, None)
+        self._rejected.pop(stream, None)
 
     def stamp_problem(self, stamp_ns: int, clock_ns: int) -> Optional[str]:
         """Why a header stamp cannot be taken (too far in the future of the receiver's clock), else None."""
@@ -93,10 +98,10 @@ class StreamGuard:
             received = self._received.get(stream)
             if received is None:
                 return Violation(stream, MISSING, f"{stream}: nothing received yet")
-            age = now_s - received
-            if fresh and age > self.stale_after_s:
+            age, limit = now_s - received, self.limits[stream]
+            if fresh and age > limit:
                 return Violation(stream, STALE, f"{stream}: newest message {age * 1e3:.0f} ms old by receive time "
-                                                f"(limit {self.stale_after_s * 1e3:.0f} ms)")
+                                                f"(limit {limit * 1e3:.0f} ms)")
         return None
 
     def age_s(self, stream: str, now_s: float) -> float:

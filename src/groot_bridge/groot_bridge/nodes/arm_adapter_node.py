@@ -146,7 +146,11 @@ class ArmAdapterNode(Node):
                                     "ignored", throttle_duration_sec=THROTTLE_S)
             return
         p = msg.pose.position
-        self.adapter.end_effector([p.x, p.y, p.z], self.now())
+        reason = self.adapter.end_effector([p.x, p.y, p.z], self.now())
+        if reason:
+            self.get_logger().error(f"{topics.EE_POSE.name}: {reason}; refused: the arm stops",
+                                    throttle_duration_sec=THROTTLE_S)
+            self.on_tick()   # stop now, not at the next tick
 
     def on_deadman(self, msg: Bool) -> None:
         self.adapter.deadman(bool(msg.data), self.now())

@@ -38,6 +38,7 @@ from groot_common import topics
 from groot_common.camera import CameraIntrinsics
 from groot_common.messages import (array_to_image, intrinsics_to_camera_info, make_header, make_joint_state,
                                        matrix_to_pose, matrix_to_transform, ns_to_stamp, stamp_to_ns)
+from groot_common.safety import INVALID, StreamGuard
 from groot_common.runtime import describe, node_main
 from groot_common.topics import LATCHED, SENSOR_DATA, TopicSpec
 
@@ -134,7 +135,9 @@ class SimBridgeNode(Node):
         self.gripper = -1.0
         self.pending: Optional[np.ndarray] = None       # lockstep: action for the current observation
         self.latest: Optional[np.ndarray] = None        # realtime: newest accepted action
-        self.latest_time = 0.0
+        # realtime: the project's safety rule over the command stream (docs/safety.md): by receive time, and a
+        # refused command holds the arm at once
+        self.commands = StreamGuard(("command",), self.watchdog_timeout)
         self.stalled = False
         self.rejected = 0
         self.episode_index = 0
@@ -194,6 +197,7 @@ class SimBridgeNode(Node):
         seed = self.seed + self.episode_index
         observation = self.sim.reset(seed=seed)
         self.gripper, self.pending, self.latest = -1.0, None, None
+        self.commands.forget("command")   # a command from the previous episode must not move this one
         self.episode_active = True
         self.episode_id = f"{self.task_name}-{self.setting}-seed{seed}"
         self.publish_episode("start", seed=seed)
@@ -288,7 +292,11 @@ class SimBridgeNode(Node):
                 return  # a command for an older observation: the step it was meant for has passed
             self.pending = action if action is not None else self.hold_action()
         elif action is not None:
-            self.latest, self.latest_time = action, time.monotonic()
+            self.latest = action
+            self.commands.accept("command", time.monotonic())
+        else:
+            self.latest = None
+            self.commands.reject("command", f"{topics.CMD_TWIST.name} rejected: {check.reason}")
 
     def hold_action(self) -> np.ndarray:
         return np.array([0, 0, 0, 0, 0, 0, self.gripper], dtype=np.float64)
@@ -313,8 +321,8 @@ class SimBridgeNode(Node):
     def realtime_tick(self) -> None:
         if not self.episode_active:
             return
-        fresh = self.latest is not None and time.monotonic() - self.latest_time <= self.watchdog_timeout
-        if fresh:
+        violation = self.commands.violation(time.monotonic())
+        if violation is None:
             if self.stalled:
                 self.get_logger().info("commands resumed")
             self.stalled = False
@@ -322,7 +330,9 @@ class SimBridgeNode(Node):
             action[6] = self.gripper
         else:
             if not self.stalled:
-                self.get_logger().warning(f"no command within {self.watchdog_timeout * 1000:.0f} ms: holding still")
+                what = (f"no command within {self.watchdog_timeout * 1000:.0f} ms" if violation.kind != INVALID
+                        else str(violation))
+                self.get_logger().warning(f"{what}: holding still")
             self.stalled = True
             action = self.hold_action()
         self.advance(action)

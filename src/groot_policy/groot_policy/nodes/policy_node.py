@@ -72,12 +72,12 @@ class PolicyNodeParameters:
                                    "arrives (docs/safety.md)", min=0.01, max=5.0)
     future_tolerance: float = parameter(0.1, "a header stamp more than this (s) ahead of this node's clock is refused "
                                         "(zero twist, logged): clocks are not synchronized", min=0.0, max=10.0)
-    max_stamp_skew: float = parameter(0.1, "realtime: a frame whose stamp is further than this (s) from the joint "
-                                      "state matched to it is refused (the camera's and the robot's clocks disagree)",
-                                      min=0.0, max=10.0)
+    max_stamp_skew: float = parameter(0.15, "realtime: a frame stamped further than this (s) from the newest joint "
+                                      "state is refused (the camera's and the robot's clocks disagree, or the joint "
+                                      "states stopped)", min=0.0, max=10.0)
     workspace_margin: float = parameter(0.1, "object points further than this (m) outside the workspace bounds "
                                         "(config/workspace.yaml) are refused as corrupt", min=0.0, max=10.0)
-    watchdog_hz: float = parameter(100.0, "realtime: how often the safety rule is checked between control ticks, so "
+    watchdog_hz: float = parameter(200.0, "realtime: how often the safety rule is checked between control ticks, so "
                                    "a stop goes out within 1/watchdog_hz of an input going stale", min=1.0,
                                    max=1000.0)
     trigger: str = parameter("timer", "realtime: timer = a steady rate_hz command stream, the network acting on a "
@@ -437,10 +437,10 @@ class PolicyNode(Node):
                                       f"arrives", throttle_duration_sec=THROTTLE_S)
             return
         self.waiting_frame = None
-        joints_stamp, (arm, fingers) = self.state_at(self.joints, stamp_ns)
-        skew_s = abs(stamp_ns - joints_stamp) * 1e-9
+        _, (arm, fingers) = self.state_at(self.joints, stamp_ns)
+        skew_s = abs(stamp_ns - max(self.joints)) * 1e-9   # against the robot's newest state, not a matched old one
         if self.clock_mode == "realtime" and skew_s > self.max_stamp_skew_s:
-            self.refuse(stream, f"{stream} stamped {skew_s * 1e3:.0f} ms from the nearest joint_states message "
+            self.refuse(stream, f"{stream} stamped {skew_s * 1e3:.0f} ms from the newest joint_states message "
                                 f"(limit {self.max_stamp_skew_s * 1e3:.0f} ms): the joint states stopped, or the "
                                 "camera's and the robot's clocks disagree")
             return
