@@ -245,3 +245,19 @@ def test_an_interrupted_episode_is_left_out_unless_kept_and_a_nan_command_refuse
                          capture_output=True, text=True, timeout=300)
     assert run.returncode != 0 and "non-finite command" in run.stderr and "/groot/cmd/twist" in run.stderr
     assert not (tmp_path / "nan.hdf5").exists()
+
+
+def test_ctrl_c_stops_a_conversion_and_writes_nothing(converted, tmp_path):
+    import signal
+    import time
+    _, annotation, _ = converted
+    out = tmp_path / "interrupted.hdf5"
+    process = subprocess.Popen([resolve_executable("groot_policy", "groot_bag2dataset"), *map(str, BAGS * 40),
+                                "--annotation", str(annotation), "--out", str(out)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # as a shell's & job
+    time.sleep(4.0)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode != 0 and "interrupted" in err and "Traceback" not in err, err
+    assert not out.exists() and not list(tmp_path.glob("*.hdf5*"))

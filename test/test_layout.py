@@ -101,3 +101,12 @@ def test_no_committed_result_carries_an_absolute_machine_path():
              if p.suffix in (".json", ".md", ".csv", ".yaml", ".txt", ".log") and p.is_file()
              and pattern.search(p.read_text(errors="replace"))]
     assert not found, "\n".join(found)
+
+
+def test_every_graph_that_records_requires_its_recorder():
+    """A recorder that dies must stop the graph: what is not recorded is lost."""
+    import yaml
+    for graph in sorted((REPO / "config" / "graphs").glob("*.yaml")):
+        for node in yaml.safe_load(graph.read_text())["nodes"]:
+            if node["executable"] == "recorder_node":
+                assert node.get("required"), f"{graph.name}: recorder {node['name']!r} is not required"

@@ -33,7 +33,8 @@ def command_recover(args) -> int:
             continue
         per_topic = ", ".join(f"{t} {n}" for t, n in sorted(recovery.topics.items()))
         print(f"{bag}: recovered {recovery.messages} messages ({per_topic}); {recovery.lost_bytes} bytes cut off at "
-              f"the end; original kept as {recovery.partial.name}" + ("; episode marked interrupted" if recovery.marked_interrupted else ""))
+              f"the end; original kept as {recovery.partial.name}"
+              + ("; episode marked interrupted" if recovery.marked_interrupted else ""))
     return 1 if failures else 0
 
 

@@ -43,8 +43,8 @@ class SyncMonitor:
         logger = self.node.get_logger()
         if kind == FUTURE:
             logger.warning(f"{where}: frame stamped {stamp_ns} is ahead of this clock by more than "
-                           f"{self.sync.future_tolerance_ns / 1e6:.0f} ms: dropped (is the source's clock synchronized?)",
-                           throttle_duration_sec=THROTTLE_S)
+                           f"{self.sync.future_tolerance_ns / 1e6:.0f} ms: dropped (is the source's clock "
+                           "synchronized?)", throttle_duration_sec=THROTTLE_S)
         elif kind == RESTART:
             logger.warning(f"{where}: stamps jumped back (the source restarted or its clock stepped): matching starts "
                            "over", throttle_duration_sec=THROTTLE_S)

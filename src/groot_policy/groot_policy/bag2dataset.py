@@ -14,6 +14,7 @@ leaves a half file under the final name. A corrupt or truncated bag stops the co
 from __future__ import annotations
 
 import argparse
+import signal
 import json
 import logging
 import os
@@ -110,29 +111,35 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         workspace = load_workspace()
     except ValueError as error:
         sys.exit(f"groot_bag2dataset: {error}")
-    demos, skipped, started = [], [], time.monotonic()
-    for bag in tqdm(args.bags, desc="bags -> demos", unit="bag"):
-        try:
-            end = episode_end(bag)
-            if not args.keep_interrupted and end is not None and end.get("interrupted"):
-                skipped.append((bag, f"interrupted episode ({end.get('reason', 'it never ended')}; "
-                                     "--keep-interrupted converts what it has)"))
-                continue
-            if not args.keep_failed and end is not None and end.get("success") is False:
-                skipped.append((bag, "failed demonstration (its episode end reports success=false; --keep-failed "
-                                     "converts it)"))
-                continue
-            demos.append(demo_from_bag(bag, annotation, object_ids=ids, workspace=workspace, backend=args.vos,
-                                       num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
-                                       size=(args.width, args.height) if args.width else None,
-                                       image_size=args.images))
-        except (BagError, ValueError) as error:
-            if not args.skip_bad:
-                sys.exit(f"groot_bag2dataset: {error} (use --skip-bad to leave it out)")
-            skipped.append((bag, str(error)))
-    if not demos:
-        sys.exit("groot_bag2dataset: no usable demo")
-    write_dataset(args.out, demos, annotation, ids, args.vos, workspace, args)
+    # Ctrl-C (or kill -INT, also of a job a shell started in the background with SIGINT ignored) stops the
+    # conversion with nothing written under --out, instead of being ignored or ending in a traceback.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        demos, skipped, started = [], [], time.monotonic()
+        for bag in tqdm(args.bags, desc="bags -> demos", unit="bag"):
+            try:
+                end = episode_end(bag)
+                if not args.keep_interrupted and end is not None and end.get("interrupted"):
+                    skipped.append((bag, f"interrupted episode ({end.get('reason', 'it never ended')}; "
+                                         "--keep-interrupted converts what it has)"))
+                    continue
+                if not args.keep_failed and end is not None and end.get("success") is False:
+                    skipped.append((bag, "failed demonstration (its episode end reports success=false; --keep-failed "
+                                         "converts it)"))
+                    continue
+                demos.append(demo_from_bag(bag, annotation, object_ids=ids, workspace=workspace, backend=args.vos,
+                                           num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
+                                           size=(args.width, args.height) if args.width else None,
+                                           image_size=args.images))
+            except (BagError, ValueError) as error:
+                if not args.skip_bad:
+                    sys.exit(f"groot_bag2dataset: {error} (use --skip-bad to leave it out)")
+                skipped.append((bag, str(error)))
+        if not demos:
+            sys.exit("groot_bag2dataset: no usable demo")
+        write_dataset(args.out, demos, annotation, ids, args.vos, workspace, args)
+    except KeyboardInterrupt:
+        sys.exit(f"groot_bag2dataset: interrupted; {args.out} not written")
     wall = time.monotonic() - started
     frames = sum(len(d.actions) for d in demos)
     print(f"\n| demos | frames | skipped idle | bags skipped | wall s | x real time (20 Hz) |\n|---|---|---|---|---|---|\n"

@@ -4,8 +4,8 @@ A checkpoint is a plain dict saved with ``torch.save`` and read with ``weights_o
 runs): ``format``, ``config`` (the family's configuration, :meth:`TrunkConfig.to_dict`), ``workspace``
 (normalization bounds), ``state_dict``, ``weights_sha256`` (a digest of every tensor, checked at load: a file
 whose bytes changed after training is refused, not run) and free-form ``metadata``. A checkpoint shipped with a
-``provenance.json`` beside it is also checked against the file hash recorded there. Loading into an expected configuration that differs is refused with the differing
-fields named.
+``provenance.json`` beside it is also checked against the file hash recorded there. Loading into an expected
+configuration that differs is refused with the differing fields named.
 """
 
 from __future__ import annotations

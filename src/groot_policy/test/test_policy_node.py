@@ -327,3 +327,17 @@ def test_a_checkpoint_whose_weights_give_nan_stops_the_node_and_never_sends_nan(
     finite = lambda m: np.all(np.isfinite([m.twist.linear.x, m.twist.linear.y, m.twist.linear.z,
                                            m.twist.angular.x, m.twist.angular.y, m.twist.angular.z]))
     assert all(finite(m) for _, m in probe.twists) and all(np.isfinite(g.data) for g in probe.grippers)
+
+
+@pytest.mark.parametrize("after_s", [0.3, 1.5, None])
+def test_sigint_at_any_moment_of_start_up_ends_the_node_cleanly(spawn_node, checkpoint, after_s):
+    """While importing torch, while loading and tracing, and once spinning: exit code 0 and no traceback."""
+    import signal
+    node = spawn_node("groot_policy", "policy_node", parameters={"checkpoint": str(checkpoint)})
+    if after_s is None:
+        assert node.wait_for_output("policy from", timeout=60), node.output()
+    else:
+        time.sleep(after_s)
+    node.process.send_signal(signal.SIGINT)
+    assert node.process.wait(timeout=30) == 0, node.output()
+    assert "Traceback" not in node.output(), node.output()
