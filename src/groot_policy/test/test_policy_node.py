@@ -284,6 +284,7 @@ def test_every_bad_input_stops_the_arm_within_a_period_names_it_and_valid_input_
         assert zero is not None and zero - start <= PERIOD + SLACK, \
             f"{bad}: zero twist {None if zero is None else round(1e3 * (zero - start))} ms after it\n{node.output()}"
         assert not [m for t, m in probe.twists if t > zero + 0.01 and not is_zero(m)], f"{bad}: the arm moved on"
+        print(f"fault {sorted(bad)}: zero twist {1e3 * (zero - start):.1f} ms after the first bad message")
         assert node.wait_for_output(named, timeout=5), f"{bad}: no log naming {named!r}\n{node.output()}"
         probe.twists.clear()
     probe.stream(0.8)
