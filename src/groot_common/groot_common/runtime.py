@@ -321,6 +321,12 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
         exit_code = result if isinstance(result, int) else 0
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as error:  # noqa: BLE001 - re-raised unless a signal ended the start-up
+        # SIGINT/SIGTERM between rclpy.init and the end of the node's construction makes rclpy shut the context
+        # down, and whatever the node does next with it fails: a requested stop, not a failure.
+        if rclpy.ok():
+            raise
+        LOG.info("stopped while starting (%s: %s)", type(error).__name__, error)
     finally:
         # After SIGINT rclpy may already have shut the context down: a cleanup step failing then is logged, and
         # does not turn a clean stop into a failed exit.

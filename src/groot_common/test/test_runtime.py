@@ -132,3 +132,23 @@ def test_a_node_spins_with_its_start_up_objects_frozen_out_of_garbage_collection
     assert done.returncode == 0, done.stderr
     frozen = [int(line.split()[1]) for line in done.stdout.splitlines() if line.startswith("frozen")]
     assert frozen and frozen[0] > 10_000, done.stdout   # rclpy alone brings tens of thousands of objects
+
+
+NODE_STOPPED_WHILE_STARTING = """
+import sys
+import rclpy
+from rclpy.node import Node
+from groot_common.runtime import run_node
+
+def factory():
+    rclpy.shutdown()   # what rclpy's SIGINT handler does when the signal comes while a node is being built
+    return Node("late")
+
+sys.exit(run_node(factory, []))
+"""
+
+
+def test_a_signal_while_a_node_is_being_built_is_a_clean_stop(ros_env):
+    done = subprocess.run([sys.executable, "-c", NODE_STOPPED_WHILE_STARTING], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
