@@ -86,8 +86,6 @@ class ArmAdapter:
         self.minimum, self.maximum = np.asarray(limits.minimum, float), np.asarray(limits.maximum, float)
         self.base_frame = base_frame
         self.period_s = float(period_s)
-        self.stale_after_s = float(stale_after_s)
-        self.pose_stale_after_s = float(pose_stale_after_s)
         self.deadman_timeout_s = deadman_timeout_s
         self.enabled = bool(enabled)
         self.gripper = -1.0

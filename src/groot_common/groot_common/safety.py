@@ -56,7 +56,6 @@ class StreamGuard:
                              f"{stale_after_s}) and future_tolerance_s ≥ 0 (got {future_tolerance_s})")
         self.streams: Tuple[str, ...] = tuple(streams)
         self.limits: Dict[str, float] = {s: float(v) for s, v in limits.items()}
-        self.stale_after_s = max(self.limits.values())
         self.future_tolerance_s = float(future_tolerance_s)
         self._received: Dict[str, float] = {}       # stream → receive time of its newest valid message
         self._rejected: Dict[str, str] = {}         # stream → why its newest message was refused

@@ -81,7 +81,6 @@ class ControlLoop:
         self.guard = StreamGuard(streams, stale_after_s, future_tolerance_s)
         self.observation_stream = self.guard.streams[0]   # the frames (points or images) the policy acts on
         self.warmup_observations = int(warmup_observations)
-        self.stale_after_s = float(stale_after_s)
         self.limits = limits
         self.mode = bool(mode)          # True: the GMM's most likely mode; False: sample
         self.prepare_ahead = bool(prepare_ahead)   # False: prepare() does nothing and act does all the work
