@@ -110,3 +110,4 @@ def test_every_graph_that_records_requires_its_recorder():
         for node in yaml.safe_load(graph.read_text())["nodes"]:
             if node["executable"] == "recorder_node":
                 assert node.get("required"), f"{graph.name}: recorder {node['name']!r} is not required"
+                assert node.get("stop_last"), f"{graph.name}: recorder {node['name']!r} stops with the others"

@@ -9,6 +9,7 @@ nodes:
                "/groot/cmd/gripper", "/joint_states", "/robot/ee_pose"]
       output_dir: "bags/closed_loop"
     required: true   # what is not recorded is lost: the graph stops without its recorder
+    stop_last: true  # it takes the last messages of the others before it closes its bag
   - name: rgbd_node
     package: groot_perception
     executable: rgbd_node

@@ -6,6 +6,7 @@ nodes:
     executable: recorder_node
     parameters: {output_dir: "bags/collected"}
     required: true   # what is not recorded is lost: the graph stops without its recorder
+    stop_last: true  # it takes the last messages of the others before it closes its bag
   - name: expert_teleop
     package: groot_bridge
     executable: expert_teleop_node

@@ -13,6 +13,7 @@ nodes:
                "/groot/camera_extrinsics", "/sim/masks"]
       output_dir: "bags/perception"
     required: true   # what is not recorded is lost: the graph stops without its recorder
+    stop_last: true  # it takes the last messages of the others before it closes its bag
   - name: rgbd_node
     package: groot_perception
     executable: rgbd_node

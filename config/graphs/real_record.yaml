@@ -18,6 +18,7 @@ nodes:
     package: groot_bridge
     executable: recorder_node
     required: true
+    stop_last: true   # it takes the last messages of the others before it closes its bag
     parameters: {output_dir: "bags/real"}
   - name: arm_adapter
     package: groot_bridge

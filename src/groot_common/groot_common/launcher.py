@@ -11,6 +11,8 @@ A graph file (``config/graphs/NAME.yaml``)::
         ros_args: []                              # anything else for --ros-args
         required: true                            # its exit ends the whole graph
         isolated_cpus: [-1]                       # this node alone on these CPUs, every other node on the rest
+        stop_last: true                           # stopped once the others have exited (a recorder: it takes
+                                                  # what they sent last)
 
 Every node gets the project's ROS environment (localhost discovery, the Fast DDS profile), its output
 prefixed with ``[name]``. SIGINT/SIGTERM are forwarded as SIGINT; nodes still running after the shutdown
@@ -48,8 +50,9 @@ from groot_common.runtime import (HEARTBEAT_FD_VAR, PARENT_PID_VAR, die_with_par
                                   resolve_executable, ros_child_environment)
 
 LOG = logging.getLogger("groot.launch")
+LAST_GRACE_S = 0.5   # between the other nodes' exit and stopping the stop_last ones
 NODE_KEYS = {"name", "package", "executable", "params_files", "parameters", "ros_args", "required", "env",
-             "isolated_cpus"}
+             "isolated_cpus", "stop_last"}
 
 
 @dataclass
@@ -63,6 +66,7 @@ class NodeSpec:
     required: bool = False
     env: Dict[str, str] = field(default_factory=dict)
     isolated_cpus: List[int] = field(default_factory=list)   # indices into the launcher's CPUs, negative from the end
+    stop_last: bool = False   # at shutdown, stopped after the other nodes have exited (and LAST_GRACE_S more)
 
     def command(self) -> List[str]:
         command = [resolve_executable(self.package, self.executable), "--ros-args", "-r", f"__node:={self.name}"]
@@ -104,7 +108,8 @@ def load_graph(path: os.PathLike, overrides: Sequence[str] = ()) -> List[NodeSpe
                         parameters=dict(parameters), ros_args=[str(a) for a in entry.get("ros_args") or []],
                         required=bool(entry.get("required", False)),
                         env={str(k): str(v) for k, v in (entry.get("env") or {}).items()},
-                        isolated_cpus=cpu_indices(entry.get("isolated_cpus"), where))
+                        isolated_cpus=cpu_indices(entry.get("isolated_cpus"), where),
+                        stop_last=bool(entry.get("stop_last", False)))
         if spec.name in {s.name for s in specs}:
             raise ValueError(f"{where}: duplicate node name {spec.name!r}")
         specs.append(spec)
@@ -290,22 +295,33 @@ class GraphLauncher:
         return exit_code
 
     def shutdown(self) -> None:
-        for node in self.nodes:   # a hung node cannot stop cleanly (a stopped one would not even see SIGINT)
+        first = [n for n in self.nodes if not n.spec.stop_last]
+        self._stop(first)
+        for node in first:
+            node.process.wait()
+            self._report_exit(node)
+        last = [n for n in self.nodes if n.spec.stop_last and n.process.poll() is None]
+        if last:   # what the others sent last is still on its way to them (a recorder's final messages)
+            time.sleep(LAST_GRACE_S)
+            self._stop(last)
+        for node in self.nodes:
+            node.process.wait()
+            node.reader.join(timeout=2.0)
+            self._report_exit(node)
+
+    def _stop(self, nodes: Sequence[RunningNode]) -> None:
+        for node in nodes:   # a hung node cannot stop cleanly (a stopped one would not even see SIGINT)
             node.signal(signal.SIGKILL if node.hung_reported else signal.SIGINT)
         for escalation in (signal.SIGTERM, signal.SIGKILL):
             deadline = time.monotonic() + self.shutdown_timeout
-            while time.monotonic() < deadline and any(n.process.poll() is None for n in self.nodes):
+            while time.monotonic() < deadline and any(n.process.poll() is None for n in nodes):
                 time.sleep(0.05)
-            stuck = [n for n in self.nodes if n.process.poll() is None]
+            stuck = [n for n in nodes if n.process.poll() is None]
             if not stuck:
                 break
             self.say(f"sending {escalation.name} to {[n.spec.name for n in stuck]}")
             for node in stuck:
                 node.signal(escalation)
-        for node in self.nodes:
-            node.process.wait()
-            node.reader.join(timeout=2.0)
-            self._report_exit(node)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> None:

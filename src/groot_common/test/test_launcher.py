@@ -242,3 +242,17 @@ def test_a_hung_required_node_stops_the_graph_with_a_failure_naming_it(ros_env, 
     assert re.search(r"required node 'talker' is hung: no heartbeat for [\d.]+ s: stopping the graph", text), text
     assert time.monotonic() - stopped < 2 + 10, "the hang took too long to detect and stop"
     assert not any(alive(p) for p in pids.values())
+
+
+def test_a_stop_last_node_is_stopped_after_the_others_have_exited(ros_env, tmp_path):
+    graph = write_graph(tmp_path, [
+        {"name": "keeper", "package": "groot_common", "executable": "listener", "stop_last": True,
+         "parameters": {"expected_count": 0}},
+        {"name": "talker", "package": "groot_common", "executable": "talker"}])
+    process = launch(graph, ros_env)
+    text = read_until(process, r"\[keeper\] .*heard: hello", timeout=60)
+    process.send_signal(signal.SIGINT)
+    out, _ = process.communicate(timeout=60)
+    text += out.decode(errors="replace")
+    assert process.returncode == 0, text
+    assert text.index("node 'talker' exited") < text.index("node 'keeper' exited"), text
