@@ -9,6 +9,7 @@
 
   <exec_depend>groot_common</exec_depend>
   <exec_depend>groot_perception</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

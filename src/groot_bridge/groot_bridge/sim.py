@@ -167,10 +167,12 @@ class SimTask:
     def __init__(self, task: str = "stack", *, camera: str = "agentview", width: int = 224, height: int = 224,
                  seed: int = 0, perturbation: Perturbation = Perturbation(), success_hold_steps: int = 10,
                  render: bool = True, action_noise: float = 0.0, hand_board: Optional[HandBoard] = None,
-                 distractor_set: str = "boxes") -> None:
+                 distractor_set: str = "boxes", render_masks: bool = True) -> None:
         """``action_noise``: std of Gaussian noise added to the executed translation (normalized units; 1 = 5 cm per
         step), drawn reproducibly per episode seed. Demonstrations collected with it show the expert correcting
-        perturbed states while its recorded commands stay clean (DART, Laskey et al. 2017)."""
+        perturbed states while its recorded commands stay clean (DART, Laskey et al. 2017). ``render_masks``: also
+        render the instance segmentation (the ground-truth masks); a second render pass that nearly doubles a
+        step's time, so a stand-in nobody measures perception against leaves it out (the masks are then zero)."""
         if task not in TASKS:
             raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
         if not (16 <= width <= 1280 and 16 <= height <= 1280):
@@ -178,6 +180,7 @@ class SimTask:
         self.task_name, self.spec = task, TASKS[task]
         self.camera, self.width, self.height = camera, int(width), int(height)
         self.render = render
+        self.render_masks = bool(render and render_masks)
         if not 0.0 <= float(action_noise) <= 1.0:
             raise ValueError(f"action noise {action_noise}: expected a standard deviation in [0, 1]")
         self.action_noise = float(action_noise)
@@ -192,7 +195,7 @@ class SimTask:
                       hard_reset=False, horizon=100_000, ignore_done=True, reward_shaping=False, seed=self.seed)
         if render:
             kwargs.update(camera_names=[camera], camera_heights=self.height, camera_widths=self.width,
-                          camera_depths=True, camera_segmentations="instance")
+                          camera_depths=True, camera_segmentations="instance" if self.render_masks else None)
         from robosuite.environments.base import REGISTERED_ENVS
         if distractor_set not in DISTRACTOR_SETS:
             raise ValueError(f"distractor set {distractor_set!r}: expected one of {', '.join(DISTRACTOR_SETS)}")
@@ -438,7 +441,7 @@ class SimTask:
         holds zero images while it is off. Needs a task built with ``render=True``."""
         if not self.env.has_offscreen_renderer:
             raise ValueError("camera rendering: this SimTask was built with render=False")
-        for suffix in ("image", "depth", "segmentation_instance"):
+        for suffix in ("image", "depth") + (("segmentation_instance",) if self.render_masks else ()):
             self.env.modify_observable(f"{self.camera}_{suffix}", "enabled", bool(enabled))
         self.render = bool(enabled)
 
@@ -461,7 +464,8 @@ class SimTask:
             from robosuite.utils.camera_utils import get_real_depth_map
             depth = np.ascontiguousarray(get_real_depth_map(self.sim, raw[f"{self.camera}_depth"])[..., 0]
                                          ).astype(np.float32)
-            masks = self._annotation_masks(raw[f"{self.camera}_segmentation_instance"][..., 0])
+            masks = (self._annotation_masks(raw[f"{self.camera}_segmentation_instance"][..., 0]) if self.render_masks
+                     else np.zeros((self.height, self.width), np.uint8))
         else:
             rgb = np.zeros((self.height, self.width, 3), np.uint8)
             depth = np.zeros((self.height, self.width), np.float32)

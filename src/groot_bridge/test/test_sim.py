@@ -240,3 +240,17 @@ def test_action_noise_moves_the_arm_reproducibly_and_expert_still_succeeds():
 
 def test_the_stand_in_has_magnitudes_for_every_named_setting_in_table_order():
     assert tuple(SETTINGS) == SETTING_NAMES
+
+
+def test_leaving_out_the_mask_render_changes_no_camera_image():
+    """publish_sim_truth false skips the segmentation pass (nearly half a step's time): the color and depth images
+    stay identical, so evaluations that do not read /sim/masks are unchanged by it."""
+    with_masks, without = SimTask("lift", seed=3), SimTask("lift", seed=3, render_masks=False)
+    pairs = [(with_masks.reset(seed=3), without.reset(seed=3))]
+    action = np.array([0.3, -0.2, -0.5, 0, 0, 0, -1.0])
+    pairs += [(with_masks.step(action), without.step(action)) for _ in range(3)]
+    for a, b in pairs:
+        assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth_m, b.depth_m)
+    assert pairs[-1][0].masks.any() and not pairs[-1][1].masks.any()
+    with_masks.close()
+    without.close()

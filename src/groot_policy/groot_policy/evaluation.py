@@ -118,6 +118,8 @@ class CellSpec:
                            "pointcloud_node.object_ids": json.dumps(TASKS[self.task].object_ids)})
             if priming == CORRESPONDENCE:
                 params["vos_node.correspond_on_episode"] = "true"
+        if not self.vos.startswith("oracle"):   # nothing reads /sim/*: the stand-in skips rendering the masks
+            params["sim_bridge.publish_sim_truth"] = "false"
         params.update({f"sim_bridge.{k}": v for k, v in self.sim_parameters.items()})
         params.update({f"policy_node.{k}": v for k, v in self.policy_parameters.items()})
         if self.media_dir:

@@ -19,10 +19,12 @@ from dataclasses import asdict, fields
 from typing import Optional
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -31,6 +33,7 @@ from std_srvs.srv import Trigger
 
 from groot_bridge.commands import check_twist_command
 from groot_bridge.settings import SETTINGS, perturbation_for
+from groot_bridge.step_timing import StepTiming
 from groot_common.osc import CONTROL_HZ
 from groot_bridge.sim import (ARM_JOINTS, BASE_FRAME, CAMERA_FRAME, FINGER_JOINTS, TASKS, Observation,
                               Perturbation, SimTask)
@@ -38,6 +41,7 @@ from groot_common import topics
 from groot_common.camera import CameraIntrinsics
 from groot_common.messages import (array_to_image, intrinsics_to_camera_info, make_header, make_joint_state,
                                        matrix_to_pose, matrix_to_transform, ns_to_stamp, stamp_to_ns)
+from groot_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from groot_common.safety import INVALID, StreamGuard
 from groot_common.runtime import describe, node_main
 from groot_common.topics import LATCHED, SENSOR_DATA, TopicSpec
@@ -102,7 +106,8 @@ class SimBridgeNode(Node):
             "(s), so a perception or policy failure cannot stall an evaluation; 0 = wait forever", min=0.0,
             max=3600.0)).value
         self.publish_truth = p("publish_sim_truth", True, describe(
-            "publish /sim/masks and /sim/object_poses (perception measurement only)")).value
+            "publish /sim/masks and /sim/object_poses (perception measurement, the oracle VOS, the scripted expert); "
+            "false also skips rendering the masks, nearly halving a step's time")).value
         setting = p("setting", "canonical", describe(f"generalization setting: {', '.join(SETTINGS)}")).value
         self.perturbation = self._declare_perturbation(setting)
         if self.clock_mode not in ("lockstep", "realtime"):
@@ -112,7 +117,7 @@ class SimBridgeNode(Node):
                                f"setting {setting})")
         self.sim = SimTask(self.task_name, camera=camera, width=width, height=height, seed=self.seed,
                            perturbation=self.perturbation, success_hold_steps=self.success_hold,
-                           action_noise=self.action_noise)
+                           action_noise=self.action_noise, render_masks=self.publish_truth)
         if self.horizon == 0:
             self.horizon = self.sim.spec.horizon
         self.setting = setting
@@ -154,6 +159,9 @@ class SimBridgeNode(Node):
             self.timer = self.create_timer(0.002, self.lockstep_tick)
         else:
             self.timer = self.create_timer(1.0 / CONTROL_HZ, self.realtime_tick)
+            self.timing = StepTiming(1.0 / CONTROL_HZ, late_after_s=2.0 / CONTROL_HZ)
+            self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QoSProfile(depth=10))
+            self.create_timer(1.0, self.publish_diagnostics)
 
     def _declare_perturbation(self, setting: str) -> Perturbation:
         """One parameter per Perturbation field; a value given overrides the named setting's magnitude."""
@@ -335,7 +343,22 @@ class SimBridgeNode(Node):
                 self.get_logger().warning(f"{what}: holding still")
             self.stalled = True
             action = self.hold_action()
+        start = time.monotonic()
         self.advance(action)
+        self.timing.record(start, time.monotonic() - start)
+        if not self.episode_active:
+            self.timing.reset_gap()
+
+    def publish_diagnostics(self) -> None:
+        """The realtime clock as the robot would see it: achieved rate, step periods, late steps, work per step."""
+        stats = self.timing.statistics()
+        status = DiagnosticStatus(name=f"{self.get_name()}: realtime clock")
+        late = stats["period_ms_max"] > 1e3 * self.timing.late_after_s
+        status.level = DiagnosticStatus.WARN if late else DiagnosticStatus.OK
+        status.message = (f"{stats['rate_hz']:.1f} Hz, {int(stats['late_steps'])} late steps"
+                          if stats["rate_hz"] == stats["rate_hz"] else "no steps yet")
+        status.values = [KeyValue(key=k, value=f"{v:.3f}") for k, v in stats.items()]
+        self.diagnostics_pub.publish(diagnostic_array(status, self.get_clock().now().to_msg()))
 
     def advance(self, action: np.ndarray) -> None:
         observation = self.sim.step(action)

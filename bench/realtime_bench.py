@@ -1,0 +1,95 @@
+"""Does the realtime stand-in hold 20 Hz with the whole closed-loop graph running on this machine?
+
+    .venv/bin/python bench/realtime_bench.py [--task lift] [--episodes 3]
+
+Runs ``config/graphs/closed_loop.yaml`` with the stand-in and ``policy_node`` in ``clock_mode: realtime`` (the
+shipped checkpoint of the task, tabletop VOS) and reads the stand-in's own ``/diagnostics`` (its realtime clock:
+achieved rate, step periods, late steps, the work per step) and the episodes' outcomes from its log. The bar:
+step period p99 ≤ 55 ms and no step later than 100 ms. Results: bench/results/realtime/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from results_io import save_results
+
+REPO = Path(__file__).resolve().parents[1]
+DOMAIN_ID = 72
+ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--task", default="lift", choices=["lift", "stack"])
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--name", default="realtime", help="results file name (bench/results/realtime/NAME.*)")
+    parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE", help="a sim_bridge parameter")
+    args = parser.parse_args()
+    from groot_common.runtime import configure_ros_environment, resolve_executable, ros_child_environment
+    from groot_common.tasks import TASKS
+    configure_ros_environment()
+    import os
+    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    checkpoint = REPO / "checkpoints" / args.task
+    log_path = Path(tempfile.gettempdir()) / f"groot_realtime_bench_{args.task}.log"
+    log = open(log_path, "w")
+    command = [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/closed_loop.yaml"),
+               "-p", f"sim_bridge.task={args.task}", "-p", "sim_bridge.clock_mode=realtime",
+               "-p", f"sim_bridge.episodes={args.episodes}", "-p", "policy_node.clock_mode=realtime",
+               "-p", f"policy_node.checkpoint={checkpoint / 'policy.pt'}",
+               "-p", f"vos_node.annotation={checkpoint / 'annotation'}",
+               "-p", f"pointcloud_node.object_ids={json.dumps(TASKS[args.task].object_ids)}",
+               *[a for kv in args.sim for a in ("-p", f"sim_bridge.{kv}")]]
+    graph = subprocess.Popen(command, env=ros_child_environment(domain_id=DOMAIN_ID), stdout=log,
+                             stderr=subprocess.STDOUT)
+    rclpy.init()
+    node = Node("realtime_bench")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    reports = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: reports.extend(
+        {kv.key: float(kv.value) for kv in s.values} for s in m.status if s.name.endswith("realtime clock")), 10)
+    started = time.monotonic()
+    try:
+        while graph.poll() is None and time.monotonic() - started < 60 + 30 * args.episodes:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        if graph.poll() is None:
+            graph.terminate()
+        graph.wait(timeout=60)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        log.close()
+    episodes = [(int(i), s == "True", int(n)) for i, s, n in ENDED.findall(log_path.read_text())]
+    last = reports[-1] if reports else {}
+    worst = max((r.get("period_ms_max", 0.0) for r in reports), default=float("nan"))
+    p99 = max((r.get("period_ms_p99", 0.0) for r in reports), default=float("nan"))
+    table = ("| task | episodes (successes) | steps | achieved rate Hz | step period median / p99 / max ms | late steps "
+             "(> 100 ms) | work per step median / p99 ms |\n|---|---|---|---|---|---|---|\n"
+             f"| {args.task} | {len(episodes)} ({sum(e[1] for e in episodes)}) | {int(last.get('steps', 0))} | "
+             f"{last.get('rate_hz', float('nan')):.1f} | {last.get('period_ms_median', float('nan')):.1f} / "
+             f"{p99:.1f} / {worst:.1f} | {int(last.get('late_steps', 0))} | "
+             f"{last.get('work_ms_median', float('nan')):.1f} / {last.get('work_ms_p99', float('nan')):.1f} |")
+    save_results("realtime", args.name, f"Realtime stand-in in the closed-loop graph ({args.task}, the shipped "
+                 "checkpoint, tabletop VOS, policy_node realtime; the stand-in's /diagnostics, worst window for p99 and "
+                 "max)", table, task=args.task, episodes=episodes, reports=reports[-5:], graph_exit=graph.returncode)
+    held = p99 <= 55.0 and worst <= 100.0
+    print(f"\nthe bar (period p99 <= 55 ms, no step > 100 ms): {'held' if held else 'not held'}; graph log: {log_path}")
+    sys.exit(0 if held else 1)
+
+
+if __name__ == "__main__":
+    main()

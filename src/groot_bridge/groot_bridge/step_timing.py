@@ -1,0 +1,49 @@
+"""How well a realtime loop holds its rate: achieved rate, step periods, late steps and the work per step (no ROS).
+
+The realtime stand-in reports these on ``/diagnostics`` (docs/simulation.md): a step is *late* when it starts more
+than ``late_after_s`` after the one before it (a robot does not wait, so a late step is time the policy's command
+was applied for longer than it was meant to be).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Deque, Dict
+
+import numpy as np
+
+
+class StepTiming:
+    def __init__(self, period_s: float, late_after_s: float = 0.1, window: int = 400) -> None:
+        if period_s <= 0 or late_after_s <= 0 or window < 2:
+            raise ValueError(f"step timing: period {period_s} s, late after {late_after_s} s, window {window}: "
+                             "expected positive times and a window of at least 2 steps")
+        self.period_s, self.late_after_s = float(period_s), float(late_after_s)
+        self.starts: Deque[float] = deque(maxlen=window)     # monotonic start of each step
+        self.work_ms: Deque[float] = deque(maxlen=window)    # time each step took (physics, render, publish)
+        self.steps = 0
+        self.late = 0
+
+    def record(self, start_s: float, work_s: float) -> None:
+        if self.starts and start_s - self.starts[-1] > self.late_after_s:
+            self.late += 1
+        self.starts.append(float(start_s))
+        self.work_ms.append(1e3 * float(work_s))
+        self.steps += 1
+
+    def reset_gap(self) -> None:
+        """Between episodes: the pause for a reset is not a late step."""
+        self.starts.clear()
+
+    def statistics(self) -> Dict[str, float]:
+        periods = np.diff(np.asarray(self.starts)) * 1e3
+        work = np.asarray(self.work_ms)
+        span = self.starts[-1] - self.starts[0] if len(self.starts) > 1 else 0.0
+        nan = float("nan")
+        return {"steps": float(self.steps), "late_steps": float(self.late),
+                "rate_hz": (len(self.starts) - 1) / span if span > 0 else nan,
+                "period_ms_median": float(np.median(periods)) if periods.size else nan,
+                "period_ms_p99": float(np.percentile(periods, 99)) if periods.size else nan,
+                "period_ms_max": float(periods.max()) if periods.size else nan,
+                "work_ms_median": float(np.median(work)) if work.size else nan,
+                "work_ms_p99": float(np.percentile(work, 99)) if work.size else nan}
