@@ -21,6 +21,8 @@ from rosbags.rosbag2.storage_mcap import decompress, get_qos
 from rosbags.rosbag2.writer import StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 
+from groot_common.messages import episode_event
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _ZERO = QosTime(sec=0, nsec=0)
 
@@ -265,7 +267,7 @@ def recover_bag(path: Path, episode_topic: str = "/groot/episode") -> Recovery:
                 writer.write(topic, stamp, raw)
                 counts[topic] = counts.get(topic, 0) + 1
                 if topic == episode_topic:
-                    events.append(_event(raw))
+                    events.append(episode_event(deserialize(raw, "std_msgs/msg/String").data) or {})
         starts = [e for e in events if e.get("event") == "start"]
         marked = bool(starts) and not any(e.get("event") == "end" for e in events)
         if marked:
@@ -283,13 +285,6 @@ def recover_bag(path: Path, episode_topic: str = "/groot/episode") -> Recovery:
     shutil.rmtree(staging)
     return Recovery(path, sum(counts.values()), counts, len(data) - last_end, partial, marked)
 
-
-def _event(raw: bytes) -> Dict:
-    try:
-        value = json.loads(deserialize(raw, "std_msgs/msg/String").data)
-    except (ValueError, TypeError, KeyError):
-        return {}
-    return value if isinstance(value, dict) else {}
 
 
 def has_header(type_name: str) -> bool:
