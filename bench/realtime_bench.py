@@ -4,7 +4,7 @@
 
 Runs ``config/graphs/closed_loop.yaml`` with the stand-in and ``policy_node`` in ``clock_mode: realtime`` (the
 shipped checkpoint of the task, tabletop VOS) and reads the stand-in's own ``/diagnostics`` (its realtime clock:
-achieved rate, step periods, late steps, the work per step) and the episodes' outcomes from its log. The bar:
+achieved rate, step periods, late steps, the work per step, for physics and for the camera) and the episodes' outcomes from its log. The bar:
 step period p99 ≤ 55 ms and no step later than 100 ms. Results: bench/results/realtime/.
 """
 
@@ -30,7 +30,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", default="lift", choices=["lift", "stack"])
     parser.add_argument("--episodes", type=int, default=3)
-    parser.add_argument("--name", default="realtime", help="results file name (bench/results/realtime/NAME.*)")
+    parser.add_argument("--name", help="results file name (bench/results/realtime/NAME.*; default realtime_TASK)")
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE", help="a sim_bridge parameter")
     args = parser.parse_args()
     from groot_common.runtime import configure_ros_environment, resolve_executable, ros_child_environment
@@ -59,9 +59,15 @@ def main() -> None:
     node = Node("realtime_bench")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    reports = []
-    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: reports.extend(
-        {kv.key: float(kv.value) for kv in s.values} for s in m.status if s.name.endswith("realtime clock")), 10)
+    reports = {"physics": [], "camera": []}   # the stand-in's two clocks, each report a window of statistics
+
+    def on_diagnostics(message) -> None:
+        for status in message.status:
+            for clock, suffix in (("physics", "sim_bridge: realtime clock"), ("camera", "sim_bridge: camera")):
+                if status.name == suffix:
+                    reports[clock].append({kv.key: float(kv.value) for kv in status.values})
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
     started = time.monotonic()
     try:
         while graph.poll() is None and time.monotonic() - started < 60 + 30 * args.episodes:
@@ -74,18 +80,26 @@ def main() -> None:
         rclpy.try_shutdown()
         log.close()
     episodes = [(int(i), s == "True", int(n)) for i, s, n in ENDED.findall(log_path.read_text())]
-    last = reports[-1] if reports else {}
-    worst = max((r.get("period_ms_max", 0.0) for r in reports), default=float("nan"))
-    p99 = max((r.get("period_ms_p99", 0.0) for r in reports), default=float("nan"))
-    table = ("| task | episodes (successes) | steps | achieved rate Hz | step period median / p99 / max ms | late steps "
-             "(> 100 ms) | work per step median / p99 ms |\n|---|---|---|---|---|---|---|\n"
-             f"| {args.task} | {len(episodes)} ({sum(e[1] for e in episodes)}) | {int(last.get('steps', 0))} | "
-             f"{last.get('rate_hz', float('nan')):.1f} | {last.get('period_ms_median', float('nan')):.1f} / "
-             f"{p99:.1f} / {worst:.1f} | {int(last.get('late_steps', 0))} | "
-             f"{last.get('work_ms_median', float('nan')):.1f} / {last.get('work_ms_p99', float('nan')):.1f} |")
-    save_results("realtime", args.name, f"Realtime stand-in in the closed-loop graph ({args.task}, the shipped "
+    nan = float("nan")
+    rows, worst_of = [], {}
+    for clock, unit in (("physics", "steps"), ("camera", "frames")):
+        windows = reports[clock]
+        last = windows[-1] if windows else {}
+        worst = max((r.get("period_ms_max", 0.0) for r in windows), default=nan)
+        p99 = max((r.get("period_ms_p99", 0.0) for r in windows), default=nan)
+        worst_of[clock] = (p99, worst)
+        rows.append(f"| {args.task} | {clock} | {len(episodes)} ({sum(e[1] for e in episodes)}) | "
+                    f"{int(last.get('steps', 0))} {unit} | {last.get('rate_hz', nan):.1f} | "
+                    f"{last.get('period_ms_median', nan):.1f} / {p99:.1f} / {worst:.1f} | "
+                    f"{int(last.get('late_steps', 0))} | {last.get('work_ms_median', nan):.1f} / "
+                    f"{last.get('work_ms_p99', nan):.1f} |")
+    table = ("| task | clock | episodes (successes) | count | achieved rate Hz | period median / p99 / max ms | "
+             "late (> 2 periods) | work median / p99 ms |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
+    p99, worst = worst_of["physics"]
+    save_results("realtime", args.name or f"realtime_{args.task}", f"Realtime stand-in in the closed-loop graph ({args.task}, the shipped "
                  "checkpoint, tabletop VOS, policy_node realtime; the stand-in's /diagnostics, worst window for p99 and "
-                 "max)", table, task=args.task, episodes=episodes, reports=reports[-5:], graph_exit=graph.returncode)
+                 "max)", table, task=args.task, episodes=episodes,
+                 reports={clock: windows[-5:] for clock, windows in reports.items()}, graph_exit=graph.returncode)
     held = p99 <= 55.0 and worst <= 100.0
     print(f"\nthe bar (period p99 <= 55 ms, no step > 100 ms): {'held' if held else 'not held'}; graph log: {log_path}")
     sys.exit(0 if held else 1)

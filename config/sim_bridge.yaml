@@ -8,6 +8,9 @@ sim_bridge:
     height: 224
     clock_mode: "lockstep"
     watchdog_timeout: 0.1
+    camera_rate: 20.0         # realtime: the camera thread's frames per second (lockstep: one frame per step)
+    realtime_priority: 60     # realtime: SCHED_FIFO priority of the physics thread (0 = default scheduler)
+    camera_priority: 30       # realtime: SCHED_FIFO priority of the camera thread, below policy_node's threads
     success_hold_steps: 10
     publish_sim_truth: true
     lockstep_giveup: 30.0     # s without a command for the current observation: the episode ends as a failure

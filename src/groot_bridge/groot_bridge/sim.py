@@ -19,6 +19,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from groot_bridge.scene_camera import SceneCamera, SceneState
 from groot_common.osc import ARM_JOINT_NAMES as ARM_JOINTS, CONTROL_HZ, FINGER_JOINT_NAMES as FINGER_JOINTS
 from groot_common.tasks import TASKS
 from groot_common.transforms import invert_transform, matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
@@ -171,15 +172,18 @@ class SimTask:
         """``action_noise``: std of Gaussian noise added to the executed translation (normalized units; 1 = 5 cm per
         step), drawn reproducibly per episode seed. Demonstrations collected with it show the expert correcting
         perturbed states while its recorded commands stay clean (DART, Laskey et al. 2017). ``render_masks``: also
-        render the instance segmentation (the ground-truth masks); a second render pass that nearly doubles a
-        step's time, so a stand-in nobody measures perception against leaves it out (the masks are then zero)."""
+        render the instance segmentation (the ground-truth masks), a second render pass, so a stand-in nobody
+        measures perception against leaves it out (the masks are then zero). The camera is a
+        :class:`~groot_bridge.scene_camera.SceneCamera` sampled where robosuite samples its own sensors (the 24th
+        of the step's 25 physics substeps); :meth:`make_camera` builds another one for rendering elsewhere, e.g. a
+        camera thread of its own."""
         if task not in TASKS:
             raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
         if not (16 <= width <= 1280 and 16 <= height <= 1280):
             raise ValueError(f"camera resolution {width}x{height}: expected 16..1280 pixels per side")
         self.task_name, self.spec = task, TASKS[task]
         self.camera, self.width, self.height = camera, int(width), int(height)
-        self.render = render
+        self.render = bool(render)
         self.render_masks = bool(render and render_masks)
         if not 0.0 <= float(action_noise) <= 1.0:
             raise ValueError(f"action noise {action_noise}: expected a standard deviation in [0, 1]")
@@ -191,11 +195,8 @@ class SimTask:
         from robosuite.controllers import load_composite_controller_config
         controller = load_composite_controller_config(robot="Panda")
         kwargs = dict(robots="Panda", controller_configs=controller, has_renderer=False,
-                      has_offscreen_renderer=render, use_camera_obs=render, control_freq=int(CONTROL_HZ),
+                      has_offscreen_renderer=False, use_camera_obs=False, control_freq=int(CONTROL_HZ),
                       hard_reset=False, horizon=100_000, ignore_done=True, reward_shaping=False, seed=self.seed)
-        if render:
-            kwargs.update(camera_names=[camera], camera_heights=self.height, camera_widths=self.width,
-                          camera_depths=True, camera_segmentations="instance" if self.render_masks else None)
         from robosuite.environments.base import REGISTERED_ENVS
         if distractor_set not in DISTRACTOR_SETS:
             raise ValueError(f"distractor set {distractor_set!r}: expected one of {', '.join(DISTRACTOR_SETS)}")
@@ -211,8 +212,10 @@ class SimTask:
         self._hold = 0
         self._start_heights: Optional[np.ndarray] = None
         self.last: Optional[Observation] = None
+        self.camera_sensor: Optional[SceneCamera] = None
         if render:
-            self._fast_render()
+            self.camera_sensor = self.make_camera()
+            self._add_camera_observables()
 
     # --- set-up ------------------------------------------------------------------------------------------
     def _mujoco_names(self) -> None:
@@ -223,8 +226,6 @@ class SimTask:
         if self.camera_id < 0:
             raise ValueError(f"camera {self.camera!r}: not in the {self.spec.env_name} scene")
         self.base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0_base")
-        instances = list(self.env.model.instances_to_ids.keys())
-        self._instance_index = {name: i + 1 for i, name in enumerate(instances)}  # segmentation value
         objects = [self.mujoco_object(name) for name in self.spec.objects]
         self._object_bodies = [self.sim.model.body_name2id(obj.root_body) for obj in objects]
         self._object_geoms = [[self.model.geom_name2id(g) for g in obj.contact_geoms + obj.visual_geoms]
@@ -253,15 +254,48 @@ class SimTask:
             "geom_rbound": m.geom_rbound.copy(), "geom_aabb": m._model.geom_aabb.copy(),
         }
 
-    def _fast_render(self) -> None:
-        """Reflections, shadows, skybox and MSAA off: ~3x faster under llvmpipe, images nearly identical."""
-        mujoco = self._mj
-        ctx = self.sim._render_context_offscreen
-        self.model.vis.quality.offsamples = 0
-        ctx.con.free()
-        ctx._set_mujoco_context_and_buffers()
-        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
-            ctx.scn.flags[flag] = 0
+    def geom_labels(self) -> np.ndarray:
+        """Annotation label of every geom (0 background, k = task object k, the robot last), from robosuite's
+        geom → instance map."""
+        labels = np.zeros(self.model._model.ngeom, np.uint8)
+        robot_id = len(self.spec.objects) + 1
+        for geom, instance in self.env.model.geom_ids_to_instances.items():
+            if instance in self.spec.objects:
+                labels[geom] = self.spec.objects.index(instance) + 1
+            elif instance in ROBOT_INSTANCES:
+                labels[geom] = robot_id
+        return labels
+
+    def make_camera(self, masks: Optional[bool] = None) -> SceneCamera:
+        """A camera of this scene's ``camera`` (with instance masks when ``masks``, default ``render_masks``). It
+        renders in the thread that uses it first; the model it shares must not change while it renders."""
+        masks = self.render_masks if masks is None else masks
+        return SceneCamera(self.model._model, self.camera_id, self.width, self.height,
+                           self.geom_labels() if masks else None)
+
+    def _add_camera_observables(self) -> None:
+        """The camera as robosuite observables (one render for color, depth and masks), so images are sampled on
+        robosuite's schedule, at the same physics substep as the joint states."""
+        from robosuite.utils.observables import Observable, sensor
+        name = self.camera
+
+        @sensor(modality="image")
+        def camera_image(obs_cache):
+            rgb, depth, labels = self.camera_sensor.render(self.sim.data._data)
+            obs_cache[f"{name}_depth_m"] = depth
+            obs_cache[f"{name}_labels"] = labels if labels is not None else np.zeros((self.height, self.width), np.uint8)
+            return rgb
+
+        def cached(key, dtype):
+            @sensor(modality="image")
+            def read(obs_cache):
+                return obs_cache[key] if key in obs_cache else np.zeros((self.height, self.width), dtype)
+            return read
+
+        for observable_name, fn in ((f"{name}_image", camera_image),
+                                    (f"{name}_depth_m", cached(f"{name}_depth_m", np.float32)),
+                                    (f"{name}_labels", cached(f"{name}_labels", np.uint8))):
+            self.env.add_observable(Observable(observable_name, fn, sampling_rate=self.env.control_freq))
 
     # --- perturbations -----------------------------------------------------------------------------------
     def workspace_centre(self) -> np.ndarray:
@@ -401,7 +435,6 @@ class SimTask:
             if sampler is not None:
                 sampler.rng = self.env.rng
                 stack.extend(getattr(sampler, "samplers", {}).values())
-        self._own_gl_context()
         self.env.reset()
         self.set_perturbation(self.perturbation)
         self._step, self._hold = 0, 0
@@ -416,7 +449,6 @@ class SimTask:
         if self.action_noise > 0:
             a = a.copy()
             a[:3] += self._noise_rng.normal(0.0, self.action_noise, 3)
-        self._own_gl_context()
         raw, _, _, _ = self.env.step(np.clip(a, -1.0, 1.0))
         self._step += 1
         self.last = self._observe(raw)
@@ -425,23 +457,19 @@ class SimTask:
     def observe(self) -> Observation:
         """The observation of the current state, rendered now (after setting the state directly, e.g. qpos +
         ``sim.forward()``); the step count is unchanged."""
-        self._own_gl_context()
         self.last = self._observe(raw=self.env._get_observations(force_update=True))
         return self.last
 
-    def _own_gl_context(self) -> None:
-        """robosuite renders (and frees its GL objects) in whichever GL context is current: with two SimTasks in
-        one process that would be the one created last, and the other would read garbage depth."""
-        context = getattr(self.sim, "_render_context_offscreen", None) if self.render else None
-        if context is not None:
-            context.gl_ctx.make_current()
+    def scene_state(self, stamp_ns: int = 0) -> SceneState:
+        """A copy of what a picture of the scene now depends on, for a camera rendering elsewhere."""
+        return SceneState.of(self.sim.data._data, stamp_ns=stamp_ns, step=self._step)
 
     def set_camera_rendering(self, enabled: bool) -> None:
         """Stop rendering the camera (moving the arm many steps between pictures) or start again; the observation
         holds zero images while it is off. Needs a task built with ``render=True``."""
-        if not self.env.has_offscreen_renderer:
+        if self.camera_sensor is None:
             raise ValueError("camera rendering: this SimTask was built with render=False")
-        for suffix in ("image", "depth") + (("segmentation_instance",) if self.render_masks else ()):
+        for suffix in ("image", "depth_m", "labels"):
             self.env.modify_observable(f"{self.camera}_{suffix}", "enabled", bool(enabled))
         self.render = bool(enabled)
 
@@ -460,12 +488,9 @@ class SimTask:
         ee[:3, :3] = quaternion_to_matrix(raw["robot0_eef_quat"])
         objects = np.stack([T_base_world @ self._body_pose_world(b) for b in self._object_bodies])
         if self.render:
-            rgb = np.ascontiguousarray(raw[f"{self.camera}_image"])
-            from robosuite.utils.camera_utils import get_real_depth_map
-            depth = np.ascontiguousarray(get_real_depth_map(self.sim, raw[f"{self.camera}_depth"])[..., 0]
-                                         ).astype(np.float32)
-            masks = (self._annotation_masks(raw[f"{self.camera}_segmentation_instance"][..., 0]) if self.render_masks
-                     else np.zeros((self.height, self.width), np.uint8))
+            rgb = raw[f"{self.camera}_image"]
+            depth = raw[f"{self.camera}_depth_m"]
+            masks = raw[f"{self.camera}_labels"]
         else:
             rgb = np.zeros((self.height, self.width, 3), np.uint8)
             depth = np.zeros((self.height, self.width), np.float32)
@@ -475,16 +500,6 @@ class SimTask:
                            finger_positions=np.asarray(raw["robot0_gripper_qpos"], dtype=np.float64),
                            ee_pose=T_base_world @ ee, object_poses=objects, target_pose=self._target_pose(T_base_world),
                            success=self._hold >= self.success_hold_steps, raw_success=raw_success)
-
-    def _annotation_masks(self, instance: np.ndarray) -> np.ndarray:
-        out = np.zeros(instance.shape, np.uint8)
-        for k, name in enumerate(self.spec.objects, start=1):
-            out[instance == self._instance_index[name]] = k
-        robot_id = len(self.spec.objects) + 1
-        for name in ROBOT_INSTANCES:
-            if name in self._instance_index:
-                out[instance == self._instance_index[name]] = robot_id
-        return out
 
     def _target_pose(self, T_base_world: np.ndarray) -> Optional[np.ndarray]:
         if self.task_name == "stack":
@@ -523,5 +538,6 @@ class SimTask:
         return invert_transform(self.base_pose_world()) @ world
 
     def close(self) -> None:
-        self._own_gl_context()   # MuJoCo frees its GL objects in the current context: it must be this task's
+        if self.camera_sensor is not None:
+            self.camera_sensor.close()
         self.env.close()

@@ -9,11 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from sensor_msgs.msg import Image
 
 from groot_common import topics
+from groot_common.diagnostics import DIAGNOSTICS_TOPIC
+from groot_common.messages import image_to_array, stamp_to_ns
+from groot_common.topics import SENSOR_DATA
 from groot_common.bags import bag_topics, deserialize, header_stamp_ns, iter_messages, open_bag
 from groot_common.runtime import resolve_executable
 from groot_common.testing import module_domain_id, spin_until
@@ -141,11 +146,21 @@ def test_realtime_bridge_holds_still_without_commands_and_follows_them(ros_conte
     node = Node("watchdog_probe", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
-    poses = []
+    poses, frames, clocks = [], [], set()
     node.create_subscription(PoseStamped, topics.EE_POSE.name, lambda m: poses.append(
         np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z])), topics.EE_POSE.qos)
+    node.create_subscription(Image, topics.CAMERA_DEPTH.name, lambda m: frames.append(
+        (stamp_to_ns(m.header.stamp), image_to_array(m).copy())), SENSOR_DATA)
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda m: clocks.update(
+        s.name for s in m.status if s.name.startswith("sim_bridge:")), 10)
     twist_pub = node.create_publisher(TwistStamped, topics.CMD_TWIST.name, topics.CMD_TWIST.qos)
     assert spin_until(executor, lambda: len(poses) > 20, timeout=90), bridge.output()
+    # the camera thread's frames: stamped in order, and a real depth image of the scene (table ~1 m away)
+    assert spin_until(executor, lambda: len(frames) > 10 and len(clocks) == 2, timeout=10), bridge.output()
+    stamps = [stamp for stamp, _ in frames]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    assert 500 < np.median(frames[-1][1]) < 3000
+    assert clocks == {"sim_bridge: realtime clock", "sim_bridge: camera"}
     still = np.ptp(np.stack(poses[-10:]), axis=0).max()
     assert still < 2e-3, f"arm drifted {still} m with no commands"
     assert bridge.wait_for_output("no command within 100 ms: holding still", timeout=5)
@@ -164,6 +179,7 @@ def test_realtime_bridge_holds_still_without_commands_and_follows_them(ros_conte
     assert spin_until(executor, lambda: len(poses) > count + 10, timeout=10)
     drift = np.ptp(np.stack(poses[-5:]), axis=0).max()
     assert drift < 2e-3, "the arm kept moving after commands stopped"
+    assert not np.array_equal(frames[0][1], frames[-1][1]), "the camera did not see the arm move"
     executor.shutdown()
     node.destroy_node()
 

@@ -243,8 +243,8 @@ def test_the_stand_in_has_magnitudes_for_every_named_setting_in_table_order():
 
 
 def test_leaving_out_the_mask_render_changes_no_camera_image():
-    """publish_sim_truth false skips the segmentation pass (nearly half a step's time): the color and depth images
-    stay identical, so evaluations that do not read /sim/masks are unchanged by it."""
+    """publish_sim_truth false skips the segmentation pass: the color and depth images stay identical, so
+    evaluations that do not read /sim/masks are unchanged by it."""
     with_masks, without = SimTask("lift", seed=3), SimTask("lift", seed=3, render_masks=False)
     pairs = [(with_masks.reset(seed=3), without.reset(seed=3))]
     action = np.array([0.3, -0.2, -0.5, 0, 0, 0, -1.0])

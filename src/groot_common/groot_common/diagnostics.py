@@ -14,8 +14,9 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 THROTTLE_S = 2.0
 
 
-def diagnostic_array(status: DiagnosticStatus, stamp) -> DiagnosticArray:
-    array = DiagnosticArray(status=[status])
+def diagnostic_array(status, stamp) -> DiagnosticArray:
+    """One DiagnosticStatus, or a list of them, in one message."""
+    array = DiagnosticArray(status=list(status) if isinstance(status, (list, tuple)) else [status])
     array.header.stamp = stamp
     return array
 

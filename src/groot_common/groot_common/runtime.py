@@ -221,6 +221,25 @@ def single_threaded_blas(env: Optional[MutableMapping[str, str]] = None) -> None
     (os.environ if env is None else env).setdefault(BLAS_THREADS_VAR, "1")
 
 
+#: CPython's GIL switch interval in a process whose realtime thread shares the GIL with a busy worker thread: at the
+#: default 5 ms the realtime thread could wait that long for the GIL each time it wakes (period jitter).
+REALTIME_SWITCH_INTERVAL_S = 0.0005
+
+
+def raise_thread_priority(logger, priority: int, what: str, thread_id: int = 0) -> bool:
+    """Run thread ``thread_id`` (native id; 0 = the calling thread) under SCHED_FIFO at ``priority``, as
+    ros2_control's controller manager runs its loop. Needs CAP_SYS_NICE; without it ``logger`` warns and the
+    thread stays on the default scheduler (False)."""
+    try:
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as error:
+        logger.warning(f"{what} thread: SCHED_FIFO priority {priority} refused ({error}); it runs on the default "
+                       "scheduler")
+        return False
+    logger.info(f"{what} thread at SCHED_FIFO priority {priority}")
+    return True
+
+
 def executor_kind(env: Optional[Mapping[str, str]] = None) -> str:
     """The executor a node process spins (:data:`EXECUTOR_VAR`): ``events`` or ``single``."""
     kind = (os.environ if env is None else env).get(EXECUTOR_VAR, DEFAULT_EXECUTOR)

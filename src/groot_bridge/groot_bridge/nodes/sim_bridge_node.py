@@ -7,13 +7,17 @@ Publishes the camera (color rgb8, depth 16UC1 mm, camera_info), its true ``T_bas
 pick_place_can). Takes ``/groot/cmd/twist`` + ``/groot/cmd/gripper``.
 
 Clocks (docs/simulation.md): ``lockstep`` publishes an observation and ``/clock`` and steps only when the twist stamped
-with that observation's stamp arrives (deterministic under any load); ``realtime`` steps at 20 Hz of wall time
-with the newest command (zero-order hold) and holds still when no command arrived within ``watchdog_timeout``.
+with that observation's stamp arrives (deterministic under any load); ``realtime`` steps physics at 20 Hz of wall
+time with the newest command (zero-order hold), holds still when no command arrived within ``watchdog_timeout``,
+and leaves the camera to a thread of its own (:class:`groot_bridge.camera_thread.CameraThread`) that exposes
+frames of the newest state at ``camera_rate``.
 """
 
 from __future__ import annotations
 
 import json
+import sys
+import threading
 import time
 from dataclasses import asdict, fields
 from typing import Optional
@@ -31,6 +35,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float32, String
 from std_srvs.srv import Trigger
 
+from groot_bridge.camera_thread import CameraFrame, CameraThread
 from groot_bridge.commands import check_twist_command
 from groot_bridge.settings import SETTINGS, perturbation_for
 from groot_bridge.step_timing import StepTiming
@@ -43,7 +48,7 @@ from groot_common.messages import (array_to_image, intrinsics_to_camera_info, ma
                                        matrix_to_pose, matrix_to_transform, ns_to_stamp, stamp_to_ns)
 from groot_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from groot_common.safety import INVALID, StreamGuard
-from groot_common.runtime import describe, node_main
+from groot_common.runtime import REALTIME_SWITCH_INTERVAL_S, describe, node_main, raise_thread_priority
 from groot_common.topics import LATCHED, SENSOR_DATA, TopicSpec
 
 #: How each Perturbation field travels as a ROS parameter.
@@ -79,6 +84,17 @@ class SimBridgeNode(Node):
         width = p("width", 224, describe("image width", min=16, max=1280, integer=True, read_only=True)).value
         height = p("height", 224, describe("image height", min=16, max=1280, integer=True, read_only=True)).value
         self.clock_mode = p("clock_mode", "lockstep", describe("lockstep | realtime", read_only=True)).value
+        self.camera_rate = p("camera_rate", 20.0, describe(
+            "realtime: frames per second the camera exposes (its own thread, from the newest physics state); "
+            "lockstep renders one frame per step", min=1.0, max=60.0, read_only=True)).value
+        self.realtime_priority = p("realtime_priority", 60, describe(
+            "realtime: SCHED_FIFO priority (1-99) of the physics thread, as a robot's controller runs above the "
+            "policy host's work (needs CAP_SYS_NICE, else a warning and the default scheduler); 0 = the default "
+            "scheduler", min=0, max=99, integer=True, read_only=True)).value
+        self.camera_priority = p("camera_priority", 30, describe(
+            "realtime: SCHED_FIFO priority (1-99) of the camera thread (a camera exposes on its own clock whatever "
+            "the host runs), below the physics and policy_node's threads; 0 = the default scheduler",
+            min=0, max=99, integer=True, read_only=True)).value
         self.watchdog_timeout = p("watchdog_timeout", 0.1, describe(
             "realtime: hold still when the newest command is older than this (s)", min=0.01, max=5.0)).value
         self.episodes = p("episodes", 0, describe(
@@ -107,7 +123,7 @@ class SimBridgeNode(Node):
             max=3600.0)).value
         self.publish_truth = p("publish_sim_truth", True, describe(
             "publish /sim/masks and /sim/object_poses (perception measurement, the oracle VOS, the scripted expert); "
-            "false also skips rendering the masks, nearly halving a step's time")).value
+            "false also skips rendering the masks (a second render pass)")).value
         setting = p("setting", "canonical", describe(f"generalization setting: {', '.join(SETTINGS)}")).value
         self.perturbation = self._declare_perturbation(setting)
         if self.clock_mode not in ("lockstep", "realtime"):
@@ -157,7 +173,18 @@ class SimBridgeNode(Node):
             # Steps run in a timer, not in the twist callback, so that a gripper value published just before the
             # twist is taken in the same step whichever message the executor delivers first.
             self.timer = self.create_timer(0.002, self.lockstep_tick)
+            self.camera = None
         else:
+            self.sim.set_camera_rendering(False)   # physics steps alone; the camera thread renders
+            self.model_lock = threading.Lock()     # a reset edits the model the camera renders
+            setup = ((lambda: raise_thread_priority(self.get_logger(), self.camera_priority, "camera"))
+                     if self.camera_priority else None)
+            self.camera = CameraThread(self.sim.make_camera, self.camera_rate, self.publish_frame, self.now_ns,
+                                       self.model_lock, thread_setup=setup)
+            self.camera.start()
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)   # the camera thread's Python work holds the GIL
+            if self.realtime_priority:
+                raise_thread_priority(self.get_logger(), self.realtime_priority, "physics")
             self.timer = self.create_timer(1.0 / CONTROL_HZ, self.realtime_tick)
             self.timing = StepTiming(1.0 / CONTROL_HZ, late_after_s=2.0 / CONTROL_HZ)
             self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QoSProfile(depth=10))
@@ -191,7 +218,12 @@ class SimBridgeNode(Node):
         return perturbation_for(setting, **overrides)
 
     def startup_tick(self) -> None:
-        """Start the first episode once every ``wait_for_topics`` entry has a subscriber."""
+        """Start the first episode once every ``wait_for_topics`` entry has a subscriber (and, realtime, the camera
+        is open: opening it holds the GIL for a few hundred ms, which no running episode may pay)."""
+        if self.camera is not None and not self.camera.ready.is_set():
+            return
+        if self.camera is not None and self.camera.fault is not None:
+            raise RuntimeError(f"the camera could not be opened: {self.camera.fault}")
         publishers = {p.topic_name: p for p in self.publishers}
         waiting = [t for t in self.wait_for_topics if t not in publishers or publishers[t].get_subscription_count() == 0]
         if waiting:
@@ -203,7 +235,11 @@ class SimBridgeNode(Node):
     # --- episodes ------------------------------------------------------------------------------------------
     def start_episode(self) -> None:
         seed = self.seed + self.episode_index
-        observation = self.sim.reset(seed=seed)
+        if self.camera is None:
+            observation = self.sim.reset(seed=seed)
+        else:
+            with self.model_lock:
+                observation = self.sim.reset(seed=seed)
         self.gripper, self.pending, self.latest = -1.0, None, None
         self.commands.forget("command")   # a command from the previous episode must not move this one
         self.episode_active = True
@@ -216,6 +252,8 @@ class SimBridgeNode(Node):
 
     def end_episode(self, success: bool) -> None:
         self.episode_active = False
+        if self.camera is not None:
+            self.camera.pause()
         # stamp_ns of the end event = the final observation's stamp: the recorder's episode window closes there.
         self.publish_episode("end", seed=self.seed + self.episode_index, success=bool(success),
                              steps=int(self.sim.last.step))
@@ -254,23 +292,34 @@ class SimBridgeNode(Node):
             self.clock_pub.publish(Clock(clock=ns_to_stamp(self.sim_time_ns)))
         stamp = self.now_ns()
         self.observation_stamp_ns = stamp
-        header = make_header(stamp, CAMERA_FRAME)
-        intrinsics = CameraIntrinsics(self.sim.width, self.sim.height, self.sim.intrinsics_matrix())
-        self.color_pub.publish(array_to_image(obs.rgb, "rgb8", header=header))
-        self.depth_pub.publish(array_to_image(depth_to_millimetres(obs.depth_m), "16UC1", header=header))
-        self.info_pub.publish(intrinsics_to_camera_info(intrinsics, header=header))
+        if self.camera is None:
+            self.publish_camera(obs.rgb, obs.depth_m, obs.masks, stamp)
+        else:
+            self.camera.post(self.sim.scene_state(stamp))
         self.joints_pub.publish(make_joint_state(ARM_JOINTS + FINGER_JOINTS,
                                                  np.concatenate([obs.joint_positions, obs.finger_positions]),
                                                  stamp_ns=stamp))
         ee = PoseStamped(header=make_header(stamp, BASE_FRAME), pose=matrix_to_pose(obs.ee_pose))
         self.ee_pub.publish(ee)
         if self.publish_truth:
-            self.masks_pub.publish(array_to_image(obs.masks, "mono8", header=header))
             poses = PoseArray(header=make_header(stamp, BASE_FRAME))
             poses.poses = [matrix_to_pose(p) for p in obs.object_poses]
             if obs.target_pose is not None:
                 poses.poses.append(matrix_to_pose(obs.target_pose))
             self.poses_pub.publish(poses)
+
+    def publish_frame(self, frame: CameraFrame) -> None:
+        """The camera thread's frame (realtime), in that thread: rclpy publishers may be used from any thread."""
+        self.publish_camera(frame.rgb, frame.depth_m, frame.masks, frame.stamp_ns)
+
+    def publish_camera(self, rgb: np.ndarray, depth_m: np.ndarray, masks: Optional[np.ndarray], stamp: int) -> None:
+        header = make_header(stamp, CAMERA_FRAME)
+        intrinsics = CameraIntrinsics(self.sim.width, self.sim.height, self.sim.intrinsics_matrix())
+        self.color_pub.publish(array_to_image(rgb, "rgb8", header=header))
+        self.depth_pub.publish(array_to_image(depth_to_millimetres(depth_m), "16UC1", header=header))
+        self.info_pub.publish(intrinsics_to_camera_info(intrinsics, header=header))
+        if self.publish_truth and masks is not None:
+            self.masks_pub.publish(array_to_image(masks, "mono8", header=header))
 
     # --- commands ---------------------------------------------------------------------------------------
     def on_gripper(self, msg: Float32) -> None:
@@ -327,6 +376,8 @@ class SimBridgeNode(Node):
         self.advance(action)
 
     def realtime_tick(self) -> None:
+        if self.camera.fault is not None:
+            raise RuntimeError(f"the camera thread failed ({self.camera.fault}): no more frames")
         if not self.episode_active:
             return
         violation = self.commands.violation(time.monotonic())
@@ -343,22 +394,28 @@ class SimBridgeNode(Node):
                 self.get_logger().warning(f"{what}: holding still")
             self.stalled = True
             action = self.hold_action()
-        start = time.monotonic()
+        start, episode = time.monotonic(), self.episode_index
         self.advance(action)
         self.timing.record(start, time.monotonic() - start)
-        if not self.episode_active:
-            self.timing.reset_gap()
+        if self.episode_index != episode:   # the episode ended (and the next may have been reset) in this tick:
+            self.timing.reset_gap()         # the pause before the next step is not a late step
 
     def publish_diagnostics(self) -> None:
-        """The realtime clock as the robot would see it: achieved rate, step periods, late steps, work per step."""
-        stats = self.timing.statistics()
-        status = DiagnosticStatus(name=f"{self.get_name()}: realtime clock")
-        late = stats["period_ms_max"] > 1e3 * self.timing.late_after_s
+        """The realtime clock as the robot would see it (achieved rate, step periods, late steps, work per step),
+        for physics and for the camera."""
+        statuses = [self.timing_status("realtime clock", self.timing, "steps"),
+                    self.timing_status("camera", self.camera.timing, "frames")]
+        self.diagnostics_pub.publish(diagnostic_array(statuses, self.get_clock().now().to_msg()))
+
+    def timing_status(self, what: str, timing: StepTiming, unit: str) -> DiagnosticStatus:
+        stats = timing.statistics()
+        status = DiagnosticStatus(name=f"{self.get_name()}: {what}")
+        late = stats["period_ms_max"] > 1e3 * timing.late_after_s
         status.level = DiagnosticStatus.WARN if late else DiagnosticStatus.OK
-        status.message = (f"{stats['rate_hz']:.1f} Hz, {int(stats['late_steps'])} late steps"
-                          if stats["rate_hz"] == stats["rate_hz"] else "no steps yet")
+        status.message = (f"{stats['rate_hz']:.1f} Hz, {int(stats['late_steps'])} late {unit}"
+                          if stats["rate_hz"] == stats["rate_hz"] else f"no {unit} yet")
         status.values = [KeyValue(key=k, value=f"{v:.3f}") for k, v in stats.items()]
-        self.diagnostics_pub.publish(diagnostic_array(status, self.get_clock().now().to_msg()))
+        return status
 
     def advance(self, action: np.ndarray) -> None:
         observation = self.sim.step(action)
@@ -372,6 +429,8 @@ class SimBridgeNode(Node):
         if self.episode_active and self.context.ok():   # after SIGINT the context may already be shut down
             self.publish_episode("end", seed=self.seed + self.episode_index, success=bool(self.sim.last.success),
                                  steps=int(self.sim.last.step), interrupted=True)
+        if self.camera is not None:
+            self.camera.stop()
         self.sim.close()
 
 

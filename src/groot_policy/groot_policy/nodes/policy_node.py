@@ -17,7 +17,6 @@ and every ``/groot/episode`` start clear the history. Per-tick timing and comman
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from collections import OrderedDict, deque
@@ -39,7 +38,8 @@ from groot_common import topics
 from groot_common.messages import (cloud_to_object_points, depth_to_metres, image_to_array, joint_positions,
                                    new_episode_id, stamp_to_ns)
 from groot_common.osc import ARM_JOINT_NAMES, CONTROL_HZ, FINGER_JOINT_NAMES
-from groot_common.runtime import declare_parameters, node_main, parameter
+from groot_common.runtime import (REALTIME_SWITCH_INTERVAL_S, declare_parameters, node_main, parameter,
+                                  raise_thread_priority)
 from groot_common.sync import StampSynchronizer
 from groot_policy.checkpoint import load_checkpoint
 from groot_common.safety import INVALID, NonFiniteCommand, bounds_problem, check_command, finite_problem
@@ -53,9 +53,6 @@ JOINTS, EE_POSE = "joint_states", "ee_pose"   # the state streams the safety rul
 FAULT_EXIT = 3   # the node's exit code when the policy itself fails (a non-finite command)
 JOINT_BUFFER = 64   # joint states kept to match a frame's stamp (the arm publishes faster than the camera)
 DIAGNOSTICS_TOPIC = "/diagnostics"
-# The worker thread's inference holds the GIL between torch ops; at CPython's default 5 ms switch interval the
-# control timer could wait that long for it (command period jitter).
-SWITCH_INTERVAL_S = 0.0005
 
 
 @dataclass(frozen=True)
@@ -234,7 +231,7 @@ class TimerMode:
 
     def __init__(self, node: "PolicyNode", p: PolicyNodeParameters) -> None:
         self.node = node
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)   # the worker holds the GIL between torch ops
         node.acting = BackgroundActing(node.loop)
         node.phase = PhaseLock(1.0 / p.rate_hz, p.phase_margin, p.phase_slew, quantile=p.phase_quantile)
 
@@ -297,9 +294,9 @@ class PolicyNode(Node):
         else:
             self.mode = TimerMode(self, p)
         if p.realtime_priority and p.clock_mode == "realtime":
-            self.raise_priority(p.realtime_priority, 0, "control timer")   # 0: this (the executor's) thread
+            raise_thread_priority(self.get_logger(), p.realtime_priority, "control timer")   # this, the executor's thread
         if p.inference_priority and self.acting is not None:
-            self.raise_priority(p.inference_priority, self.acting.native_id, "inference worker")
+            raise_thread_priority(self.get_logger(), p.inference_priority, "inference worker", self.acting.native_id)
         self.tick_times: "deque[float]" = deque(maxlen=2000)   # when the timer published (jitter, diagnostics)
         self.joints: "OrderedDict[int, Tuple[np.ndarray, np.ndarray]]" = OrderedDict()
         self.ee_positions: "OrderedDict[int, np.ndarray]" = OrderedDict()
@@ -331,15 +328,6 @@ class PolicyNode(Node):
         self.get_logger().info(f"policy from {p.checkpoint} ({net.config.name}, {net.config.observation}, "
                                f"{metadata.get('epoch', '?')} epochs), {p.clock_mode}, {p.sampling}, "
                                f"{'enabled' if p.enabled else 'disabled: call ~/enable'}")
-
-    def raise_priority(self, priority: int, thread_id: int, what: str) -> None:
-        try:
-            os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as error:
-            self.get_logger().warning(f"{what} thread: SCHED_FIFO priority {priority} refused ({error}); it runs "
-                                      "on the default scheduler")
-            return
-        self.get_logger().info(f"{what} thread at SCHED_FIFO priority {priority}")
 
     def warm_up_network(self, config, workspace) -> None:
         """One act on a synthetic observation, so the first real tick does not pay torch's lazy initialization
