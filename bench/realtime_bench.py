@@ -92,9 +92,15 @@ def main() -> None:
                     f"{int(last.get('steps', 0))} {unit} | {last.get('rate_hz', nan):.1f} | "
                     f"{last.get('period_ms_median', nan):.1f} / {p99:.1f} / {worst:.1f} | "
                     f"{int(last.get('late_steps', 0))} | {last.get('work_ms_median', nan):.1f} / "
-                    f"{last.get('work_ms_p99', nan):.1f} |")
+                    f"{last.get('work_ms_p99', nan):.1f} | " + (
+                        f"{100 * last.get('steps_one_command', nan):.0f} / {100 * last.get('steps_repeated', nan):.0f}"
+                        f" / {last.get('commands_lost_per_step', nan):.2f} | "
+                        f"{last.get('command_age_ms_median', nan):.0f} / {last.get('command_age_ms_p99', nan):.0f} |"
+                        if clock == "physics" else "— | — |"))
     table = ("| task | clock | episodes (successes) | count | achieved rate Hz | period median / p99 / max ms | "
-             "late (> 2 periods) | work median / p99 ms |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
+             "late (> 2 periods) | work median / p99 ms | steps with one new command % / with none (repeated) % / "
+             "commands lost per step | applied command's observation age median / p99 ms |\n"
+             "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
     p99, worst = worst_of["physics"]
     save_results("realtime", args.name or f"realtime_{args.task}", f"Realtime stand-in in the closed-loop graph ({args.task}, the shipped "
                  "checkpoint, tabletop VOS, policy_node realtime; the stand-in's /diagnostics, worst window for p99 and "

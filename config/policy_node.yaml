@@ -4,6 +4,8 @@ policy_node:
   ros__parameters:
     clock_mode: "realtime"
     rate_hz: 20.0
+    robot_state: "newest"     # realtime: pair each frame with the robot's state when the network acts (frame: the
+                              # state stamped with the frame, as in the demonstrations)
     enabled: false
     warmup_observations: 0
     stale_after: 0.085        # realtime: an input stream (points, joint states, end-effector pose) whose newest valid

@@ -8,7 +8,8 @@ sim_bridge:
     height: 224
     clock_mode: "lockstep"
     watchdog_timeout: 0.1
-    camera_rate: 20.0         # realtime: the camera thread's frames per second (lockstep: one frame per step)
+    camera_trigger: "free"    # realtime: expose at camera_rate on the camera's own clock (step: as each physics state is reached)
+    camera_rate: 20.0         # realtime, camera_trigger free: frames per second
     realtime_priority: 60     # realtime: SCHED_FIFO priority of the physics thread (0 = default scheduler)
     camera_priority: 30       # realtime: SCHED_FIFO priority of the camera thread, below policy_node's threads
     success_hold_steps: 10

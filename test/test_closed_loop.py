@@ -60,6 +60,32 @@ def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsy
     assert groot_eval(["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(tmp_path),
                        "--out", str(tmp_path / "o")]) == 2
     assert "annotation.yaml: not found" in capsys.readouterr().err
+    annotation = tmp_path / "annotation"
+    annotation.mkdir()
+    (annotation / "annotation.yaml").write_text("objects: []\n")
+    base = ["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+            "--out", str(tmp_path / "o")]
+    assert groot_eval(base + ["--fault", "dropped-frames"]) == 2
+    assert "--fault dropped-frames: a fault of when frames arrive; expected --clock realtime" in capsys.readouterr().err
+    assert groot_eval(base + ["--clock", "realtime", "--policy", "clock_mode=lockstep"]) == 2
+    assert "contradicts --clock realtime" in capsys.readouterr().err
+    assert groot_eval(base + ["--fault", "depth-noise", "--sim", "depth_noise=0.01"]) == 2
+    assert "set by --fault depth-noise already" in capsys.readouterr().err
+
+
+def test_a_realtime_cell_with_a_fault_is_its_own_row(tmp_path, tiny_lift_checkpoint, ros_env, domain_id):
+    """--clock realtime --fault NAME: the graph runs realtime with the fault's magnitudes, as method
+    <method>+realtime+NAME beside the lockstep rows."""
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
+    out = tmp_path / "eval"
+    assert groot_eval(["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+                       "--episodes", "1", "--sim", "horizon=10", "--clock", "realtime", "--fault", "dropped-frames",
+                       "--out", str(out), "--domain-id", str(domain_id), "--cell-timeout", "240"]) == 0
+    cell = json.loads((out / "cells" / "groot+realtime+dropped-frames" / "canonical" / "seed0.json").read_text())
+    assert cell["spec"]["sim_parameters"] == {"horizon": "10", "clock_mode": "realtime", "frame_drop": "0.2"}
+    assert cell["spec"]["policy_parameters"] == {"clock_mode": "realtime"}
+    assert cell["episodes"][0]["steps"] == 10
+    assert "groot+realtime+dropped-frames" in (out / "table.md").read_text()
 
 
 def test_a_cell_another_run_holds_is_not_run_twice(tmp_path, tiny_lift_checkpoint, capsys):

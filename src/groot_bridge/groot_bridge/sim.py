@@ -58,6 +58,11 @@ class Perturbation:
     object_scale: float = 1.0              # task objects scaled (size)
     object_aspect: float = 1.0             # boxes stretched along x, squashed along y (shape within the category)
     object_rgba: Optional[Tuple[Tuple[float, float, float, float], ...]] = None  # colours, used in turn per object
+    # The camera bumped after calibration: it moves, the extrinsics the stand-in publishes (what calibration said)
+    # do not. Yaw about the vertical through the camera, pitch about its image x axis (positive = looking down).
+    camera_bump_shift: Tuple[float, float, float] = (0.0, 0.0, 0.0)   # metres, world frame
+    camera_bump_yaw_deg: float = 0.0
+    camera_bump_pitch_deg: float = 0.0
 
     def is_canonical(self) -> bool:
         return self == Perturbation()
@@ -319,13 +324,17 @@ class SimTask:
             raise ValueError(f"distractors: expected 0..{MAX_DISTRACTORS}, got {perturbation.distractors}")
         if not 0.5 <= perturbation.object_scale <= 2.0 or not 0.5 <= perturbation.object_aspect <= 2.0:
             raise ValueError("object_scale and object_aspect: expected values in 0.5..2.0")
-        camera_moved = perturbation.camera_yaw_deg or perturbation.camera_pitch_deg or any(perturbation.camera_shift)
+        camera_moved = (perturbation.camera_yaw_deg or perturbation.camera_pitch_deg or any(perturbation.camera_shift)
+                        or perturbation.camera_bump_yaw_deg or perturbation.camera_bump_pitch_deg
+                        or any(perturbation.camera_bump_shift))
         if camera_moved and self.model._model.cam_bodyid[self.camera_id] != 0:
             raise ValueError(f"camera perturbations: camera {self.camera!r} is mounted on the robot; only a fixed "
                              f"(world) camera can be moved about the workspace")
         # Camera: rotate the canonical world pose about the workspace centre.
         m.cam_pos[self.camera_id], m.cam_quat[self.camera_id] = c["cam_pos"], c["cam_quat"]
-        m.cam_pos[self.camera_id], m.cam_quat[self.camera_id] = self._rotated_camera(perturbation)
+        self._calibrated_camera = self._rotated_camera(perturbation)
+        m.cam_pos[self.camera_id], m.cam_quat[self.camera_id] = self._bumped_camera(*self._calibrated_camera,
+                                                                                      perturbation)
         # Background: materials, textures, lights.
         m.mat_rgba[:], m.mat_texid[:] = c["mat_rgba"], c["mat_texid"]
         role = mujoco.mjtTextureRole.mjTEXROLE_RGB
@@ -390,6 +399,17 @@ class SimTask:
         new_pos = centre + offset + np.asarray(p.camera_shift, dtype=np.float64)
         qx, qy, qz, qw = matrix_to_quaternion(rot)
         return new_pos, np.array([qw, qx, qy, qz])
+
+    @staticmethod
+    def _bumped_camera(pos: np.ndarray, quat_wxyz: np.ndarray, p: Perturbation) -> Tuple[np.ndarray, np.ndarray]:
+        w, x, y, z = quat_wxyz
+        rot = quaternion_to_matrix([x, y, z, w])   # world <- MuJoCo camera (x right, y up, looking along -z)
+        if p.camera_bump_pitch_deg:   # about the camera's own x axis; looking down is a negative turn there
+            rot = rot @ rotation_about_axis([1.0, 0.0, 0.0], -np.deg2rad(p.camera_bump_pitch_deg))
+        if p.camera_bump_yaw_deg:
+            rot = rotation_about_axis([0.0, 0.0, 1.0], np.deg2rad(p.camera_bump_yaw_deg)) @ rot
+        qx, qy, qz, qw = matrix_to_quaternion(rot)
+        return np.asarray(pos, np.float64) + np.asarray(p.camera_bump_shift, np.float64), np.array([qw, qx, qy, qz])
 
     def distractor_region(self) -> Tuple[np.ndarray, np.ndarray]:
         """World xy rectangle (low, high) where distractors may stand: the free table, or the source bin."""
@@ -535,6 +555,17 @@ class SimTask:
         world[:3, 3] = self.sim.data.cam_xpos[self.camera_id]
         # MuJoCo cameras look along -z with y up; the optical frame flips y and z.
         world[:3, :3] = self.sim.data.cam_xmat[self.camera_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+        return invert_transform(self.base_pose_world()) @ world
+
+    def calibrated_camera_pose_base(self) -> np.ndarray:
+        """``T_base_camera`` as calibrated: the camera's pose before a ``camera_bump_*`` moved it (= the true pose
+        without one). What the stand-in publishes as the extrinsics."""
+        if self.model._model.cam_bodyid[self.camera_id] != 0:
+            return self.camera_pose_base()   # a camera on the robot is never perturbed
+        pos, (w, x, y, z) = self._calibrated_camera
+        world = np.eye(4)
+        world[:3, 3] = pos
+        world[:3, :3] = quaternion_to_matrix([x, y, z, w]) @ np.diag([1.0, -1.0, -1.0])
         return invert_transform(self.base_pose_world()) @ world
 
     def close(self) -> None:

@@ -3,12 +3,16 @@
 The realtime stand-in reports these on ``/diagnostics`` (docs/simulation.md): a step is *late* when it starts more
 than ``late_after_s`` after the one before it (a robot does not wait, so a late step is time the policy's command
 was applied for longer than it was meant to be).
+
+A loop that applies the newest command (zero-order hold) also counts, per step, how many commands arrived since
+the step before: one is the intended case; none means the previous command was applied again (a repeated step of
+motion); more than one means all but the newest were never applied (lost).
 """
 
 from __future__ import annotations
 
 from collections import deque
-from typing import Deque, Dict
+from typing import Deque, Dict, Optional
 
 import numpy as np
 
@@ -23,17 +27,28 @@ class StepTiming:
         self.work_ms: Deque[float] = deque(maxlen=window)    # time each step took (physics, render, publish)
         self.steps = 0
         self.late = 0
+        self.commands: Deque[int] = deque(maxlen=window)   # commands that arrived before each step
+        self.command_age_ms: Deque[float] = deque(maxlen=window)   # age of the applied command's observation
 
-    def record(self, start_s: float, work_s: float) -> None:
+    def record(self, start_s: float, work_s: float, commands: Optional[int] = None,
+               command_age_s: Optional[float] = None) -> None:
+        """One step: when it started, how long it took, how many commands arrived since the step before, and how
+        old the observation was that the command it applied answered (its stamp against this step's start)."""
         if self.starts and start_s - self.starts[-1] > self.late_after_s:
             self.late += 1
         self.starts.append(float(start_s))
         self.work_ms.append(1e3 * float(work_s))
+        if commands is not None:
+            self.commands.append(int(commands))
+        if command_age_s is not None:
+            self.command_age_ms.append(1e3 * float(command_age_s))
         self.steps += 1
 
     def reset_gap(self) -> None:
         """Between episodes: the pause for a reset is not a late step."""
         self.starts.clear()
+        self.commands.clear()
+        self.command_age_ms.clear()
 
     def statistics(self) -> Dict[str, float]:
         periods = np.diff(np.asarray(self.starts)) * 1e3
@@ -46,4 +61,17 @@ class StepTiming:
                 "period_ms_p99": float(np.percentile(periods, 99)) if periods.size else nan,
                 "period_ms_max": float(periods.max()) if periods.size else nan,
                 "work_ms_median": float(np.median(work)) if work.size else nan,
-                "work_ms_p99": float(np.percentile(work, 99)) if work.size else nan}
+                "work_ms_p99": float(np.percentile(work, 99)) if work.size else nan,
+                **self.command_statistics()}
+
+    def command_statistics(self) -> Dict[str, float]:
+        """Shares of the window's steps with exactly one new command, none (the previous one repeated), and the
+        commands lost to a newer one before any step applied them, per step."""
+        counts, ages = np.asarray(self.commands), np.asarray(self.command_age_ms)
+        stats = {}
+        if counts.size:
+            stats.update(steps_one_command=float(np.mean(counts == 1)), steps_repeated=float(np.mean(counts == 0)),
+                         commands_lost_per_step=float(np.mean(np.maximum(counts - 1, 0))))
+        if ages.size:
+            stats.update(command_age_ms_median=float(np.median(ages)), command_age_ms_p99=float(np.percentile(ages, 99)))
+        return stats

@@ -120,9 +120,23 @@ def state(step):
     return SceneState(np.zeros(1), np.zeros((0, 3)), np.zeros((0, 4)), stamp_ns=step, step=step)
 
 
-def test_the_camera_thread_exposes_the_newest_state_at_its_rate_and_stops():
+def test_a_triggered_camera_exposes_each_state_once_stamped_with_it():
     camera, frames = FakeCamera(), []
-    thread = CameraThread(lambda: camera, 50.0, frames.append, time.monotonic_ns, threading.Lock())
+    thread = CameraThread(lambda: camera, 20.0, frames.append, time.monotonic_ns, threading.Lock(), trigger="step")
+    thread.start()
+    assert thread.ready.wait(5)
+    for step in range(1, 8):
+        thread.post(state(step))
+        time.sleep(0.03)
+    time.sleep(0.1)   # no new state: no new frame
+    thread.stop()
+    assert [f.state.step for f in frames] == list(range(1, 8))
+    assert [f.stamp_ns for f in frames] == list(range(1, 8))   # the state's stamp, not the render time
+
+
+def test_a_free_running_camera_exposes_the_newest_state_at_its_rate_and_stops():
+    camera, frames = FakeCamera(), []
+    thread = CameraThread(lambda: camera, 50.0, frames.append, time.monotonic_ns, threading.Lock(), trigger="free")
     thread.start()
     assert thread.ready.wait(5)
     time.sleep(0.1)
@@ -160,3 +174,5 @@ def test_a_render_failure_stops_the_frames_and_is_kept():
 def test_a_camera_rate_outside_its_range_is_refused():
     with pytest.raises(ValueError, match="camera rate 500"):
         CameraThread(FakeCamera, 500.0, print, time.monotonic_ns, threading.Lock())
+    with pytest.raises(ValueError, match="camera trigger 'hardware'"):
+        CameraThread(FakeCamera, 20.0, print, time.monotonic_ns, threading.Lock(), trigger="hardware")

@@ -1,5 +1,5 @@
-"""The simulated tasks and the generalization settings by name: the one definition the stand-in, the
-evaluation and the benchmarks share.
+"""The simulated tasks, the generalization settings and the deployment faults by name: the one definition the
+stand-in, the evaluation and the benchmarks share.
 
 A task's objects are listed in annotation order: mask id k (1-based) is the k-th object, and the robot comes
 after them when it is annotated. The magnitudes of each setting live with the stand-in
@@ -35,8 +35,27 @@ TASKS: Dict[str, TaskSpec] = {
 SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard",
                                   "new-object")
 
+#: The faults a deployment brings, by name: the stand-in parameters (docs/simulation.md) and magnitudes each
+#: sets; ``groot_eval --fault NAME`` runs them (rows ``<method>+NAME``). The frame faults need the realtime clock.
+FAULTS: Dict[str, Dict[str, str]] = {
+    # an RGB-D camera's depth: 2 mm at 1 m, growing with distance squared (the table is 1.0-1.6 m away)
+    "depth-noise": {"depth_noise": "0.002"},
+    # no depth on half the pixels at depth edges and on dark or saturated surfaces
+    "depth-holes": {"depth_edge_holes": "0.5", "depth_dark_holes": "0.5"},
+    "dropped-frames": {"frame_drop": "0.2"},                            # one frame in five never arrives
+    "late-frames": {"frame_late": "0.2", "frame_late_s": "0.06"},       # one in five arrives 60 ms late
+    # 3 s into every episode, 0.5 s during which every frame arrives 250 ms late
+    "latency-spike": {"spike_at_s": "3.0", "spike_duration_s": "0.5", "spike_delay_s": "0.25"},
+    # the camera knocked after calibration: 5 mm sideways, 2° yaw, 1° down; the extrinsics stay as calibrated
+    "camera-bump": {"camera_bump_shift": "[0.005, 0.0, 0.0]", "camera_bump_yaw_deg": "2.0",
+                    "camera_bump_pitch_deg": "1.0"},
+}
+#: The faults only a realtime stand-in has (when frames arrive).
+REALTIME_FAULTS: Tuple[str, ...] = ("dropped-frames", "late-frames", "latency-spike")
+
 
 def task_spec(task: str) -> TaskSpec:
     if task not in TASKS:
         raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
     return TASKS[task]
+

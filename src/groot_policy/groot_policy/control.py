@@ -26,7 +26,7 @@ import time
 from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Deque, Dict, Iterator, Optional, Tuple
+from typing import Callable, Deque, Dict, Iterator, Optional, Tuple
 
 import numpy as np
 
@@ -194,8 +194,12 @@ class BackgroundActing:
     never be followed by a command that the old history produced.
     """
 
-    def __init__(self, loop: ControlLoop) -> None:
+    def __init__(self, loop: ControlLoop,
+                 refresh: Optional[Callable[[Observation], Observation]] = None) -> None:
+        """``refresh`` (optional) updates an observation in the worker just before the network acts on it, e.g.
+        with the robot's newest state (the frame is older by then)."""
         self.loop = loop
+        self.refresh = refresh
         self._condition = threading.Condition()
         self._act_lock = threading.Lock()     # held for one inference; the queue lock never is
         self._pending: Optional[Tuple[int, int, Observation]] = None   # (generation, stamp, observation)
@@ -250,6 +254,8 @@ class BackgroundActing:
                 if generation != self._generation or not self.loop.enabled:
                     continue   # queued before a reset, or the gate closed meanwhile
                 try:
+                    if self.refresh is not None:
+                        observation = self.refresh(observation)
                     command = self.loop.act(observation, stamp_ns)
                 except NonFiniteCommand as error:
                     self.fault = error   # the publisher stops the arm and the node

@@ -6,6 +6,8 @@
     groot_eval ... --setting-param camera-hard:camera_yaw_deg=30  # a magnitude of one setting
     groot_eval ... --sim horizon=200                              # any sim_bridge parameter, every setting
     groot_eval ... --settings new-object --new-object-correspondence   # also: new-object primed by correspondence
+    groot_eval ... --clock realtime                               # the robot does not wait: rows <method>+realtime
+    groot_eval ... --clock realtime --fault dropped-frames        # a deployment fault: rows <method>+realtime+NAME
 
 Each (setting, seed) cell runs ``config/graphs/closed_loop.yaml`` (sim bridge → rgbd → vos → pointcloud → policy,
 lockstep) as real processes for ``--episodes`` episodes, and is saved as ``cells/<method>/<setting>/seed<k>.json`` with the
@@ -13,6 +15,13 @@ episodes, the wall and CPU seconds it took and everything that defines it. A cel
 definition is skipped, so an interrupted or partial protocol resumes and the table can be built in parts.
 ``episodes.csv``, ``summary.json``, ``table.md`` (success mean ± std over seeds, the paper's Table 1 layout) and
 ``success.png`` are rewritten from every saved cell after each one.
+
+``--clock realtime`` runs the graph as a robot runs it (docs/simulation.md): the stand-in steps physics at 20 Hz
+of wall time with the newest command and its camera exposes on its own clock, and ``policy_node`` acts on its timer
+(both ``clock_mode: realtime``). Its cells are method ``<method>+realtime``, beside the lockstep rows of the same
+table; realtime results depend on the machine's load, so run nothing else beside them. ``--fault NAME`` adds one
+of the deployment faults of :data:`groot_common.tasks.FAULTS` (depth noise and holes, dropped, late and delayed
+frames, a camera bumped after calibration) to every cell, as rows ``<method>[+realtime]+NAME``.
 
 ``--new-object-correspondence`` adds, for each new-object seed, a cell of method ``<method>+correspondence``:
 ``vos_node`` primes every episode on its first frame through the correspondence model
@@ -44,7 +53,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from groot_common.tasks import SETTING_NAMES as SETTINGS, TASKS
+from groot_common.tasks import FAULTS, REALTIME_FAULTS, SETTING_NAMES as SETTINGS, TASKS
 from groot_policy.checkpoint import file_sha256 as sha256, load_checkpoint
 from groot_policy.media import episode_media
 from groot_common.runtime import PARENT_PID_VAR, resolve_executable, ros_child_environment
@@ -53,6 +62,8 @@ LOG = logging.getLogger("groot.eval")
 
 EVAL_SEED_BASE = 100_000
 CORRESPONDENCE = "correspondence"
+REALTIME = "realtime"
+CLOCKS = ("lockstep", REALTIME)
 STALL_S = 120.0   # a cell whose graph prints nothing for this long is stopped and reported
 ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
 STARTED = re.compile(r"episode (\d+) started: (\S+)")
@@ -432,6 +443,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--vos", default="tabletop", choices=["tabletop", "oracle"])
+    parser.add_argument("--clock", default="lockstep", choices=CLOCKS,
+                        help="lockstep: the simulator waits for each command (deterministic); realtime: it does not "
+                             "(method <method>+realtime)")
+    parser.add_argument("--fault", choices=sorted(FAULTS),
+                        help="a deployment fault in every cell (method <method>[+realtime]+FAULT); "
+                             f"{', '.join(REALTIME_FAULTS)} need --clock realtime")
     parser.add_argument("--new-object-correspondence", action="store_true",
                         help="also run each new-object seed primed by the correspondence model (method "
                              "<method>+correspondence), beside the annotated one")
@@ -469,6 +486,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                  f"{', '.join(SETTINGS)}")
             per_setting.setdefault(setting, {}).update(parse_assignments([assignment], "--setting-param"))
         policy = parse_assignments(args.policy, "--policy")
+        if args.clock == REALTIME:
+            for given, what in ((sim, "--sim"), (policy, "--policy")):
+                if given.get("clock_mode", REALTIME) != REALTIME:
+                    raise ValueError(f"{what} clock_mode={given['clock_mode']}: contradicts --clock realtime")
+            sim, policy = {**sim, "clock_mode": REALTIME}, {**policy, "clock_mode": REALTIME}
+        if args.fault in REALTIME_FAULTS and args.clock != REALTIME:
+            raise ValueError(f"--fault {args.fault}: a fault of when frames arrive; expected --clock realtime")
+        if args.fault:
+            clash = sorted(set(FAULTS[args.fault]) & set(sim))
+            if clash:
+                raise ValueError(f"--sim {', '.join(clash)}: set by --fault {args.fault} already")
+            sim = {**sim, **FAULTS[args.fault]}
         if args.new_object_correspondence and ("new-object" not in args.settings or args.vos != "tabletop"):
             raise ValueError("--new-object-correspondence: expected new-object among --settings and --vos tabletop")
         checkpoint_sha = sha256(args.checkpoint)[:16]
@@ -484,6 +513,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     progress = tqdm(cells, desc="cells", unit="cell")
     for setting, seed, corresponded in progress:
         method = f"{args.method}+{CORRESPONDENCE}" if corresponded else args.method
+        if args.clock == REALTIME:
+            method += f"+{REALTIME}"
+        if args.fault:
+            method += f"+{args.fault}"
         vos = f"{args.vos}+{CORRESPONDENCE}" if corresponded else args.vos
         spec = CellSpec(method, args.task, setting, seed, args.episodes, repo_relative(args.checkpoint, root),
                         checkpoint_sha, "" if images else repo_relative(args.annotation, root), "" if images else vos,

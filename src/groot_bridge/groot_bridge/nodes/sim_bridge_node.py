@@ -35,6 +35,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float32, String
 from std_srvs.srv import Trigger
 
+from groot_bridge.camera_faults import CameraFaults, FrameSchedule, corrupt_depth
 from groot_bridge.camera_thread import CameraFrame, CameraThread
 from groot_bridge.commands import check_twist_command
 from groot_bridge.settings import SETTINGS, perturbation_for
@@ -56,7 +57,8 @@ PERTURBATION_PARAMETERS = {
     "camera_yaw_deg": "float", "camera_pitch_deg": "float", "camera_shift": "xyz", "table_rgba": "rgba",
     "floor_rgba": "rgba", "wall_rgba": "rgba", "table_texture": "texture", "floor_texture": "texture",
     "wall_texture": "texture", "light_scale": "float", "light_direction": "xyz", "object_scale": "float",
-    "object_aspect": "float", "object_rgba": "rgba list", "distractors": "int"}
+    "object_aspect": "float", "object_rgba": "rgba list", "distractors": "int", "camera_bump_shift": "xyz",
+    "camera_bump_yaw_deg": "float", "camera_bump_pitch_deg": "float"}
 PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER, "texture": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
                    "rgba": Parameter.Type.DOUBLE_ARRAY, "rgba list": Parameter.Type.DOUBLE_ARRAY}
 SIM_MASKS, SIM_OBJECT_POSES = topics.SIM_MASKS, topics.SIM_OBJECT_POSES
@@ -84,9 +86,13 @@ class SimBridgeNode(Node):
         width = p("width", 224, describe("image width", min=16, max=1280, integer=True, read_only=True)).value
         height = p("height", 224, describe("image height", min=16, max=1280, integer=True, read_only=True)).value
         self.clock_mode = p("clock_mode", "lockstep", describe("lockstep | realtime", read_only=True)).value
+        self.camera_trigger = p("camera_trigger", "free", describe(
+            "realtime: free exposes the newest physics state at camera_rate on the camera's own clock (stamped "
+            "with the exposure); step exposes each physics state as it is reached (stamped with it: a camera "
+            "triggered by the controller); lockstep renders every step",
+            read_only=True)).value
         self.camera_rate = p("camera_rate", 20.0, describe(
-            "realtime: frames per second the camera exposes (its own thread, from the newest physics state); "
-            "lockstep renders one frame per step", min=1.0, max=60.0, read_only=True)).value
+            "realtime, camera_trigger free: frames per second", min=1.0, max=60.0, read_only=True)).value
         self.realtime_priority = p("realtime_priority", 60, describe(
             "realtime: SCHED_FIFO priority (1-99) of the physics thread, as a robot's controller runs above the "
             "policy host's work (needs CAP_SYS_NICE, else a warning and the default scheduler); 0 = the default "
@@ -128,6 +134,10 @@ class SimBridgeNode(Node):
         self.perturbation = self._declare_perturbation(setting)
         if self.clock_mode not in ("lockstep", "realtime"):
             raise ValueError(f"clock_mode {self.clock_mode!r}: expected lockstep or realtime")
+        self.faults = self._declare_faults()
+        if self.faults.changes_delivery and self.clock_mode != "realtime":
+            raise ValueError(f"camera faults {self.faults.active()}: dropped, late and delayed frames are realtime "
+                             "faults (a lockstep stand-in waits for every frame); expected clock_mode realtime")
 
         self.get_logger().info(f"building {self.task_name} ({camera} {width}x{height}, {self.clock_mode}, "
                                f"setting {setting})")
@@ -160,6 +170,8 @@ class SimBridgeNode(Node):
         # refused command holds the arm at once
         self.commands = StreamGuard(("command",), self.watchdog_timeout)
         self.stalled = False
+        self.commands_since_step = 0   # realtime: accepted commands since the last step (diagnostics)
+        self.latest_stamp_ns = 0       # realtime: the stamp of the newest command (its observation's)
         self.rejected = 0
         self.episode_index = 0
         self.episode_active = False
@@ -179,8 +191,11 @@ class SimBridgeNode(Node):
             self.model_lock = threading.Lock()     # a reset edits the model the camera renders
             setup = ((lambda: raise_thread_priority(self.get_logger(), self.camera_priority, "camera"))
                      if self.camera_priority else None)
-            self.camera = CameraThread(self.sim.make_camera, self.camera_rate, self.publish_frame, self.now_ns,
-                                       self.model_lock, thread_setup=setup)
+            rate = self.camera_rate if self.camera_trigger == "free" else CONTROL_HZ
+            self.schedule = FrameSchedule(self.faults) if self.faults.changes_delivery else None
+            self.camera = CameraThread(self.sim.make_camera, rate, self.publish_frame, self.now_ns,
+                                       self.model_lock, thread_setup=setup, trigger=self.camera_trigger,
+                                       schedule=self.schedule)
             self.camera.start()
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)   # the camera thread's Python work holds the GIL
             if self.realtime_priority:
@@ -217,6 +232,17 @@ class SimBridgeNode(Node):
                 overrides[f.name] = chunks if kind == "rgba list" else chunks[0]
         return perturbation_for(setting, **overrides)
 
+    def _declare_faults(self) -> CameraFaults:
+        """One parameter per CameraFaults field (docs/simulation.md); all zero = a perfect camera."""
+        values = {}
+        for f in fields(CameraFaults):
+            values[f.name] = float(self.declare_parameter(f.name, float(f.default), describe(
+                f"camera fault {f.name} (groot_bridge.camera_faults)", min=0.0, max=10.0, read_only=True)).value)
+        try:
+            return CameraFaults(**values)
+        except ValueError as error:
+            raise ValueError(f"parameter {error}") from None
+
     def startup_tick(self) -> None:
         """Start the first episode once every ``wait_for_topics`` entry has a subscriber (and, realtime, the camera
         is open: opening it holds the GIL for a few hundred ms, which no running episode may pay)."""
@@ -244,8 +270,12 @@ class SimBridgeNode(Node):
         self.commands.forget("command")   # a command from the previous episode must not move this one
         self.episode_active = True
         self.episode_id = f"{self.task_name}-{self.setting}-seed{seed}"
+        self.depth_rng = np.random.default_rng([seed, 13])   # the depth faults, reproducible per episode
+        if self.camera is not None and self.schedule is not None:
+            self.schedule.start_episode(seed, self.now_ns())
         self.publish_episode("start", seed=seed)
-        self.extrinsics_pub.publish(matrix_to_transform(self.sim.camera_pose_base(), BASE_FRAME, CAMERA_FRAME,
+        # what calibration said: a camera_bump moves the camera, not these
+        self.extrinsics_pub.publish(matrix_to_transform(self.sim.calibrated_camera_pose_base(), BASE_FRAME, CAMERA_FRAME,
                                                         stamp_ns=self.now_ns()))
         self.get_logger().info(f"episode {self.episode_index} started: {self.episode_id}")
         self.publish_observation(observation)
@@ -268,7 +298,8 @@ class SimBridgeNode(Node):
     def publish_episode(self, event: str, **extra) -> None:
         info = {"episode_id": self.episode_id, "event": event, "task": self.task_name, "setting": self.setting,
                 "perturbation": asdict(self.perturbation), "index": self.episode_index,
-                "clock_mode": self.clock_mode, "stamp_ns": self.now_ns(), **extra}
+                "clock_mode": self.clock_mode, "camera_faults": self.faults.active(), "stamp_ns": self.now_ns(),
+                **extra}
         self.episode_pub.publish(String(data=json.dumps(info)))
 
     def on_reset(self, request, response):
@@ -314,6 +345,8 @@ class SimBridgeNode(Node):
 
     def publish_camera(self, rgb: np.ndarray, depth_m: np.ndarray, masks: Optional[np.ndarray], stamp: int) -> None:
         header = make_header(stamp, CAMERA_FRAME)
+        if self.faults.corrupts_depth:
+            depth_m = corrupt_depth(depth_m, rgb, self.faults, self.depth_rng)
         intrinsics = CameraIntrinsics(self.sim.width, self.sim.height, self.sim.intrinsics_matrix())
         self.color_pub.publish(array_to_image(rgb, "rgb8", header=header))
         self.depth_pub.publish(array_to_image(depth_to_millimetres(depth_m), "16UC1", header=header))
@@ -349,8 +382,9 @@ class SimBridgeNode(Node):
                 return  # a command for an older observation: the step it was meant for has passed
             self.pending = action if action is not None else self.hold_action()
         elif action is not None:
-            self.latest = action
+            self.latest, self.latest_stamp_ns = action, stamp_to_ns(msg.header.stamp)
             self.commands.accept("command", time.monotonic())
+            self.commands_since_step += 1
         else:
             self.latest = None
             self.commands.reject("command", f"{topics.CMD_TWIST.name} rejected: {check.reason}")
@@ -395,8 +429,10 @@ class SimBridgeNode(Node):
             self.stalled = True
             action = self.hold_action()
         start, episode = time.monotonic(), self.episode_index
+        commands, self.commands_since_step = self.commands_since_step, 0
+        age = (self.now_ns() - self.latest_stamp_ns) * 1e-9 if violation is None and self.latest_stamp_ns else None
         self.advance(action)
-        self.timing.record(start, time.monotonic() - start)
+        self.timing.record(start, time.monotonic() - start, commands, age)
         if self.episode_index != episode:   # the episode ended (and the next may have been reset) in this tick:
             self.timing.reset_gap()         # the pause before the next step is not a late step
 
@@ -405,6 +441,7 @@ class SimBridgeNode(Node):
         for physics and for the camera."""
         statuses = [self.timing_status("realtime clock", self.timing, "steps"),
                     self.timing_status("camera", self.camera.timing, "frames")]
+        statuses[1].values.append(KeyValue(key="frames_dropped_by_faults", value=str(self.camera.dropped)))
         self.diagnostics_pub.publish(diagnostic_array(statuses, self.get_clock().now().to_msg()))
 
     def timing_status(self, what: str, timing: StepTiming, unit: str) -> DiagnosticStatus:

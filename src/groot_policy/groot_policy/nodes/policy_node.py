@@ -61,6 +61,11 @@ class PolicyNodeParameters:
     clock_mode: str = parameter("realtime", "realtime: act at rate_hz on the newest observation; lockstep: act once "
                                 "per observation", choices=("realtime", "lockstep"))
     rate_hz: float = parameter(CONTROL_HZ, "control rate in realtime mode", min=1.0, max=100.0)
+    robot_state: str = parameter("newest", "realtime: the robot state (joints, gripper, end effector) a frame is "
+                                 "paired with: newest, the state when the network acts on it (the objects a frame "
+                                 "shows stand still until the arm moves them, the arm does not, and a frame is "
+                                 "one to two control periods old by then), or frame, the state stamped with the "
+                                 "frame (as in the demonstrations)", choices=("newest", "frame"))
     enabled: bool = parameter(False, "publish commands from the start (simulation); otherwise call ~/enable")
     warmup_observations: int = parameter(0, "observations that only fill the history (zero twist) before the first "
                                          "command", min=0, max=100, read_only=False)
@@ -232,7 +237,7 @@ class TimerMode:
     def __init__(self, node: "PolicyNode", p: PolicyNodeParameters) -> None:
         self.node = node
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)   # the worker holds the GIL between torch ops
-        node.acting = BackgroundActing(node.loop)
+        node.acting = BackgroundActing(node.loop, refresh=node.with_newest_state if node.newest_state_wanted else None)
         node.phase = PhaseLock(1.0 / p.rate_hz, p.phase_margin, p.phase_slew, quantile=p.phase_quantile)
 
     def on_observation(self, stamp_ns: int) -> None:
@@ -287,6 +292,9 @@ class PolicyNode(Node):
         self.finished = Future()   # done with an exit code on a fault (run_node ends the process with it)
         self.acting: Optional[BackgroundActing] = None
         self.phase: Optional[PhaseLock] = None
+        self.newest_joints: Optional[Tuple[np.ndarray, np.ndarray]] = None   # (arm, fingers) of the newest state
+        self.newest_ee: Optional[np.ndarray] = None
+        self.newest_state_wanted = p.clock_mode == "realtime" and p.robot_state == "newest"
         if p.clock_mode == "lockstep":
             self.mode = LockstepMode(self)
         elif p.trigger == "frame":
@@ -368,6 +376,7 @@ class PolicyNode(Node):
             return
         self.loop.guard.accept(JOINTS, received)
         self.joints[stamp_to_ns(msg.header.stamp)] = (arm, fingers)
+        self.newest_joints = (arm, fingers)   # one assignment: the inference worker reads it
         while len(self.joints) > JOINT_BUFFER:
             self.joints.popitem(last=False)
         self.retry_waiting_frame()
@@ -384,6 +393,7 @@ class PolicyNode(Node):
             return
         self.loop.guard.accept(EE_POSE, received)
         self.ee_positions[stamp_to_ns(msg.header.stamp)] = position
+        self.newest_ee = position
         while len(self.ee_positions) > JOINT_BUFFER:
             self.ee_positions.popitem(last=False)
         self.retry_waiting_frame()
@@ -434,9 +444,17 @@ class PolicyNode(Node):
             return
         ee = self.state_at(self.ee_positions, stamp_ns)[1] if self.needs_ee else None
         self.loop.guard.accept(stream, received_s)
-        self.latest = (stamp_ns, Observation(frame.get("points"), arm, gripper_opening(fingers), ee_position=ee,
-                                             rgb=frame.get("rgb"), depth=frame.get("depth")))
+        observation = Observation(frame.get("points"), arm, gripper_opening(fingers), ee_position=ee,
+                                  rgb=frame.get("rgb"), depth=frame.get("depth"))
+        self.latest = (stamp_ns, self.with_newest_state(observation) if self.newest_state_wanted else observation)
         self.mode.on_observation(stamp_ns)
+
+    def with_newest_state(self, observation: Observation) -> Observation:
+        """``observation`` with the robot's newest joint, gripper and end-effector state (``robot_state: newest``;
+        the inference worker calls it again just before it acts)."""
+        arm, fingers = self.newest_joints
+        ee = self.newest_ee if self.needs_ee else None
+        return replace(observation, joints=arm, gripper=gripper_opening(fingers), ee_position=ee)
 
     # --- episodes and services ------------------------------------------------------------------------------------
     def on_episode(self, msg: String) -> None:
