@@ -32,6 +32,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--name", help="results file name (bench/results/realtime/NAME.*; default realtime_TASK)")
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE", help="a sim_bridge parameter")
+    parser.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE", help="a policy_node parameter")
     args = parser.parse_args()
     from groot_common.runtime import configure_ros_environment, resolve_executable, ros_child_environment
     from groot_common.tasks import TASKS
@@ -52,7 +53,8 @@ def main() -> None:
                "-p", f"policy_node.checkpoint={checkpoint / 'policy.pt'}",
                "-p", f"vos_node.annotation={checkpoint / 'annotation'}",
                "-p", f"pointcloud_node.object_ids={json.dumps(TASKS[args.task].object_ids)}",
-               *[a for kv in args.sim for a in ("-p", f"sim_bridge.{kv}")]]
+               *[a for kv in args.sim for a in ("-p", f"sim_bridge.{kv}")],
+               *[a for kv in args.policy for a in ("-p", f"policy_node.{kv}")]]
     graph = subprocess.Popen(command, env=ros_child_environment(domain_id=DOMAIN_ID), stdout=log,
                              stderr=subprocess.STDOUT)
     rclpy.init()
@@ -85,8 +87,11 @@ def main() -> None:
     for clock, unit in (("physics", "steps"), ("camera", "frames")):
         windows = reports[clock]
         last = windows[-1] if windows else {}
-        worst = max((r.get("period_ms_max", 0.0) for r in windows), default=nan)
-        p99 = max((r.get("period_ms_p99", 0.0) for r in windows), default=nan)
+        # windows right after an episode boundary hold no period yet (nan): not a measurement
+        worst = max((r["period_ms_max"] for r in windows if r.get("period_ms_max", nan) == r.get("period_ms_max")),
+                    default=nan)
+        p99 = max((r["period_ms_p99"] for r in windows if r.get("period_ms_p99", nan) == r.get("period_ms_p99")),
+                  default=nan)
         worst_of[clock] = (p99, worst)
         rows.append(f"| {args.task} | {clock} | {len(episodes)} ({sum(e[1] for e in episodes)}) | "
                     f"{int(last.get('steps', 0))} {unit} | {last.get('rate_hz', nan):.1f} | "

@@ -3,6 +3,7 @@ at once, and resume), non-finite actions never becoming commands, speed limits, 
 BackgroundActing: the network on a worker thread (never blocks the taker, newest observation wins, reset discards)."""
 
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -340,3 +341,31 @@ def test_prepare_ahead_off_leaves_all_the_work_to_act_with_the_same_commands():
         assert ahead.policy.prefix is not None and inline.policy.prefix is None
         assert np.allclose(a.linear, b.linear, atol=1e-5) and np.allclose(a.angular, b.angular, atol=1e-5)
     assert len(ahead.prepare_ms) == 5 and not inline.prepare_ms
+
+
+def test_background_acting_acts_on_the_refreshed_observation():
+    """refresh (policy_node's robot_state: newest) runs in the worker right before the network acts: what the
+    network sees is the frame's points with the state the refresh put in, taken at that moment."""
+    loop = make_loop(enabled=True)
+    loop.policy = GatedPolicy(loop.policy)
+    newest = {"joints": np.full(7, 0.3)}
+    refreshed = []
+
+    def refresh(obs):
+        refreshed.append(obs)
+        return replace(obs, joints=newest["joints"].copy())
+
+    acting = BackgroundActing(loop, refresh=refresh)
+    try:
+        frame = observation(0)
+        newest["joints"] = np.full(7, 0.7)    # the arm moved after the frame was submitted
+        acting.submit(frame, 1)
+        loop.policy.gate.release()
+        assert wait_for(lambda: acting._ready is not None)
+        seen = loop.policy.answered[0]
+        assert refreshed == [frame] and np.allclose(seen.joints, 0.7)
+        assert seen.object_points is frame.object_points   # the frame's points, untouched
+    finally:
+        for _ in range(3):
+            loop.policy.gate.release()
+        acting.close()
