@@ -551,11 +551,8 @@ class SimTask:
 
     def camera_pose_base(self) -> np.ndarray:
         """``T_base_camera`` with OpenCV optical axes (x right, y down, z forward)."""
-        world = np.eye(4)
-        world[:3, 3] = self.sim.data.cam_xpos[self.camera_id]
-        # MuJoCo cameras look along -z with y up; the optical frame flips y and z.
-        world[:3, :3] = self.sim.data.cam_xmat[self.camera_id].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
-        return invert_transform(self.base_pose_world()) @ world
+        return self._optical_pose_base(self.sim.data.cam_xpos[self.camera_id],
+                                       self.sim.data.cam_xmat[self.camera_id].reshape(3, 3))
 
     def calibrated_camera_pose_base(self) -> np.ndarray:
         """``T_base_camera`` as calibrated: the camera's pose before a ``camera_bump_*`` moved it (= the true pose
@@ -563,9 +560,14 @@ class SimTask:
         if self.model._model.cam_bodyid[self.camera_id] != 0:
             return self.camera_pose_base()   # a camera on the robot is never perturbed
         pos, (w, x, y, z) = self._calibrated_camera
+        return self._optical_pose_base(pos, quaternion_to_matrix([x, y, z, w]))
+
+    def _optical_pose_base(self, position: np.ndarray, rotation_world_camera: np.ndarray) -> np.ndarray:
+        """``T_base_camera`` (OpenCV optical axes) of a MuJoCo camera at ``position`` / ``rotation`` in the world."""
         world = np.eye(4)
-        world[:3, 3] = pos
-        world[:3, :3] = quaternion_to_matrix([x, y, z, w]) @ np.diag([1.0, -1.0, -1.0])
+        world[:3, 3] = position
+        # MuJoCo cameras look along -z with y up; the optical frame flips y and z.
+        world[:3, :3] = np.asarray(rotation_world_camera) @ np.diag([1.0, -1.0, -1.0])
         return invert_transform(self.base_pose_world()) @ world
 
     def close(self) -> None:

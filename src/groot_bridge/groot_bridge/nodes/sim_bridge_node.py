@@ -181,6 +181,8 @@ class SimBridgeNode(Node):
         self.last_publish_time = 0.0
         self.observation_time = 0.0
         self.startup_timer = self.create_timer(0.05, self.startup_tick)
+        self.model_lock = threading.Lock()     # a reset edits the model the camera thread renders
+        self.schedule = None                   # late/dropped frames: realtime only
         if self.clock_mode == "lockstep":
             # Steps run in a timer, not in the twist callback, so that a gripper value published just before the
             # twist is taken in the same step whichever message the executor delivers first.
@@ -188,7 +190,6 @@ class SimBridgeNode(Node):
             self.camera = None
         else:
             self.sim.set_camera_rendering(False)   # physics steps alone; the camera thread renders
-            self.model_lock = threading.Lock()     # a reset edits the model the camera renders
             setup = ((lambda: raise_thread_priority(self.get_logger(), self.camera_priority, "camera"))
                      if self.camera_priority else None)
             rate = self.camera_rate if self.camera_trigger == "free" else CONTROL_HZ
@@ -261,17 +262,14 @@ class SimBridgeNode(Node):
     # --- episodes ------------------------------------------------------------------------------------------
     def start_episode(self) -> None:
         seed = self.seed + self.episode_index
-        if self.camera is None:
+        with self.model_lock:
             observation = self.sim.reset(seed=seed)
-        else:
-            with self.model_lock:
-                observation = self.sim.reset(seed=seed)
         self.gripper, self.pending, self.latest = -1.0, None, None
         self.commands.forget("command")   # a command from the previous episode must not move this one
         self.episode_active = True
         self.episode_id = f"{self.task_name}-{self.setting}-seed{seed}"
         self.depth_rng = np.random.default_rng([seed, 13])   # the depth faults, reproducible per episode
-        if self.camera is not None and self.schedule is not None:
+        if self.schedule is not None:
             self.schedule.start_episode(seed, self.now_ns())
         self.publish_episode("start", seed=seed)
         # what calibration said: a camera_bump moves the camera, not these
