@@ -16,9 +16,11 @@ OUT ?= bags/collected/$(TASK)
 setup:
 	@bash scripts/setup.sh
 
-# The full test suite (what CI runs through .ci/run).
+# The full test suite (what CI runs through .ci/run): the main venv's, then the LIBERO stand-in's in its venv.
+LIBERO_VENV ?= .venv-libero
 test: setup
 	$(VENV)/bin/pytest -n 2 -p no:cacheprovider
+	$(LIBERO_VENV)/bin/python -m pytest -p no:cacheprovider src/groot_bridge/test_libero
 
 build: setup
 	@bash scripts/colcon_build.sh

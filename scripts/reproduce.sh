@@ -58,7 +58,7 @@ RESUME=""; [ -f "$WORK/run/last.pt" ] && RESUME="--resume"
 $BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" --out "$WORK/run" \
   --set epochs="$EPOCHS" --set seed="$SEED" "${MODEL_SET[@]}" "${EXTRA_SET[@]}" $RESUME
 # The final epoch's checkpoint (the end of a cosine cycle), not the lowest-loss one: the lowest training loss was
-# not the most robust closed-loop policy in the feasibility runs (notes/policy-feasibility.md).
+# not the most robust closed-loop policy in the project's early closed-loop runs.
 CHECKPOINT=$(printf "epoch_%03d.pt" "$EPOCHS")
 [ -f "$WORK/run/$CHECKPOINT" ] || CHECKPOINT=best.pt
 stage "ship $OUT ($CHECKPOINT)"

@@ -34,10 +34,32 @@ fi
 
 # --- The workspace packages (reinstalled whenever a file under src/ or config/ changes) -----------------
 PKG_STAMP="$VENV/.groot-packages-installed"
-if [ ! -f "$PKG_STAMP" ] || [ -n "$(find src config -newer "$PKG_STAMP" -not -path '*/__pycache__*' -print -quit)" ]; then
+if [ ! -f "$PKG_STAMP" ] || [ -n "$(find src config -newer "$PKG_STAMP" -type f -not -path '*/__pycache__*' -print -quit)" ]; then
   echo "setup: installing src/groot_common src/groot_perception src/groot_policy src/groot_bridge"
   "$VENV/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall \
     src/groot_common src/groot_perception src/groot_policy src/groot_bridge 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
   rm -rf src/*/build src/*/*.egg-info
   touch "$PKG_STAMP"
+fi
+
+# --- The LIBERO venv: the paper's LIBERO scenes (robosuite 1.4.0, mujoco 3.17, numpy 2: docs/libero.md) ----------
+# sim_bridge_node moves itself here for a LIBERO task; only groot_common and groot_bridge are installed in it.
+LIBERO_VENV=${LIBERO_VENV:-.venv-libero}
+if [ ! -x "$LIBERO_VENV/bin/python" ]; then
+  echo "setup: creating $LIBERO_VENV"
+  "$PYTHON" -m venv "$LIBERO_VENV"
+fi
+LIBERO_STAMP="$LIBERO_VENV/.groot-deps-installed"
+if [ ! -f "$LIBERO_STAMP" ] || [ requirements-libero.txt -nt "$LIBERO_STAMP" ] || [ requirements-libero.lock -nt "$LIBERO_STAMP" ]; then
+  echo "setup: installing the LIBERO venv's pinned dependencies (first run: a few minutes, 2 GB)"
+  "$LIBERO_VENV/bin/pip" install -q --disable-pip-version-check -r requirements-libero.txt -c requirements-libero.lock 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
+  touch "$LIBERO_STAMP"
+fi
+LIBERO_PKG_STAMP="$LIBERO_VENV/.groot-packages-installed"
+if [ ! -f "$LIBERO_PKG_STAMP" ] || [ -n "$(find src/groot_common src/groot_bridge config -newer "$LIBERO_PKG_STAMP" -type f -not -path '*/__pycache__*' -print -quit)" ]; then
+  echo "setup: installing src/groot_common src/groot_bridge into $LIBERO_VENV"
+  "$LIBERO_VENV/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall \
+    src/groot_common src/groot_bridge 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
+  rm -rf src/*/build src/*/*.egg-info
+  touch "$LIBERO_PKG_STAMP"
 fi

@@ -80,7 +80,9 @@ def test_each_package_imports_only_the_packages_below_it():
 def test_nothing_user_facing_points_outside_the_repository():
     pattern = re.compile(r"DESIGN\.md|DESIGN §|\.\./shared|notes/[\w-]+\.md")
     files = [REPO / "README.md", *(REPO / "docs").rglob("*.md"), *(REPO / "config").rglob("*.*"),
-             *(p for p in (REPO / "src").rglob("*") if p.suffix in (".py", ".yaml", ".xml", ".md", ".cfg"))]
+             *(p for p in (REPO / "src").rglob("*") if p.suffix in (".py", ".yaml", ".xml", ".md", ".cfg")),
+             *(REPO / "scripts").glob("*"), *(REPO / "bench").glob("*.py"), *REPO.glob("requirements*"),
+             REPO / "Makefile"]
     found = [f"{p.relative_to(REPO)}:{i}" for p in files for i, line in enumerate(p.read_text().splitlines(), 1)
              if pattern.search(line)]
     assert not found, "\n".join(found)

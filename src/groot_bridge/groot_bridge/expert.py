@@ -1,4 +1,5 @@
-"""A scripted expert that solves lift, stack and pick_place_can from privileged poses (docs/simulation.md).
+"""A scripted expert that solves lift, stack, pick_place_can and the LIBERO tasks from privileged poses
+(docs/simulation.md, docs/libero.md).
 
 Everything is in the robot base frame and in 7-D normalized OSC delta actions, exactly what a person's teleop
 produces: a waypoint state machine — above the object with the gripper open and yaw aligned to the object's
@@ -17,6 +18,26 @@ from groot_common.transforms import matrix_to_quaternion, rotation_about_axis
 from groot_common.osc import OSC_OUTPUT_MAX
 
 OPEN, CLOSE = -1.0, 1.0
+
+
+@dataclass(frozen=True)
+class HandleGrasp:
+    """How the expert picks and places a LIBERO object by a part of it (a handle, a rim): the grasp point in the
+    object's frame, the object axis the fingers close along, and where the object's frame goes over the target."""
+
+    offset: tuple                # grasp point, object frame (m)
+    finger_axis: int             # the object axis the fingers close along (0 x, 1 y)
+    place_height: float          # object frame above the target's frame at release (m)
+    lift: float = 0.12           # lift above the grasp before carrying (m)
+
+
+#: The LIBERO tasks' grasps, measured on their meshes (docs/libero.md).
+HANDLE_GRASPS = {
+    # the handle's outer vertical bar (1.3 cm thick in x, at local +y), 3.5 cm above the pot's mid-height; the
+    # cook region's site lies 2 cm below the stove's surface, the pot's frame 6.7 cm above its base
+    "libero_moka_pot": HandleGrasp((0.0, 0.075, 0.035), 0, 0.0986),
+}
+EXPERT_TASKS = ("lift", "stack", "pick_place_can") + tuple(HANDLE_GRASPS)
 
 
 def rotation_to_axis_angle(rotation: np.ndarray) -> np.ndarray:
@@ -52,9 +73,10 @@ class ScriptedExpert:
                  gain: float = 0.05, object_scale: float = 1.0) -> None:
         """``object_scale``: the size factor of the task objects (privileged, from the episode's perturbation);
         it sets how high cubeA is released above cubeB."""
-        if task not in ("lift", "stack", "pick_place_can"):
-            raise ValueError(f"expert task {task!r}: expected lift, stack or pick_place_can")
+        if task not in EXPERT_TASKS:
+            raise ValueError(f"expert task {task!r}: expected one of {', '.join(EXPERT_TASKS)}")
         self.task = task
+        self.handle = HANDLE_GRASPS.get(task)
         self.approach_height, self.lift_height, self.gain = approach_height, lift_height, gain
         self.object_scale = object_scale
         self.reset()
@@ -66,6 +88,7 @@ class ScriptedExpert:
         self.progress: List[float] = []
         self.down_rotation: Optional[np.ndarray] = None
         self.grasp_rotation: Optional[np.ndarray] = None
+        self.grasp_offset: Optional[np.ndarray] = None   # handle grasps: eef minus object position at the grasp
         self.done = False
 
     @property
@@ -75,6 +98,9 @@ class ScriptedExpert:
     def _plan(self, ee: np.ndarray, objects: np.ndarray, target: Optional[np.ndarray]) -> None:
         self.down_rotation = ee[:3, :3].copy()
         obj = objects[0]
+        if self.handle is not None:
+            self._plan_handle(obj)
+            return
         grasp = obj[:3, 3].copy()
         if self.task == "pick_place_can":
             grasp[2] += 0.0
@@ -90,6 +116,32 @@ class ScriptedExpert:
             phases += [Phase("carry", None, CLOSE, 0.02), Phase("lower", None, CLOSE, 0.015),
                        Phase("release", None, OPEN, hold_steps=8), Phase("retreat", None, OPEN, 0.03)]
         self.phases = phases
+
+    def _plan_handle(self, obj: np.ndarray) -> None:
+        """Pick by the handle from above, carry over the target keeping the grasp, set down, let go, rise."""
+        h = self.handle
+        grasp = obj[:3, 3] + obj[:3, :3] @ np.asarray(h.offset, dtype=np.float64)
+        self.grasp_offset = grasp - obj[:3, 3]
+        # fingers (eef y) along the object's finger axis: of the two headings, the one nearer the current
+        current = yaw_of(self.down_rotation, axis=1)
+        heading = yaw_of(obj[:3, :3], axis=h.finger_axis)
+        best = min((wrap(heading + k * np.pi) for k in range(2)), key=lambda c: abs(wrap(c - current)))
+        self.grasp_rotation = rotation_about_axis([0, 0, 1], wrap(best - current)) @ self.down_rotation
+        self.phases = [Phase("approach", grasp + [0, 0, self.approach_height], OPEN, 0.01),
+                       Phase("descend", grasp, OPEN, 0.005), Phase("close", grasp, CLOSE, hold_steps=10),
+                       Phase("lift", grasp + [0, 0, h.lift], CLOSE, 0.015), Phase("carry", None, CLOSE, 0.01),
+                       Phase("lower", None, CLOSE, 0.006), Phase("release", None, OPEN, hold_steps=8),
+                       Phase("retreat", None, OPEN, 0.02)]
+
+    def _handle_target(self, phase: Phase, ee: np.ndarray, target: np.ndarray) -> np.ndarray:
+        placed = target[:3, 3] + self.grasp_offset + [0.0, 0.0, self.handle.place_height]
+        if phase.name == "carry":
+            return placed + [0.0, 0.0, 0.08]
+        if phase.name == "lower":
+            return placed
+        if phase.name == "release":
+            return ee[:3, 3]
+        return placed + [0.0, 0.0, 0.10]
 
     def _grasp_rotation(self, obj: np.ndarray, objects: np.ndarray, target: Optional[np.ndarray]) -> np.ndarray:
         """Gripper pointing down, yaw on the object's nearest 90° symmetry; for stack, fingers (eef y) kept
@@ -110,6 +162,8 @@ class ScriptedExpert:
                         target: Optional[np.ndarray]) -> np.ndarray:
         if phase.target is not None:
             return phase.target
+        if self.handle is not None:
+            return self._handle_target(phase, ee, target)
         if self.task == "stack":
             b = target[:3, 3]
             if phase.name == "carry":

@@ -170,6 +170,8 @@ class Observation:
 
 
 class SimTask:
+    BACKEND = "robosuite"   # the TaskSpec.backend this class simulates
+
     def __init__(self, task: str = "stack", *, camera: str = "agentview", width: int = 224, height: int = 224,
                  seed: int = 0, perturbation: Perturbation = Perturbation(), success_hold_steps: int = 10,
                  render: bool = True, action_noise: float = 0.0, hand_board: Optional[HandBoard] = None,
@@ -184,6 +186,9 @@ class SimTask:
         camera thread of its own."""
         if task not in TASKS:
             raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
+        if TASKS[task].backend != self.BACKEND:
+            raise ValueError(f"task {task!r} runs in the {TASKS[task].backend} simulator, not in {self.BACKEND}: "
+                             f"build it with groot_bridge.simulators.make_sim_task")
         if not (16 <= width <= 1280 and 16 <= height <= 1280):
             raise ValueError(f"camera resolution {width}x{height}: expected 16..1280 pixels per side")
         self.task_name, self.spec = task, TASKS[task]
@@ -196,17 +201,10 @@ class SimTask:
         self._noise_rng: Optional[np.random.Generator] = None   # seeded per episode in reset()
         self.success_hold_steps = int(success_hold_steps)
         self.seed = int(seed)
-        suite = _robosuite()
-        from robosuite.controllers import load_composite_controller_config
-        controller = load_composite_controller_config(robot="Panda")
-        kwargs = dict(robots="Panda", controller_configs=controller, has_renderer=False,
-                      has_offscreen_renderer=False, use_camera_obs=False, control_freq=int(CONTROL_HZ),
-                      hard_reset=False, horizon=100_000, ignore_done=True, reward_shaping=False, seed=self.seed)
-        from robosuite.environments.base import REGISTERED_ENVS
         if distractor_set not in DISTRACTOR_SETS:
             raise ValueError(f"distractor set {distractor_set!r}: expected one of {', '.join(DISTRACTOR_SETS)}")
         self.distractor_set = distractor_set
-        self.env = _with_distractors(REGISTERED_ENVS[self.spec.env_name], hand_board, distractor_set)(**kwargs)
+        self.env = self._make_env(hand_board)
         self.sim = self.env.sim
         self.model = self.sim.model
         self._mujoco_names()
@@ -223,6 +221,22 @@ class SimTask:
             self._add_camera_observables()
 
     # --- set-up ------------------------------------------------------------------------------------------
+    def _make_env(self, hand_board: Optional[HandBoard]):
+        """The robosuite environment: no renderer of robosuite's own (the camera is a SceneCamera), no reset of
+        the model between episodes, no horizon (the stand-in ends episodes)."""
+        _robosuite()
+        from robosuite.controllers import load_composite_controller_config
+        from robosuite.environments.base import REGISTERED_ENVS
+        controller = load_composite_controller_config(robot="Panda")
+        kwargs = dict(robots="Panda", controller_configs=controller, has_renderer=False,
+                      has_offscreen_renderer=False, use_camera_obs=False, control_freq=int(CONTROL_HZ),
+                      hard_reset=False, horizon=100_000, ignore_done=True, reward_shaping=False, seed=self.seed)
+        return _with_distractors(REGISTERED_ENVS[self.spec.env_name], hand_board, self.distractor_set)(**kwargs)
+
+    def _robot_instances(self) -> Tuple[str, ...]:
+        """The robosuite instance names that make up the robot (arm, gripper, mount)."""
+        return ROBOT_INSTANCES
+
     def _mujoco_names(self) -> None:
         import mujoco
         self._mj = mujoco
@@ -231,6 +245,10 @@ class SimTask:
         if self.camera_id < 0:
             raise ValueError(f"camera {self.camera!r}: not in the {self.spec.env_name} scene")
         self.base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0_base")
+        self._find_objects()
+
+    def _find_objects(self) -> None:
+        """The task objects' bodies and geoms."""
         objects = [self.mujoco_object(name) for name in self.spec.objects]
         self._object_bodies = [self.sim.model.body_name2id(obj.root_body) for obj in objects]
         self._object_geoms = [[self.model.geom_name2id(g) for g in obj.contact_geoms + obj.visual_geoms]
@@ -263,11 +281,11 @@ class SimTask:
         """Annotation label of every geom (0 background, k = task object k, the robot last), from robosuite's
         geom → instance map."""
         labels = np.zeros(self.model._model.ngeom, np.uint8)
-        robot_id = len(self.spec.objects) + 1
+        robot_id, robot = len(self.spec.objects) + 1, self._robot_instances()
         for geom, instance in self.env.model.geom_ids_to_instances.items():
             if instance in self.spec.objects:
                 labels[geom] = self.spec.objects.index(instance) + 1
-            elif instance in ROBOT_INSTANCES:
+            elif instance in robot:
                 labels[geom] = robot_id
         return labels
 
@@ -574,3 +592,4 @@ class SimTask:
         if self.camera_sensor is not None:
             self.camera_sensor.close()
         self.env.close()
+

@@ -304,6 +304,20 @@ def start_heartbeat(node, env: Optional[Mapping[str, str]] = None):
     return node.create_timer(HEARTBEAT_PERIOD_S, beat)
 
 
+#: Set in a node's environment when :func:`run_node` moved it to another Python (so that one cannot move it again).
+MOVED_FROM_VAR = "GROOT_MOVED_FROM"
+
+
+class RunInInterpreter(Exception):
+    """Raised while a node is built: it must run in another Python (a simulator with a venv of its own).
+    :func:`run_node` then shuts rclpy down and replaces the process with ``python -m module`` and the same
+    arguments (same pid, so the launcher's supervision and heartbeat pipe carry over)."""
+
+    def __init__(self, python: os.PathLike, module: str, why: str) -> None:
+        super().__init__(f"{why}: continuing in {python}")
+        self.python, self.module = str(python), module
+
+
 def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]] = None) -> int:
     """Configure the environment, init rclpy, build the node, spin until shutdown, clean up.
 
@@ -320,8 +334,13 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
     rclpy.init(args=list(args) if args is not None else None)
     node = None
     exit_code = 0
+    elsewhere: Optional[RunInInterpreter] = None
     try:
-        node = node_factory()
+        try:
+            node = node_factory()
+        except RunInInterpreter as moved:
+            elsewhere = moved
+            return 0
         if events:
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
@@ -359,6 +378,13 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
                 except Exception as error:  # noqa: BLE001 - shutdown must finish
                     LOG.warning("node %s during shutdown: %s: %s", step, type(error).__name__, error)
         rclpy.try_shutdown()
+        if elsewhere is not None:
+            LOG.info("%s", elsewhere)
+            argv = list(args)[1:] if args is not None else sys.argv[1:]   # rclpy's args: argv with the program
+            os.environ[MOVED_FROM_VAR] = sys.executable
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.execv(elsewhere.python, [elsewhere.python, "-m", elsewhere.module, *argv])
     return exit_code
 
 

@@ -14,10 +14,12 @@ from typing import Dict, List, Tuple
 
 @dataclass(frozen=True)
 class TaskSpec:
-    env_name: str
+    env_name: str                     # robosuite environment, or the LIBERO task (its BDDL file's name)
     objects: Tuple[str, ...]          # robosuite instance names, in annotation order (mask ids 1..K)
     object_names: Tuple[str, ...]     # the names a person would give them
     horizon: int                      # steps before an episode times out
+    backend: str = "robosuite"        # the simulator: robosuite (this venv) or libero (a venv of its own)
+    suite: str = ""                   # LIBERO: the benchmark suite the task comes from
 
     @property
     def object_ids(self) -> List[int]:
@@ -29,7 +31,21 @@ TASKS: Dict[str, TaskSpec] = {
     "lift": TaskSpec("Lift", ("cube",), ("cube",), 150),
     "stack": TaskSpec("Stack", ("cubeA", "cubeB"), ("red cube", "green cube"), 300),
     "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400),
+    # The paper's LIBERO scenes (docs/libero.md). Its third task, "reposition the yellow and white mug", is not
+    # among the bundled ones: libero_mug_on_plate is the closest (the same mug, put on the right-hand plate).
+    "libero_moka_pot": TaskSpec("KITCHEN_SCENE3_put_the_moka_pot_on_the_stove", ("moka_pot_1", "flat_stove_1"),
+                                ("moka pot", "stove"), 600, backend="libero", suite="libero_90"),
+    "libero_frying_pan": TaskSpec("KITCHEN_SCENE3_put_the_frying_pan_on_the_stove",
+                                  ("chefmate_8_frypan_1", "flat_stove_1"), ("frying pan", "stove"), 600,
+                                  backend="libero", suite="libero_90"),
+    "libero_mug_on_plate": TaskSpec("LIVING_ROOM_SCENE5_put_the_yellow_and_white_mug_on_the_right_plate",
+                                    ("white_yellow_mug_1", "plate_2"), ("yellow and white mug", "right plate"), 600,
+                                    backend="libero", suite="libero_90"),
 }
+
+#: Simulator seeds from here on are evaluation episodes (``groot_eval``); demonstrations use 0..N-1. The LIBERO
+#: stand-in draws evaluation episodes from the benchmark's 50 init states and demonstrations from the 50 others.
+EVAL_SEED_BASE = 100_000
 
 #: The paper's generalization settings, in table order.
 SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard",

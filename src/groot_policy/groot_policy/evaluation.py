@@ -53,14 +53,13 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from groot_common.tasks import FAULTS, REALTIME_FAULTS, SETTING_NAMES as SETTINGS, TASKS
+from groot_common.tasks import EVAL_SEED_BASE, FAULTS, REALTIME_FAULTS, SETTING_NAMES as SETTINGS, TASKS
 from groot_policy.checkpoint import file_sha256 as sha256, load_checkpoint
 from groot_policy.media import episode_media
 from groot_common.runtime import PARENT_PID_VAR, resolve_executable, ros_child_environment
 
 LOG = logging.getLogger("groot.eval")
 
-EVAL_SEED_BASE = 100_000
 CORRESPONDENCE = "correspondence"
 REALTIME = "realtime"
 CLOCKS = ("lockstep", REALTIME)

@@ -38,18 +38,21 @@ from std_srvs.srv import Trigger
 from groot_bridge.camera_faults import CameraFaults, FrameSchedule, corrupt_depth
 from groot_bridge.camera_thread import CameraFrame, CameraThread
 from groot_bridge.commands import check_twist_command
+from groot_bridge.libero_sim import libero_installed, libero_python
 from groot_bridge.settings import SETTINGS, perturbation_for
 from groot_bridge.step_timing import StepTiming
 from groot_common.osc import CONTROL_HZ
 from groot_bridge.sim import (ARM_JOINTS, BASE_FRAME, CAMERA_FRAME, FINGER_JOINTS, TASKS, Observation,
-                              Perturbation, SimTask)
+                              Perturbation)
+from groot_bridge.simulators import make_sim_task
 from groot_common import topics
 from groot_common.camera import CameraIntrinsics
 from groot_common.messages import (array_to_image, intrinsics_to_camera_info, make_header, make_joint_state,
                                        matrix_to_pose, matrix_to_transform, ns_to_stamp, stamp_to_ns)
 from groot_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from groot_common.safety import INVALID, StreamGuard
-from groot_common.runtime import REALTIME_SWITCH_INTERVAL_S, describe, node_main, raise_thread_priority
+from groot_common.runtime import (REALTIME_SWITCH_INTERVAL_S, RunInInterpreter, describe, node_main,
+                                  raise_thread_priority)
 from groot_common.topics import LATCHED, SENSOR_DATA, TopicSpec
 
 #: How each Perturbation field travels as a ROS parameter.
@@ -80,6 +83,9 @@ class SimBridgeNode(Node):
         super().__init__("sim_bridge")
         p = self.declare_parameter
         self.task_name = p("task", "stack", describe(f"task: one of {', '.join(TASKS)}", read_only=True)).value
+        if self.task_name in TASKS and TASKS[self.task_name].backend == "libero" and not libero_installed():
+            raise RunInInterpreter(libero_python(), "groot_bridge.nodes.sim_bridge_node",
+                                   f"task {self.task_name} runs in LIBERO's simulator")
         self.seed = p("seed", 0, describe("seed of the first episode; each reset uses the next",
                                           min=0, max=2**31 - 1, integer=True)).value
         camera = p("camera", "agentview", describe("robosuite camera name", read_only=True)).value
@@ -141,9 +147,9 @@ class SimBridgeNode(Node):
 
         self.get_logger().info(f"building {self.task_name} ({camera} {width}x{height}, {self.clock_mode}, "
                                f"setting {setting})")
-        self.sim = SimTask(self.task_name, camera=camera, width=width, height=height, seed=self.seed,
-                           perturbation=self.perturbation, success_hold_steps=self.success_hold,
-                           action_noise=self.action_noise, render_masks=self.publish_truth)
+        self.sim = make_sim_task(self.task_name, camera=camera, width=width, height=height, seed=self.seed,
+                                 perturbation=self.perturbation, success_hold_steps=self.success_hold,
+                                 action_noise=self.action_noise, render_masks=self.publish_truth)
         if self.horizon == 0:
             self.horizon = self.sim.spec.horizon
         self.setting = setting
