@@ -13,7 +13,9 @@ Results: bench/results/vos/vos.{json,md} and vos_overlays.png.
 objects searched for over the table; every frame is scored, the first included. Results: vos_annotation.*.
 
     .venv/bin/python bench/vos_bench.py [--episodes 3] [--tasks stack pick_place_can] [--settings ...]
-        [--prime first-frame|annotation]
+        [--prime first-frame|annotation] [--name NAME]
+    .venv/bin/python bench/vos_bench.py --tasks libero_moka_pot --settings canonical camera-easy camera-hard \
+        --name vos_libero
 """
 
 from __future__ import annotations
@@ -134,6 +136,9 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", default=SETTINGS)
     parser.add_argument("--prime", choices=("first-frame", "annotation"), default="first-frame",
                         help="prime on each episode's first true mask, or on checkpoints/<task>/annotation")
+    parser.add_argument("--name", default=None,
+                        help="results name under bench/results/vos/ (default: vos, or vos_annotation with "
+                             "--prime annotation); e.g. vos_libero for the LIBERO tasks")
     args = parser.parse_args()
     annotations = {}
     if args.prime == "annotation":
@@ -180,7 +185,7 @@ def main() -> None:
         + ", ".join(f"{v:.3f}" for v in r["iou_visible"].values())
         + f" | {r['fps_224']:.0f} ({r['ms_p99_224']:.1f}) |" for r in rows)
     table += f"\n\ntabletop at 640x480: {fps_640:.0f} frames/s (median)."
-    name = "vos" if args.prime == "first-frame" else "vos_annotation"
+    name = args.name or ("vos" if args.prime == "first-frame" else "vos_annotation")
     primed = ("primed with the first frame's true mask" if args.prime == "first-frame" else
               "primed on the shipped training annotation, as in the closed loop")
     save_results("vos", name, f"Weight-free tabletop VOS vs simulator masks ({primed})", table, backend="tabletop",

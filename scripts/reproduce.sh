@@ -15,6 +15,7 @@ MODEL_SET=(); [ -n "$MODEL" ] && MODEL_SET=(--set model="$MODEL")
 # stack's adds the object-instance augmentation, which its new-object setting needs.
 case "$TASK" in
   stack) EPOCHS=${EPOCHS:-150}; TRAIN_SET=${TRAIN_SET-"object_scale=[0.8,1.5]"} ;;
+  libero_*) EPOCHS=${EPOCHS:-150}; TRAIN_SET=${TRAIN_SET-} ;;
   *) EPOCHS=${EPOCHS:-200}; TRAIN_SET=${TRAIN_SET-} ;;
 esac
 read -r -a TRAIN_KEYS <<< "$TRAIN_SET"   # split on spaces, no globbing of "[...]"
@@ -30,7 +31,10 @@ case "$TASK" in
   lift) NAMES="cube,robot" ;;
   stack) NAMES="red cube,green cube,robot" ;;
   pick_place_can) NAMES="can,robot" ;;
-  *) echo "reproduce: TASK=$TASK: expected lift, stack or pick_place_can" >&2; exit 2 ;;
+  libero_moka_pot) NAMES="moka pot,stove,robot" ;;
+  libero_frying_pan) NAMES="frying pan,stove,robot" ;;
+  libero_mug_on_plate) NAMES="yellow and white mug,right plate,robot" ;;
+  *) echo "reproduce: TASK=$TASK: expected lift, stack, pick_place_can, libero_moka_pot, libero_frying_pan or libero_mug_on_plate" >&2; exit 2 ;;
 esac
 mkdir -p "$WORK" "$OUT"
 started=$(date +%s)

@@ -36,6 +36,11 @@ HANDLE_GRASPS = {
     # the handle's outer vertical bar (1.3 cm thick in x, at local +y), 3.5 cm above the pot's mid-height; the
     # cook region's site lies 2 cm below the stove's surface, the pot's frame 6.7 cm above its base
     "libero_moka_pot": HandleGrasp((0.0, 0.075, 0.035), 0, 0.0986),
+    # the handle, 19 cm out along the pan's x, 4.5 cm above its bottom (the pan's frame)
+    "libero_frying_pan": HandleGrasp((0.19, 0.0, 0.045), 1, 0.033),
+    # the rim opposite the handle (the mug's wall at -6.6 cm along its x; the handle is too close to the wall for
+    # a finger), fingers across the wall, 2.3 cm below the rim; the plate's rim is 1.6 cm above the plate's frame
+    "libero_mug_on_plate": HandleGrasp((-0.066, 0.0, 0.08), 0, 0.026),
 }
 EXPERT_TASKS = ("lift", "stack", "pick_place_can") + tuple(HANDLE_GRASPS)
 

@@ -34,6 +34,10 @@ LOG = logging.getLogger("groot.libero")
 #: The Perturbation fields the LIBERO stand-in applies (docs/libero.md).
 CAMERA_FIELDS = ("camera_yaw_deg", "camera_pitch_deg", "camera_shift", "camera_bump_shift", "camera_bump_yaw_deg",
                  "camera_bump_pitch_deg")
+#: Control steps an episode's objects get to settle before it starts (LIBERO's evaluation waits 10), with the arm
+#: holding still and the gripper open.
+SETTLE_STEPS = 10
+SETTLE_ACTION = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 #: The benchmark's init states per task: the first 50 of those shipped (evaluation); the rest are for demonstrations.
 BENCHMARK_INIT_STATES = 50
 
@@ -180,11 +184,16 @@ class LiberoTask(SimTask):
         np.random.seed(self.seed)
         self._noise_rng = np.random.default_rng([self.seed, 7])
         self._control_env.reset()              # robot, controller and observables (placements drawn, then replaced)
+        for robot in self.env.robots:          # the gripper's command ramp outlives robosuite 1.4's reset
+            robot.gripper.current_action = np.zeros_like(robot.gripper.current_action)
         self.sim.set_state_from_flattened(self.init_states[index])
         self.sim.forward()
-        self.env._post_process()
-        self.env._update_observables(force=True)
         self.set_perturbation(self.perturbation)
+        # LIBERO's init states hold objects a few cm above their supports (the frying pan 7 cm): let them settle,
+        # the gripper open, as LIBERO's own evaluation does, before the episode's first observation.
+        for _ in range(SETTLE_STEPS):
+            self.env.step(SETTLE_ACTION)
+        self.env._update_observables(force=True)
         self._step, self._hold = 0, 0
         self._start_heights = np.array([self.sim.data.xpos[b][2] for b in self._object_bodies])
         return self.observe()

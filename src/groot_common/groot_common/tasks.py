@@ -20,12 +20,19 @@ class TaskSpec:
     horizon: int                      # steps before an episode times out
     backend: str = "robosuite"        # the simulator: robosuite (this venv) or libero (a venv of its own)
     suite: str = ""                   # LIBERO: the benchmark suite the task comes from
+    settings: Tuple[str, ...] = ()    # the generalization settings its stand-in has; () = all of SETTING_NAMES
 
     @property
     def object_ids(self) -> List[int]:
         """The mask ids of the task's objects (the ids pointcloud_node keeps)."""
         return list(range(1, len(self.objects) + 1))
 
+
+#: The paper's generalization settings, in table order.
+SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard",
+                                  "new-object")
+#: The settings the LIBERO stand-in has so far (docs/libero.md): the camera moves.
+LIBERO_SETTINGS: Tuple[str, ...] = ("canonical", "camera-easy", "camera-hard")
 
 TASKS: Dict[str, TaskSpec] = {
     "lift": TaskSpec("Lift", ("cube",), ("cube",), 150),
@@ -34,22 +41,19 @@ TASKS: Dict[str, TaskSpec] = {
     # The paper's LIBERO scenes (docs/libero.md). Its third task, "reposition the yellow and white mug", is not
     # among the bundled ones: libero_mug_on_plate is the closest (the same mug, put on the right-hand plate).
     "libero_moka_pot": TaskSpec("KITCHEN_SCENE3_put_the_moka_pot_on_the_stove", ("moka_pot_1", "flat_stove_1"),
-                                ("moka pot", "stove"), 600, backend="libero", suite="libero_90"),
+                                ("moka pot", "stove"), 600, backend="libero", suite="libero_90",
+                                settings=LIBERO_SETTINGS),
     "libero_frying_pan": TaskSpec("KITCHEN_SCENE3_put_the_frying_pan_on_the_stove",
                                   ("chefmate_8_frypan_1", "flat_stove_1"), ("frying pan", "stove"), 600,
-                                  backend="libero", suite="libero_90"),
+                                  backend="libero", suite="libero_90", settings=LIBERO_SETTINGS),
     "libero_mug_on_plate": TaskSpec("LIVING_ROOM_SCENE5_put_the_yellow_and_white_mug_on_the_right_plate",
                                     ("white_yellow_mug_1", "plate_2"), ("yellow and white mug", "right plate"), 600,
-                                    backend="libero", suite="libero_90"),
+                                    backend="libero", suite="libero_90", settings=LIBERO_SETTINGS),
 }
 
 #: Simulator seeds from here on are evaluation episodes (``groot_eval``); demonstrations use 0..N-1. The LIBERO
 #: stand-in draws evaluation episodes from the benchmark's 50 init states and demonstrations from the 50 others.
 EVAL_SEED_BASE = 100_000
-
-#: The paper's generalization settings, in table order.
-SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard",
-                                  "new-object")
 
 #: The faults a deployment brings, by name: the stand-in parameters (docs/simulation.md) and magnitudes each
 #: sets; ``groot_eval --fault NAME`` runs them (rows ``<method>+NAME``). The frame faults need the realtime clock.
@@ -68,6 +72,11 @@ FAULTS: Dict[str, Dict[str, str]] = {
 }
 #: The faults only a realtime stand-in has (when frames arrive).
 REALTIME_FAULTS: Tuple[str, ...] = ("dropped-frames", "late-frames", "latency-spike")
+
+
+def task_settings(task: str) -> Tuple[str, ...]:
+    """The generalization settings ``task``'s stand-in has."""
+    return task_spec(task).settings or SETTING_NAMES
 
 
 def task_spec(task: str) -> TaskSpec:

@@ -53,7 +53,8 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from groot_common.tasks import EVAL_SEED_BASE, FAULTS, REALTIME_FAULTS, SETTING_NAMES as SETTINGS, TASKS
+from groot_common.tasks import (EVAL_SEED_BASE, FAULTS, REALTIME_FAULTS, SETTING_NAMES as SETTINGS, TASKS,
+                                task_settings)
 from groot_policy.checkpoint import file_sha256 as sha256, load_checkpoint
 from groot_policy.media import episode_media
 from groot_common.runtime import PARENT_PID_VAR, resolve_executable, ros_child_environment
@@ -468,6 +469,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # as SystemExit, so a running graph is stopped
     try:
         root = repository_root()
+        missing = [s for s in args.settings if s not in task_settings(args.task)]
+        if missing:
+            raise ValueError(f"--settings {' '.join(missing)}: the {args.task} stand-in has no such setting "
+                             f"(expected {', '.join(task_settings(args.task))})")
         if args.episodes < 1:
             raise ValueError(f"--episodes {args.episodes}: expected ≥ 1")
         if not args.checkpoint.is_file():

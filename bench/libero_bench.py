@@ -1,0 +1,81 @@
+#!/usr/bin/env python3
+"""The LIBERO stand-in: the scripted expert over LIBERO's init states, and the stand-in's speed (docs/libero.md).
+
+Runs in the LIBERO venv (robosuite 1.4, numpy 2). Per task: the expert's success by LIBERO's own goal predicate
+from every shipped init state (the benchmark's 50 and the 50 demonstrations start from), steps per episode, and
+steps per second of one expert episode in three configurations: physics only, the 224² RGB-D camera, and the
+camera with the instance masks (what ``sim_bridge_node`` renders by default).
+
+    .venv-libero/bin/python bench/libero_bench.py [--tasks libero_moka_pot ...] [--init-states 100] [--size 224]
+
+Results: bench/results/libero/libero.{json,md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from results_io import save_results
+from tqdm import tqdm
+
+from groot_bridge.expert import ScriptedExpert
+from groot_bridge.libero_sim import BENCHMARK_INIT_STATES
+from groot_bridge.simulators import make_sim_task
+from groot_common.tasks import EVAL_SEED_BASE, TASKS
+
+LIBERO_TASKS = [name for name, spec in TASKS.items() if spec.backend == "libero"]
+
+
+def seed_of(init_state: int) -> int:
+    """The episode seed that starts from ``init_state`` (evaluation seeds take the benchmark's 50)."""
+    return EVAL_SEED_BASE + init_state if init_state < BENCHMARK_INIT_STATES else init_state - BENCHMARK_INIT_STATES
+
+
+def expert_episode(sim, task: str, seed: int):
+    """One scripted episode: (success, steps, seconds)."""
+    obs, expert = sim.reset(seed=seed), ScriptedExpert(task)
+    start = time.perf_counter()
+    while not obs.success and obs.step < sim.spec.horizon:
+        obs = sim.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
+    return bool(obs.success), int(obs.step), time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--tasks", nargs="+", default=LIBERO_TASKS, choices=LIBERO_TASKS)
+    parser.add_argument("--init-states", type=int, default=100, help="how many of the shipped init states (0..N-1)")
+    parser.add_argument("--size", type=int, default=224, help="camera resolution (square)")
+    args = parser.parse_args()
+    rows = []
+    for task in args.tasks:
+        start = time.perf_counter()
+        physics = make_sim_task(task, render=False)
+        build_s = time.perf_counter() - start
+        outcomes = [expert_episode(physics, task, seed_of(i))
+                    for i in tqdm(range(min(args.init_states, len(physics.init_states))), desc=f"{task} expert")]
+        physics.close()
+        steps = np.array([n for _, n, _ in outcomes])
+        failed = [i for i, (ok, _, _) in enumerate(outcomes) if not ok]
+        speed = {"physics": float(steps.sum() / sum(s for _, _, s in outcomes))}
+        for name, masks in (("rgbd", False), ("rgbd_masks", True)):
+            sim = make_sim_task(task, width=args.size, height=args.size, render_masks=masks)
+            _, n, seconds = expert_episode(sim, task, seed_of(0))
+            speed[name] = n / seconds
+            sim.close()
+        rows.append({"task": task, "init_states": len(outcomes), "successes": len(outcomes) - len(failed),
+                     "failed_init_states": failed, "mean_steps": float(steps.mean()), "max_steps": int(steps.max()),
+                     "build_s": build_s, "steps_per_s": speed})
+        print(f"{task}: {rows[-1]['successes']}/{len(outcomes)}, steps/s {speed}", flush=True)
+    table = (f"| task | expert success (init states) | mean steps (max) | steps/s physics | steps/s {args.size}² RGB-D "
+             f"| steps/s {args.size}² RGB-D + masks |\n|---|---|---|---|---|---|\n" + "\n".join(
+                 f"| {r['task']} | {r['successes']}/{r['init_states']} | {r['mean_steps']:.0f} ({r['max_steps']}) | "
+                 f"{r['steps_per_s']['physics']:.0f} | {r['steps_per_s']['rgbd']:.1f} | "
+                 f"{r['steps_per_s']['rgbd_masks']:.1f} |" for r in rows))
+    save_results("libero", "libero", "LIBERO stand-in: scripted expert over the shipped init states, and speed "
+                 "(in-process, lockstep)", table, size=args.size, rows=rows)
+
+
+if __name__ == "__main__":
+    main()
