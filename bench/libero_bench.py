@@ -8,16 +8,17 @@ camera with the instance masks (what ``sim_bridge_node`` renders by default).
 
     .venv-libero/bin/python bench/libero_bench.py [--tasks libero_moka_pot ...] [--init-states 100] [--size 224]
 
-Results: bench/results/libero/libero.{json,md}.
+Results: bench/results/libero/libero.{json,md}; a run of some tasks keeps the other tasks' rows.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
-from results_io import save_results
+from results_io import code_version, results_dir, save_results
 from tqdm import tqdm
 
 from groot_bridge.expert import ScriptedExpert
@@ -64,10 +65,15 @@ def main() -> None:
             _, n, seconds = expert_episode(sim, task, seed_of(0))
             speed[name] = n / seconds
             sim.close()
-        rows.append({"task": task, "init_states": len(outcomes), "successes": len(outcomes) - len(failed),
+        rows.append({"task": task, "commit": code_version(), "init_states": len(outcomes), "successes": len(outcomes) - len(failed),
                      "failed_init_states": failed, "mean_steps": float(steps.mean()), "max_steps": int(steps.max()),
                      "build_s": build_s, "steps_per_s": speed})
         print(f"{task}: {rows[-1]['successes']}/{len(outcomes)}, steps/s {speed}", flush=True)
+    # tasks not run this time keep their rows from the last results (each row says the commit it came from)
+    previous = results_dir("libero") / "libero.json"
+    if previous.is_file():
+        kept = [r for r in json.loads(previous.read_text()).get("rows", []) if r["task"] not in args.tasks]
+        rows = sorted(kept + rows, key=lambda r: LIBERO_TASKS.index(r["task"]))
     table = (f"| task | expert success (init states) | mean steps (max) | steps/s physics | steps/s {args.size}² RGB-D "
              f"| steps/s {args.size}² RGB-D + masks |\n|---|---|---|---|---|---|\n" + "\n".join(
                  f"| {r['task']} | {r['successes']}/{r['init_states']} | {r['mean_steps']:.0f} ({r['max_steps']}) | "

@@ -29,6 +29,8 @@ class HandleGrasp:
     finger_axis: int             # the object axis the fingers close along (0 x, 1 y)
     place_height: float          # object frame above the target's frame at release (m)
     lift: float = 0.12           # lift above the grasp before carrying (m)
+    finger_yaw_deg: float = 0.0  # the fingers' heading turned this far from the finger axis (about the vertical)
+    carry_clearance: float = 0.08  # the carry's height above the release pose (m)
 
 
 #: The LIBERO tasks' grasps, measured on their meshes (docs/libero.md).
@@ -36,8 +38,11 @@ HANDLE_GRASPS = {
     # the handle's outer vertical bar (1.3 cm thick in x, at local +y), 3.5 cm above the pot's mid-height; the
     # cook region's site lies 2 cm below the stove's surface, the pot's frame 6.7 cm above its base
     "libero_moka_pot": HandleGrasp((0.0, 0.075, 0.035), 0, 0.0986),
-    # the handle, 19 cm out along the pan's x, 4.5 cm above its bottom (the pan's frame)
-    "libero_frying_pan": HandleGrasp((0.19, 0.0, 0.045), 1, 0.033),
+    # the rim opposite the handle (9 cm out along the pan's -x, 3 cm above its bottom), fingers across the rim. By
+    # the handle, the hand hits the moka pot beside it, whose own handle points at the pan's (11 of 100 init states
+    # failed, whatever the grasp's offset and yaw); lifted 18 cm and carried 14 cm above the release, to pass over
+    # the pot on the way to the stove
+    "libero_frying_pan": HandleGrasp((-0.09, 0.0, 0.03), 0, 0.033, lift=0.18, carry_clearance=0.14),
     # the rim opposite the handle (the mug's wall at -6.6 cm along its x; the handle is too close to the wall for
     # a finger), fingers across the wall, 2.3 cm below the rim; the plate's rim is 1.6 cm above the plate's frame
     "libero_mug_on_plate": HandleGrasp((-0.066, 0.0, 0.08), 0, 0.026),
@@ -129,7 +134,7 @@ class ScriptedExpert:
         self.grasp_offset = grasp - obj[:3, 3]
         # fingers (eef y) along the object's finger axis: of the two headings, the one nearer the current
         current = yaw_of(self.down_rotation, axis=1)
-        heading = yaw_of(obj[:3, :3], axis=h.finger_axis)
+        heading = yaw_of(obj[:3, :3], axis=h.finger_axis) + np.deg2rad(h.finger_yaw_deg)
         best = min((wrap(heading + k * np.pi) for k in range(2)), key=lambda c: abs(wrap(c - current)))
         self.grasp_rotation = rotation_about_axis([0, 0, 1], wrap(best - current)) @ self.down_rotation
         self.phases = [Phase("approach", grasp + [0, 0, self.approach_height], OPEN, 0.01),
@@ -141,7 +146,7 @@ class ScriptedExpert:
     def _handle_target(self, phase: Phase, ee: np.ndarray, target: np.ndarray) -> np.ndarray:
         placed = target[:3, 3] + self.grasp_offset + [0.0, 0.0, self.handle.place_height]
         if phase.name == "carry":
-            return placed + [0.0, 0.0, 0.08]
+            return placed + [0.0, 0.0, self.handle.carry_clearance]
         if phase.name == "lower":
             return placed
         if phase.name == "release":

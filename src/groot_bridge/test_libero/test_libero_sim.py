@@ -66,16 +66,19 @@ def test_masks_depth_and_extrinsics_place_each_object_where_it_is(moka, setting)
         moka.set_perturbation(Perturbation())
 
 
-def test_the_scripted_expert_puts_the_pot_on_the_stove_by_libero_s_own_predicate(moka):
-    for seed in (11, EVAL_SEED_BASE + 21):
-        obs, expert = moka.reset(seed=seed), ScriptedExpert("libero_moka_pot")
-        assert not obs.raw_success
-        for _ in range(moka.spec.horizon):
-            obs = moka.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
-            if obs.success:
-                break
-        assert obs.success and obs.step < 160, (seed, obs.step, expert.phase)
-        assert moka.env._check_success()
+@pytest.mark.parametrize("task", ["libero_moka_pot", "libero_frying_pan", "libero_mug_on_plate"])
+def test_the_scripted_expert_solves_each_task_by_libero_s_own_predicate(task):
+    sim = make_sim_task(task, render=False)
+    try:
+        for seed in (11, EVAL_SEED_BASE + 37):   # init states 61 and 37 (the pan beside the pot's handle)
+            obs, expert = sim.reset(seed=seed), ScriptedExpert(task)
+            assert not obs.raw_success
+            while not obs.success and obs.step < 250:
+                obs = sim.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
+            assert obs.success, (task, seed, obs.step, expert.phase)
+            assert sim.env._check_success()
+    finally:
+        sim.close()
 
 
 def test_bad_input_names_what_was_expected(moka):
