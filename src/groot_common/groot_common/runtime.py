@@ -257,6 +257,10 @@ def freeze_start_up_objects() -> None:
     gc.freeze()
 
 
+#: Set by :func:`run_node` once ``rclpy.init`` has run: from then on a SIGINT unwinds the node (its cleanup runs).
+_rclpy_started = False
+
+
 def exit_quietly_on_interrupt() -> None:
     """SIGINT before rclpy has installed its own handler (a node still importing torch or loading its checkpoint)
     ends the process with exit code 0 and no traceback, as SIGINT during spinning does. rclpy's handler, installed
@@ -264,6 +268,15 @@ def exit_quietly_on_interrupt() -> None:
     import signal
 
     def stop(signum, frame):
+        if not _rclpy_started:
+            # Still importing: nothing to clean up, and an exception raised now inside a C extension's import
+            # (rclpy's pybind11 module) comes out as "ImportError: initialization failed" and exit code 1.
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (OSError, ValueError):
+                    pass
+            os._exit(0)
         raise SystemExit(0)
 
     signal.signal(signal.SIGINT, stop)
@@ -332,6 +345,8 @@ def run_node(node_factory: Callable[[], "object"], args: Optional[Sequence[str]]
     from rclpy.task import Future
 
     rclpy.init(args=list(args) if args is not None else None)
+    global _rclpy_started
+    _rclpy_started = True
     node = None
     exit_code = 0
     elsewhere: Optional[RunInInterpreter] = None
