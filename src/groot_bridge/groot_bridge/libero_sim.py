@@ -194,9 +194,7 @@ class LiberoTask(SimTask):
         for _ in range(SETTLE_STEPS):
             self.env.step(SETTLE_ACTION)
         self.env._update_observables(force=True)
-        self._step, self._hold = 0, 0
-        self._start_heights = np.array([self.sim.data.xpos[b][2] for b in self._object_bodies])
-        return self.observe()
+        return self._begin_episode()
 
     def _check_success(self) -> bool:
         return bool(self.env._check_success())   # LIBERO's goal predicate
@@ -213,8 +211,3 @@ class LiberoTask(SimTask):
 
     def distractor_region(self) -> Tuple[np.ndarray, np.ndarray]:
         raise ValueError("distractor region: the LIBERO stand-in places no distractors")
-
-    def close(self) -> None:
-        if self.camera_sensor is not None:
-            self.camera_sensor.close()
-        self._control_env.close()

@@ -475,6 +475,10 @@ class SimTask:
                 stack.extend(getattr(sampler, "samplers", {}).values())
         self.env.reset()
         self.set_perturbation(self.perturbation)
+        return self._begin_episode()
+
+    def _begin_episode(self) -> Observation:
+        """Step count, success hold and the objects' start heights from the scene as it is now; its observation."""
         self._step, self._hold = 0, 0
         self._start_heights = np.array([self.sim.data.xpos[b][2] for b in self._object_bodies])
         return self.observe()
@@ -592,4 +596,3 @@ class SimTask:
         if self.camera_sensor is not None:
             self.camera_sensor.close()
         self.env.close()
-

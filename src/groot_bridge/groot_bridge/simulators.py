@@ -5,12 +5,10 @@ from __future__ import annotations
 
 from groot_bridge.libero_sim import LiberoTask
 from groot_bridge.sim import SimTask
-from groot_common.tasks import TASKS
+from groot_common.tasks import task_spec
 
 
 def make_sim_task(task: str, **kwargs) -> SimTask:
     """``SimTask(task, **kwargs)``, or ``LiberoTask`` for a LIBERO task."""
-    if task not in TASKS:
-        raise ValueError(f"task {task!r}: expected one of {', '.join(TASKS)}")
-    simulator = LiberoTask if TASKS[task].backend == LiberoTask.BACKEND else SimTask
+    simulator = LiberoTask if task_spec(task).backend == LiberoTask.BACKEND else SimTask
     return simulator(task, **kwargs)

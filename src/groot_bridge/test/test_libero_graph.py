@@ -85,8 +85,8 @@ def test_the_closed_loop_runs_on_a_libero_scene(moka_bag, tmp_path, request):
                     load_workspace(), {"epoch": 0})
     out = tmp_path / "eval"
     assert groot_eval(["--task", "libero_moka_pot", "--checkpoint", str(checkpoint), "--annotation", str(annotation),
-                       "--episodes", "1", "--settings", "camera-hard", "--sim", "horizon=6", "--out", str(out), "--domain-id", str(module_domain_id(request) + 1),
-                       "--cell-timeout", "240"]) == 0
+                       "--episodes", "1", "--settings", "camera-hard", "--sim", "horizon=6", "--out", str(out),
+                       "--domain-id", str(module_domain_id(request) + 1), "--cell-timeout", "240"]) == 0
     cell = json.loads((out / "cells" / "groot" / "camera-hard" / "seed0.json").read_text())
     assert cell["episodes"] == [{"episode": 0, "episode_id": "libero_moka_pot-camera-hard-seed100000",
                                  "success": False, "steps": 6}]

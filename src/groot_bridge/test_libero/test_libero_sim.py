@@ -11,7 +11,6 @@ from groot_bridge.libero_sim import BENCHMARK_INIT_STATES, LiberoTask
 from groot_bridge.sim import Perturbation
 from groot_bridge.simulators import make_sim_task
 from groot_bridge.settings import perturbation_for
-from groot_common.camera import CameraIntrinsics
 from groot_common.tasks import EVAL_SEED_BASE
 
 
