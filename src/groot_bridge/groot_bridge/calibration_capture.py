@@ -29,7 +29,6 @@ def capture_samples(folder: Path, stdin: TextIO, timeout_s: float = 30.0, log=pr
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import CameraInfo, Image
 
-
     rclpy.init()
     node = rclpy.create_node("groot_calibrate_capture")
     lock = threading.Lock()
@@ -54,7 +53,13 @@ def capture_samples(folder: Path, stdin: TextIO, timeout_s: float = 30.0, log=pr
     node.create_subscription(PoseStamped, topics.EE_POSE.name, on_pose, topics.EE_POSE.qos)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, name="capture-spin", daemon=True)
     spinner.start()
     images, kept, intrinsics, frame_id = [], [], None, "camera_color_optical_frame"
     try:
@@ -86,6 +91,11 @@ def capture_samples(folder: Path, stdin: TextIO, timeout_s: float = 30.0, log=pr
             frame_id = info_msg.header.frame_id or frame_id
             log(f"sample {len(kept)} kept")
     finally:
+        # Join the spinner before tearing down: Executor.shutdown destroys the guard condition a thread still
+        # inside spin() waits on, which aborted the process at exit ("terminate called without an active
+        # exception").
+        stop.set()
+        spinner.join(timeout=5.0)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
