@@ -73,8 +73,8 @@ def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsy
     assert "set by --fault depth-noise already" in capsys.readouterr().err
     libero = ["--task", "libero_moka_pot"] + base[2:]
     assert groot_eval(libero + ["--settings", "canonical", "background-hard", "new-object"]) == 2
-    assert ("--settings background-hard new-object: the libero_moka_pot stand-in has no such setting (expected "
-            "canonical, camera-easy, camera-hard)") in capsys.readouterr().err
+    assert ("--settings new-object: the libero_moka_pot stand-in has no such setting (expected "
+            "canonical, background-easy, background-hard, camera-easy, camera-hard)") in capsys.readouterr().err
 
 
 def test_a_realtime_cell_with_a_fault_is_its_own_row(tmp_path, tiny_lift_checkpoint, ros_env, domain_id):

@@ -1,7 +1,8 @@
 """The paper's generalization settings as named starting points for :class:`~groot_bridge.sim.Perturbation`.
 
 Each setting is a set of magnitudes; any field can be overridden (``perturbation_for("camera-hard",
-camera_yaw_deg=70)``), so a setting is never only a fixed preset.
+camera_yaw_deg=70)``), so a setting is never only a fixed preset. Each simulator has its own set: a background is
+made of the materials and objects the scene has (robosuite's arena, LIBERO's kitchen and living room).
 """
 
 from __future__ import annotations
@@ -30,11 +31,32 @@ SETTINGS: Dict[str, Perturbation] = {
                                object_rgba=((0.95, 0.6, 0.1, 1.0), (0.2, 0.4, 0.95, 1.0))),
 }
 
-def perturbation_for(setting: str, **overrides) -> Perturbation:
-    if setting not in SETTINGS:
-        raise ValueError(f"setting {setting!r}: expected one of {', '.join(SETTINGS)}")
+#: The LIBERO scenes' settings (docs/libero.md): the same recolouring and camera moves; background-hard retextures
+#: the table, floor and walls with LIBERO's own textures (compiled into the scene when it is built), dims and turns
+#: the light and stands LIBERO objects near the task objects.
+LIBERO_SCENE_SETTINGS: Dict[str, Perturbation] = {
+    "canonical": SETTINGS["canonical"],
+    # Saturated: LIBERO's materials are textured, and a colour multiplies the texture.
+    "background-easy": Perturbation(table_rgba=(0.35, 0.5, 0.85, 1.0), floor_rgba=(0.55, 0.45, 0.35, 1.0),
+                                    wall_rgba=(0.9, 0.6, 0.3, 1.0)),
+    "background-hard": Perturbation(table_texture="white_marble_floor", floor_texture="dark_floor_texture",
+                                    wall_texture="dark_green_plaster_wall", light_scale=0.75,
+                                    light_direction=(0.4, 0.3, -1.0), distractors=3),
+    "camera-easy": SETTINGS["camera-easy"],
+    "camera-hard": SETTINGS["camera-hard"],
+}
+SETTINGS_BY_BACKEND: Dict[str, Dict[str, Perturbation]] = {"robosuite": SETTINGS, "libero": LIBERO_SCENE_SETTINGS}
+
+
+def perturbation_for(setting: str, backend: str = "robosuite", **overrides) -> Perturbation:
+    """The magnitudes of ``setting`` in the ``backend`` simulator's scenes, with ``overrides`` on top."""
+    if backend not in SETTINGS_BY_BACKEND:
+        raise ValueError(f"simulator {backend!r}: expected one of {', '.join(SETTINGS_BY_BACKEND)}")
+    settings = SETTINGS_BY_BACKEND[backend]
+    if setting not in settings:
+        raise ValueError(f"setting {setting!r}: the {backend} stand-in has {', '.join(settings)}")
     known = {f.name for f in fields(Perturbation)}
     unknown = set(overrides) - known
     if unknown:
         raise ValueError(f"perturbation overrides {sorted(unknown)}: expected fields of Perturbation {sorted(known)}")
-    return replace(SETTINGS[setting], **overrides)
+    return replace(settings[setting], **overrides)

@@ -331,15 +331,12 @@ class SimTask:
     def set_perturbation(self, perturbation: Perturbation) -> None:
         """Apply ``perturbation`` on top of the canonical scene (takes effect now and persists over resets)."""
         m, c, mujoco = self.model, self._canonical, self._mj
-        if perturbation.table_texture is not None or perturbation.floor_texture or perturbation.wall_texture:
-            for name in (perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture):
-                if name is not None and name not in BACKGROUND_TEXTURES:
-                    raise ValueError(f"background texture {name!r}: expected one of {sorted(BACKGROUND_TEXTURES)}")
+        self._check_textures(perturbation)
         if perturbation.object_rgba is not None and (
                 not perturbation.object_rgba or any(len(c) != 4 for c in perturbation.object_rgba)):
             raise ValueError(f"object_rgba: expected one or more RGBA colours (used in turn for {self.spec.objects})")
-        if not 0 <= perturbation.distractors <= MAX_DISTRACTORS:
-            raise ValueError(f"distractors: expected 0..{MAX_DISTRACTORS}, got {perturbation.distractors}")
+        if not 0 <= perturbation.distractors <= self.max_distractors():
+            raise ValueError(f"distractors: expected 0..{self.max_distractors()}, got {perturbation.distractors}")
         if not 0.5 <= perturbation.object_scale <= 2.0 or not 0.5 <= perturbation.object_aspect <= 2.0:
             raise ValueError("object_scale and object_aspect: expected values in 0.5..2.0")
         camera_moved = (perturbation.camera_yaw_deg or perturbation.camera_pitch_deg or any(perturbation.camera_shift)
@@ -355,17 +352,18 @@ class SimTask:
                                                                                       perturbation)
         # Background: materials, textures, lights.
         m.mat_rgba[:], m.mat_texid[:] = c["mat_rgba"], c["mat_texid"]
-        role = mujoco.mjtTextureRole.mjTEXROLE_RGB
-        for material, rgba, texture in (("table_ceramic", perturbation.table_rgba, perturbation.table_texture),
-                                        ("floorplane", perturbation.floor_rgba, perturbation.floor_texture),
-                                        ("walls_mat", perturbation.wall_rgba, perturbation.wall_texture)):
-            mid = mujoco.mj_name2id(m._model, mujoco.mjtObj.mjOBJ_MATERIAL, material)
-            if mid < 0:
-                continue
-            if rgba is not None:
-                m.mat_rgba[mid] = rgba
-            if texture is not None:
-                m.mat_texid[mid, role] = self._texture_id(texture)
+        for materials, rgba, texture in zip(self.background_materials(),
+                                            (perturbation.table_rgba, perturbation.floor_rgba, perturbation.wall_rgba),
+                                            (perturbation.table_texture, perturbation.floor_texture,
+                                             perturbation.wall_texture)):
+            for material in materials:
+                mid = mujoco.mj_name2id(m._model, mujoco.mjtObj.mjOBJ_MATERIAL, material)
+                if mid < 0:
+                    continue
+                if rgba is not None:
+                    m.mat_rgba[mid] = rgba
+                if texture is not None:
+                    self._retexture(mid, texture)
         m.light_diffuse[:] = np.clip(c["light_diffuse"] * perturbation.light_scale, 0.0, 1.0)
         m.light_dir[:] = c["light_dir"]
         if perturbation.light_direction is not None:
@@ -390,6 +388,21 @@ class SimTask:
         self.perturbation = perturbation
         self._place_distractors()
         self.sim.forward()
+
+    def background_materials(self) -> Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...]]:
+        """The scene's table, floor and wall materials (what the background fields recolour and retexture)."""
+        return (("table_ceramic",), ("floorplane",), ("walls_mat",))
+
+    def max_distractors(self) -> int:
+        return MAX_DISTRACTORS
+
+    def _check_textures(self, perturbation: Perturbation) -> None:
+        for name in (perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture):
+            if name is not None and name not in BACKGROUND_TEXTURES:
+                raise ValueError(f"background texture {name!r}: expected one of {sorted(BACKGROUND_TEXTURES)}")
+
+    def _retexture(self, material_id: int, name: str) -> None:
+        self.model.mat_texid[material_id, self._mj.mjtTextureRole.mjTEXROLE_RGB] = self._texture_id(name)
 
     def _texture_id(self, name: str) -> int:
         """Id of the scene texture ``name`` stands for; a scene without it (another arena) is an error."""

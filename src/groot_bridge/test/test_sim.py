@@ -5,8 +5,8 @@ import pytest
 
 from groot_bridge.commands import check_twist_command, twist_limits
 from groot_bridge.expert import ScriptedExpert
-from groot_bridge.settings import SETTINGS, perturbation_for
-from groot_common.tasks import SETTING_NAMES
+from groot_bridge.settings import SETTINGS, SETTINGS_BY_BACKEND, perturbation_for
+from groot_common.tasks import SETTING_NAMES, task_settings
 from groot_bridge.sim import BASE_FRAME, Perturbation, SimTask
 from groot_common.osc import action_to_twist, twist_to_action
 from groot_common.transforms import apply_transform
@@ -240,6 +240,10 @@ def test_action_noise_moves_the_arm_reproducibly_and_expert_still_succeeds():
 
 def test_the_stand_in_has_magnitudes_for_every_named_setting_in_table_order():
     assert tuple(SETTINGS) == SETTING_NAMES
+    assert tuple(SETTINGS_BY_BACKEND["libero"]) == task_settings("libero_moka_pot")
+    assert perturbation_for("background-hard", "libero").table_texture == "white_marble_floor"
+    with pytest.raises(ValueError, match="simulator 'gazebo': expected one of robosuite, libero"):
+        perturbation_for("canonical", "gazebo")
 
 
 def test_leaving_out_the_mask_render_changes_no_camera_image():

@@ -49,7 +49,7 @@ def pixels_to_base(obs, sim, label):
 
 @pytest.mark.parametrize("setting", ["canonical", "camera-easy"])
 def test_masks_depth_and_extrinsics_place_each_object_where_it_is(moka, setting):
-    moka.set_perturbation(perturbation_for(setting))
+    moka.set_perturbation(perturbation_for(setting, "libero"))
     try:
         obs = moka.reset(seed=3)
         assert obs.rgb.shape == (128, 128, 3) and obs.depth_m.dtype == np.float32
@@ -80,15 +80,81 @@ def test_the_scripted_expert_solves_each_task_by_libero_s_own_predicate(task):
         sim.close()
 
 
+@pytest.fixture(scope="module")
+def moka_hard():
+    sim = make_sim_task("libero_moka_pot", seed=0, width=128, height=128,
+                        perturbation=perturbation_for("background-hard", "libero"))
+    yield sim
+    sim.close()
+
+
+def distractor_positions(sim):
+    return np.array([sim.sim.data.xpos[sim.model.body_name2id(obj.root_body)] for obj in sim.env.distractor_objects])
+
+
+def test_background_hard_retextures_and_stands_libero_objects_beside_the_task(moka, moka_hard):
+    hard = moka_hard.reset(seed=EVAL_SEED_BASE + 3)
+    canonical = moka.reset(seed=EVAL_SEED_BASE + 3)
+    # the init state lands on the same joints with three more bodies in the scene
+    np.testing.assert_allclose(hard.object_poses[:, :3, 3], canonical.object_poses[:, :3, 3], atol=0.005)
+    assert np.abs(hard.rgb.astype(int) - canonical.rgb.astype(int)).mean() > 10   # table, floor, walls, light
+    positions = distractor_positions(moka_hard)
+    assert len(positions) == 3
+    table_z = moka_hard.workspace_centre()[2]
+    assert np.all(positions[:, 2] > table_z - 0.01), positions   # standing on the table, not fallen off
+    scene = [moka_hard.sim.data.xpos[b] for b in moka_hard.env.obj_body_id.values()]   # world frame, as positions
+    for i, p in enumerate(positions):
+        for q in scene + [r for j, r in enumerate(positions) if j != i]:
+            assert np.linalg.norm(p[:2] - q[:2]) > 0.1, (p, q)
+    labels = moka_hard.geom_labels()
+    for obj in moka_hard.env.distractor_objects:   # not task objects, not the robot
+        root = moka_hard.model.body_name2id(obj.root_body)
+        assert not labels[moka_hard.model._model.body_rootid[moka_hard.model._model.geom_bodyid] == root].any()
+    for k in (1, 2, 3):
+        assert (hard.masks == k).sum() > 0.8 * (canonical.masks == k).sum()
+    moka_hard.reset(seed=EVAL_SEED_BASE + 3)
+    np.testing.assert_allclose(distractor_positions(moka_hard), positions, atol=1e-9)   # per episode seed
+    moka_hard.reset(seed=EVAL_SEED_BASE + 4)
+    assert np.abs(distractor_positions(moka_hard)[:, :2] - positions[:, :2]).max() > 0.02
+
+
+def test_libero_scene_changes_that_need_a_rebuild_are_refused(moka_hard):
+    with pytest.raises(ValueError, match="textures are compiled into a LIBERO scene"):
+        moka_hard.set_perturbation(perturbation_for("background-hard", "libero", table_texture="gray_plaster"))
+    with pytest.raises(ValueError, match=r"distractors: expected 0..3, got 4"):
+        moka_hard.set_perturbation(perturbation_for("background-hard", "libero", distractors=4))
+    moka_hard.set_perturbation(perturbation_for("background-hard", "libero", distractors=1, light_scale=1.0))
+    moka_hard.reset(seed=1)
+    assert np.all(distractor_positions(moka_hard)[1:, 0] > 9)   # the other two parked beyond the walls
+    moka_hard.set_perturbation(perturbation_for("background-hard", "libero"))
+
+
 def test_bad_input_names_what_was_expected(moka):
     with pytest.raises(ValueError, match=r"init state 100: .* ships 100 \(expected 0..99"):
         moka.reset(init_state=100)
-    with pytest.raises(ValueError, match="distractors"):
+    with pytest.raises(ValueError, match=r"distractors: expected 0..0, got 2"):
         moka.set_perturbation(Perturbation(distractors=2))
-    with pytest.raises(ValueError, match=r"perturbation \['table_rgba', 'light_scale'\]: the LIBERO stand-in moves"):
-        moka.set_perturbation(perturbation_for("background-easy", light_scale=0.5, floor_rgba=None, wall_rgba=None))
+    with pytest.raises(ValueError, match=r"perturbation \['object_scale'\]: the LIBERO stand-in does not resize"):
+        moka.set_perturbation(Perturbation(object_scale=1.2))
+    with pytest.raises(ValueError, match=r"background textures \['nope'\]: expected LIBERO textures \(.*white_wall"):
+        LiberoTask("libero_moka_pot", perturbation=Perturbation(table_texture="nope"))
+    with pytest.raises(ValueError, match="setting 'new-object': the libero stand-in has canonical"):
+        perturbation_for("new-object", "libero")
     with pytest.raises(ValueError, match="hand_board"):
         LiberoTask("libero_moka_pot", hand_board=object())
     with pytest.raises(ValueError, match="task 'moka': expected one of"):
         make_sim_task("moka")
     moka.reset(seed=0)   # still usable
+
+
+def test_background_easy_recolours_the_table_and_the_backdrop(moka):
+    canonical = moka.reset(seed=5)
+    moka.set_perturbation(perturbation_for("background-easy", "libero"))
+    try:
+        easy = moka.reset(seed=5)
+    finally:
+        moka.set_perturbation(Perturbation())
+    background = (easy.masks == 0) & (canonical.masks == 0)
+    shift = np.abs(easy.rgb.astype(int) - canonical.rgb.astype(int))[background].mean(axis=0)
+    assert shift.max() > 20, shift
+    np.testing.assert_array_equal(easy.masks, canonical.masks)   # nothing moved

@@ -31,8 +31,8 @@ class TaskSpec:
 #: The paper's generalization settings, in table order.
 SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard",
                                   "new-object")
-#: The settings the LIBERO stand-in has so far (docs/libero.md): the camera moves.
-LIBERO_SETTINGS: Tuple[str, ...] = ("canonical", "camera-easy", "camera-hard")
+#: The settings the LIBERO stand-in has (docs/libero.md): all but new-object.
+LIBERO_SETTINGS: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard")
 
 TASKS: Dict[str, TaskSpec] = {
     "lift": TaskSpec("Lift", ("cube",), ("cube",), 150),

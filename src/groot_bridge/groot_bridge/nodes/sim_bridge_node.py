@@ -237,7 +237,8 @@ class SimBridgeNode(Node):
                                      f"{' per colour' if kind == 'rgba list' else ''}, got {values}")
                 chunks = tuple(tuple(values[i:i + size]) for i in range(0, len(values), size))
                 overrides[f.name] = chunks if kind == "rgba list" else chunks[0]
-        return perturbation_for(setting, **overrides)
+        backend = TASKS[self.task_name].backend if self.task_name in TASKS else "robosuite"
+        return perturbation_for(setting, backend, **overrides)
 
     def _declare_faults(self) -> CameraFaults:
         """One parameter per CameraFaults field (docs/simulation.md); all zero = a perfect camera."""
