@@ -25,9 +25,9 @@ from tqdm import tqdm
 
 from groot_bridge.expert import ScriptedExpert
 from groot_bridge.libero_sim import BENCHMARK_INIT_STATES
-from groot_bridge.settings import perturbation_for
+from groot_bridge.settings import perturbation_for_task
 from groot_bridge.simulators import make_sim_task
-from groot_common.tasks import EVAL_SEED_BASE, LIBERO_SETTINGS, TASKS
+from groot_common.tasks import EVAL_SEED_BASE, LIBERO_NEW_OBJECT_SETTINGS, TASKS
 
 LIBERO_TASKS = [name for name, spec in TASKS.items() if spec.backend == "libero"]
 
@@ -47,7 +47,7 @@ def expert_episode(sim, task: str, seed: int):
 
 
 def bench_task(task: str, setting: str, init_states: int, size: int) -> dict:
-    perturbation = perturbation_for(setting, "libero")
+    perturbation = perturbation_for_task(task, setting)
     start = time.perf_counter()
     physics = make_sim_task(task, render=False, perturbation=perturbation)
     build_s = time.perf_counter() - start
@@ -70,7 +70,7 @@ def bench_task(task: str, setting: str, init_states: int, size: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", nargs="+", default=LIBERO_TASKS, choices=LIBERO_TASKS)
-    parser.add_argument("--settings", nargs="+", default=["canonical"], choices=LIBERO_SETTINGS)
+    parser.add_argument("--settings", nargs="+", default=["canonical"], choices=LIBERO_NEW_OBJECT_SETTINGS)
     parser.add_argument("--init-states", type=int, default=100, help="how many of the shipped init states (0..N-1)")
     parser.add_argument("--size", type=int, default=224, help="camera resolution (square)")
     args = parser.parse_args()
@@ -86,7 +86,7 @@ def main() -> None:
     if previous.is_file():
         kept = [dict(r, setting=r.get("setting", "canonical")) for r in json.loads(previous.read_text()).get("rows", [])]
         rows = [r for r in kept if (r["task"], r["setting"]) not in ran] + rows
-    rows = sorted(rows, key=lambda r: (LIBERO_TASKS.index(r["task"]), LIBERO_SETTINGS.index(r["setting"])))
+    rows = sorted(rows, key=lambda r: (LIBERO_TASKS.index(r["task"]), LIBERO_NEW_OBJECT_SETTINGS.index(r["setting"])))
     table = (f"| task | setting | expert success (init states) | mean steps (max) | steps/s physics | steps/s "
              f"{args.size}² RGB-D | steps/s {args.size}² RGB-D + masks |\n|---|---|---|---|---|---|---|\n" + "\n".join(
                  f"| {r['task']} | {r['setting']} | {r['successes']}/{r['init_states']} | {r['mean_steps']:.0f} "

@@ -128,6 +128,12 @@ class LiberoTask(SimTask):
             raise ValueError(f"distractors: expected 0..{len(DISTRACTOR_OBJECTS)} LIBERO objects, got "
                              f"{self._built.distractors}")
         self._built_textures = self._texture_files(self._built)
+        category = self._built.object_category
+        if category is not None:
+            from libero.libero.envs.objects import OBJECTS_DICT
+            if category not in OBJECTS_DICT:
+                raise ValueError(f"object_category {category!r}: expected a LIBERO object category "
+                                 f"({', '.join(sorted(OBJECTS_DICT))})")
         super().__init__(task, **kwargs)
 
     # --- set-up ------------------------------------------------------------------------------------------
@@ -165,14 +171,21 @@ class LiberoTask(SimTask):
     @contextmanager
     def _scene_with_background(self):
         """LIBERO builds the task's scene class from its BDDL problem name; while the scene is built, that name
-        stands for a subclass that also retextures the table, floor and walls and adds the distractor objects
-        (MuJoCo cannot load textures or bodies into a compiled model)."""
+        stands for a subclass that also retextures the table, floor and walls, adds the distractor objects and
+        builds the first task object from ``object_category`` (MuJoCo cannot load textures or bodies into a
+        compiled model)."""
         from libero.libero.envs import TASK_MAPPING
         from libero.libero.envs.bddl_utils import get_problem_info
         from libero.libero.envs.objects import OBJECTS_DICT
         problem = get_problem_info(str(task_files(self.spec)[0]))["problem_name"]
         base = TASK_MAPPING[problem]
-        textures, count = self._built_textures, self._built.distractors
+        textures, count, category = self._built_textures, self._built.distractors, self._built.object_category
+        first_object = self.spec.objects[0]
+
+        def _load_objects_in_arena(env, arena):
+            base._load_objects_in_arena(env, arena)
+            if category is not None:   # same instance name: LIBERO's predicates and init states address it so
+                env.objects_dict[first_object] = OBJECTS_DICT[category](name=first_object)
 
         def _load_model(env):
             base._load_model(env)
@@ -191,7 +204,7 @@ class LiberoTask(SimTask):
                                       for i, category in enumerate(DISTRACTOR_OBJECTS[:count])]
             env.model.merge_objects(env.distractor_objects)   # not in the instance map: masks label them background
 
-        if not any(textures) and not count:
+        if not any(textures) and not count and category is None:
             yield
             return
         def _assert_problem_name(env):   # LIBERO checks the class name against the BDDL problem's
@@ -200,7 +213,8 @@ class LiberoTask(SimTask):
                                  f"expected {problem!r}")
 
         TASK_MAPPING[problem] = type(f"{base.__name__}WithBackground", (base,), {
-            "_load_model": _load_model, "_assert_problem_name": _assert_problem_name})
+            "_load_model": _load_model, "_load_objects_in_arena": _load_objects_in_arena,
+            "_assert_problem_name": _assert_problem_name})
         try:
             yield
         finally:
@@ -266,6 +280,12 @@ class LiberoTask(SimTask):
             raise ValueError(f"background textures {perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture}: "
                              f"the scene was built with {self._built.table_texture, self._built.floor_texture, self._built.wall_texture}; "
                              f"textures are compiled into a LIBERO scene (build the task with the perturbation)")
+
+    def _check_object_category(self, perturbation: Perturbation) -> None:
+        if perturbation.object_category != self._built.object_category:
+            raise ValueError(f"object_category {perturbation.object_category!r}: the scene was built with "
+                             f"{self._built.object_category!r}; objects are compiled into a LIBERO scene (build the "
+                             f"task with the perturbation)")
 
     def _retexture(self, material_id: int, name: str) -> None:
         pass   # compiled in when the scene was built (_scene_with_background)

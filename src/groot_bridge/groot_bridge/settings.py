@@ -11,6 +11,7 @@ from dataclasses import fields, replace
 from typing import Dict
 
 from groot_bridge.sim import Perturbation
+from groot_common.tasks import task_settings, task_spec
 
 CAMERA_EASY_YAW_DEG = 15.0
 #: hard = 40° more than easy, as in the paper.
@@ -60,3 +61,15 @@ def perturbation_for(setting: str, backend: str = "robosuite", **overrides) -> P
     if unknown:
         raise ValueError(f"perturbation overrides {sorted(unknown)}: expected fields of Perturbation {sorted(known)}")
     return replace(settings[setting], **overrides)
+
+
+def perturbation_for_task(task: str, setting: str, **overrides) -> Perturbation:
+    """The magnitudes of ``setting`` in ``task``'s scene (its simulator's set; a LIBERO new-object builds the first
+    object from the task's other object of that kind), with ``overrides`` on top; a setting the task lacks is
+    refused with those it has."""
+    spec = task_spec(task)
+    if setting not in task_settings(task):
+        raise ValueError(f"setting {setting!r}: the {task} stand-in has {', '.join(task_settings(task))}")
+    if spec.backend == "libero" and setting == "new-object":
+        return replace(Perturbation(object_category=spec.new_object), **overrides)
+    return perturbation_for(setting, spec.backend, **overrides)

@@ -63,6 +63,8 @@ class Perturbation:
     camera_bump_shift: Tuple[float, float, float] = (0.0, 0.0, 0.0)   # metres, world frame
     camera_bump_yaw_deg: float = 0.0
     camera_bump_pitch_deg: float = 0.0
+    # LIBERO: the first task object built from another LIBERO object category (another object of its kind)
+    object_category: Optional[str] = None
 
     def is_canonical(self) -> bool:
         return self == Perturbation()
@@ -332,6 +334,7 @@ class SimTask:
         """Apply ``perturbation`` on top of the canonical scene (takes effect now and persists over resets)."""
         m, c, mujoco = self.model, self._canonical, self._mj
         self._check_textures(perturbation)
+        self._check_object_category(perturbation)
         if perturbation.object_rgba is not None and (
                 not perturbation.object_rgba or any(len(c) != 4 for c in perturbation.object_rgba)):
             raise ValueError(f"object_rgba: expected one or more RGBA colours (used in turn for {self.spec.objects})")
@@ -400,6 +403,12 @@ class SimTask:
         for name in (perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture):
             if name is not None and name not in BACKGROUND_TEXTURES:
                 raise ValueError(f"background texture {name!r}: expected one of {sorted(BACKGROUND_TEXTURES)}")
+
+    def _check_object_category(self, perturbation: Perturbation) -> None:
+        if perturbation.object_category is not None:
+            raise ValueError(f"object_category {perturbation.object_category!r}: a LIBERO object category; the "
+                             f"robosuite stand-in's new objects are its boxes resized and recoloured (object_scale, "
+                             f"object_aspect, object_rgba)")
 
     def _retexture(self, material_id: int, name: str) -> None:
         self.model.mat_texid[material_id, self._mj.mjtTextureRole.mjTEXROLE_RGB] = self._texture_id(name)

@@ -5,7 +5,7 @@ import pytest
 
 from groot_bridge.commands import check_twist_command, twist_limits
 from groot_bridge.expert import ScriptedExpert
-from groot_bridge.settings import SETTINGS, SETTINGS_BY_BACKEND, perturbation_for
+from groot_bridge.settings import SETTINGS, SETTINGS_BY_BACKEND, perturbation_for, perturbation_for_task
 from groot_common.tasks import SETTING_NAMES, task_settings
 from groot_bridge.sim import BASE_FRAME, Perturbation, SimTask
 from groot_common.osc import action_to_twist, twist_to_action
@@ -240,10 +240,14 @@ def test_action_noise_moves_the_arm_reproducibly_and_expert_still_succeeds():
 
 def test_the_stand_in_has_magnitudes_for_every_named_setting_in_table_order():
     assert tuple(SETTINGS) == SETTING_NAMES
-    assert tuple(SETTINGS_BY_BACKEND["libero"]) == task_settings("libero_moka_pot")
+    assert tuple(SETTINGS_BY_BACKEND["libero"]) + ("new-object",) == task_settings("libero_moka_pot")
     assert perturbation_for("background-hard", "libero").table_texture == "white_marble_floor"
     with pytest.raises(ValueError, match="simulator 'gazebo': expected one of robosuite, libero"):
         perturbation_for("canonical", "gazebo")
+    assert perturbation_for_task("stack", "new-object") == SETTINGS["new-object"]
+    assert perturbation_for_task("libero_mug_on_plate", "new-object").object_category == "white_porcelain_mug"
+    with pytest.raises(ValueError, match="object_category 'yellow_moka_pot': a LIBERO object category"):
+        SimTask("lift", render=False, perturbation=perturbation_for_task("libero_moka_pot", "new-object"))
 
 
 def test_leaving_out_the_mask_render_changes_no_camera_image():

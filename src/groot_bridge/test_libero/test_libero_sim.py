@@ -10,7 +10,7 @@ from groot_bridge.expert import ScriptedExpert
 from groot_bridge.libero_sim import BENCHMARK_INIT_STATES, LiberoTask
 from groot_bridge.sim import Perturbation
 from groot_bridge.simulators import make_sim_task
-from groot_bridge.settings import perturbation_for
+from groot_bridge.settings import perturbation_for, perturbation_for_task
 from groot_common.tasks import EVAL_SEED_BASE
 
 
@@ -129,6 +129,28 @@ def test_libero_scene_changes_that_need_a_rebuild_are_refused(moka_hard):
     moka_hard.set_perturbation(perturbation_for("background-hard", "libero"))
 
 
+def test_new_object_builds_the_first_object_from_another_libero_asset_of_its_kind(moka):
+    canonical = moka.reset(seed=EVAL_SEED_BASE + 2)
+    sim = make_sim_task("libero_moka_pot", width=128, height=128,
+                        perturbation=perturbation_for_task("libero_moka_pot", "new-object"))
+    try:
+        obs = sim.reset(seed=EVAL_SEED_BASE + 2)
+        np.testing.assert_allclose(obs.object_poses[:, :3, 3], canonical.object_poses[:, :3, 3], atol=0.01)
+
+        def blue_deficit(o):   # the yellow moka pot where the silver one stood
+            pixels = o.rgb[o.masks == 1].astype(float)
+            return pixels[:, :2].mean() - pixels[:, 2].mean()
+        assert blue_deficit(obs) > 40 > 15 > blue_deficit(canonical)
+        expert = ScriptedExpert("libero_moka_pot")   # by LIBERO's predicate, on the new pot
+        while not obs.success and obs.step < 250:
+            obs = sim.step(expert.act(obs.ee_pose, obs.object_poses, obs.target_pose))
+        assert obs.success
+        with pytest.raises(ValueError, match="object_category None: the scene was built with 'yellow_moka_pot'"):
+            sim.set_perturbation(Perturbation())
+    finally:
+        sim.close()
+
+
 def test_bad_input_names_what_was_expected(moka):
     with pytest.raises(ValueError, match=r"init state 100: .* ships 100 \(expected 0..99"):
         moka.reset(init_state=100)
@@ -140,6 +162,10 @@ def test_bad_input_names_what_was_expected(moka):
         LiberoTask("libero_moka_pot", perturbation=Perturbation(table_texture="nope"))
     with pytest.raises(ValueError, match="setting 'new-object': the libero stand-in has canonical"):
         perturbation_for("new-object", "libero")
+    with pytest.raises(ValueError, match="setting 'new-object': the libero_frying_pan stand-in has canonical"):
+        perturbation_for_task("libero_frying_pan", "new-object")   # LIBERO has one frying pan
+    with pytest.raises(ValueError, match=r"object_category 'teapot': expected a LIBERO object category \(.*moka_pot"):
+        LiberoTask("libero_moka_pot", perturbation=Perturbation(object_category="teapot"))
     with pytest.raises(ValueError, match="hand_board"):
         LiberoTask("libero_moka_pot", hand_board=object())
     with pytest.raises(ValueError, match="task 'moka': expected one of"):

@@ -21,6 +21,7 @@ class TaskSpec:
     backend: str = "robosuite"        # the simulator: robosuite (this venv) or libero (a venv of its own)
     suite: str = ""                   # LIBERO: the benchmark suite the task comes from
     settings: Tuple[str, ...] = ()    # the generalization settings its stand-in has; () = all of SETTING_NAMES
+    new_object: str = ""              # LIBERO: the object category the first object is built from in new-object
 
     @property
     def object_ids(self) -> List[int]:
@@ -31,8 +32,9 @@ class TaskSpec:
 #: The paper's generalization settings, in table order.
 SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard",
                                   "new-object")
-#: The settings the LIBERO stand-in has (docs/libero.md): all but new-object.
+#: The settings the LIBERO stand-in has (docs/libero.md); new-object where LIBERO has another object of the kind.
 LIBERO_SETTINGS: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard")
+LIBERO_NEW_OBJECT_SETTINGS: Tuple[str, ...] = LIBERO_SETTINGS + ("new-object",)
 
 TASKS: Dict[str, TaskSpec] = {
     "lift": TaskSpec("Lift", ("cube",), ("cube",), 150),
@@ -40,15 +42,17 @@ TASKS: Dict[str, TaskSpec] = {
     "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400),
     # The paper's LIBERO scenes (docs/libero.md). Its third task, "reposition the yellow and white mug", is not
     # among the bundled ones: libero_mug_on_plate is the closest (the same mug, put on the right-hand plate).
+    # New-object: LIBERO's yellow moka pot, its white porcelain mug; it has no second frying pan.
     "libero_moka_pot": TaskSpec("KITCHEN_SCENE3_put_the_moka_pot_on_the_stove", ("moka_pot_1", "flat_stove_1"),
                                 ("moka pot", "stove"), 600, backend="libero", suite="libero_90",
-                                settings=LIBERO_SETTINGS),
+                                settings=LIBERO_NEW_OBJECT_SETTINGS, new_object="yellow_moka_pot"),
     "libero_frying_pan": TaskSpec("KITCHEN_SCENE3_put_the_frying_pan_on_the_stove",
                                   ("chefmate_8_frypan_1", "flat_stove_1"), ("frying pan", "stove"), 600,
                                   backend="libero", suite="libero_90", settings=LIBERO_SETTINGS),
     "libero_mug_on_plate": TaskSpec("LIVING_ROOM_SCENE5_put_the_yellow_and_white_mug_on_the_right_plate",
                                     ("white_yellow_mug_1", "plate_2"), ("yellow and white mug", "right plate"), 600,
-                                    backend="libero", suite="libero_90", settings=LIBERO_SETTINGS),
+                                    backend="libero", suite="libero_90", settings=LIBERO_NEW_OBJECT_SETTINGS,
+                                    new_object="white_porcelain_mug"),
 }
 
 #: Simulator seeds from here on are evaluation episodes (``groot_eval``); demonstrations use 0..N-1. The LIBERO

@@ -39,7 +39,7 @@ from groot_bridge.camera_faults import CameraFaults, FrameSchedule, corrupt_dept
 from groot_bridge.camera_thread import CameraFrame, CameraThread
 from groot_bridge.commands import check_twist_command
 from groot_bridge.libero_sim import libero_installed, libero_python
-from groot_bridge.settings import SETTINGS, perturbation_for
+from groot_bridge.settings import SETTINGS, perturbation_for_task
 from groot_bridge.step_timing import StepTiming
 from groot_common.osc import CONTROL_HZ
 from groot_bridge.sim import (ARM_JOINTS, BASE_FRAME, CAMERA_FRAME, FINGER_JOINTS, TASKS, Observation,
@@ -61,8 +61,9 @@ PERTURBATION_PARAMETERS = {
     "floor_rgba": "rgba", "wall_rgba": "rgba", "table_texture": "texture", "floor_texture": "texture",
     "wall_texture": "texture", "light_scale": "float", "light_direction": "xyz", "object_scale": "float",
     "object_aspect": "float", "object_rgba": "rgba list", "distractors": "int", "camera_bump_shift": "xyz",
-    "camera_bump_yaw_deg": "float", "camera_bump_pitch_deg": "float"}
-PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER, "texture": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
+    "camera_bump_yaw_deg": "float", "camera_bump_pitch_deg": "float", "object_category": "name"}
+PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER, "texture": Parameter.Type.STRING,
+                   "name": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
                    "rgba": Parameter.Type.DOUBLE_ARRAY, "rgba list": Parameter.Type.DOUBLE_ARRAY}
 SIM_MASKS, SIM_OBJECT_POSES = topics.SIM_MASKS, topics.SIM_OBJECT_POSES
 CLOCK = TopicSpec("/clock", "rosgraph_msgs/msg/Clock", topics.STATE)
@@ -227,7 +228,7 @@ class SimBridgeNode(Node):
                 overrides[f.name] = float(value)
             elif kind == "int":
                 overrides[f.name] = int(value)
-            elif kind == "texture":
+            elif kind in ("texture", "name"):
                 overrides[f.name] = value or None
             else:
                 values = [float(v) for v in value]
@@ -237,8 +238,7 @@ class SimBridgeNode(Node):
                                      f"{' per colour' if kind == 'rgba list' else ''}, got {values}")
                 chunks = tuple(tuple(values[i:i + size]) for i in range(0, len(values), size))
                 overrides[f.name] = chunks if kind == "rgba list" else chunks[0]
-        backend = TASKS[self.task_name].backend if self.task_name in TASKS else "robosuite"
-        return perturbation_for(setting, backend, **overrides)
+        return perturbation_for_task(self.task_name, setting, **overrides)
 
     def _declare_faults(self) -> CameraFaults:
         """One parameter per CameraFaults field (docs/simulation.md); all zero = a perfect camera."""
