@@ -26,9 +26,11 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PYTHON" -m venv "$VENV"
 fi
 DEPS_STAMP="$VENV/.groot-deps-installed"
-if [ ! -f "$DEPS_STAMP" ] || [ requirements.txt -nt "$DEPS_STAMP" ] || [ requirements.lock -nt "$DEPS_STAMP" ]; then
+if [ ! -f "$DEPS_STAMP" ] || [ requirements.txt -nt "$DEPS_STAMP" ] || [ requirements.lock -nt "$DEPS_STAMP" ] \
+    || [ requirements-nodeps.txt -nt "$DEPS_STAMP" ]; then
   echo "setup: installing pinned dependencies (first run: a few minutes)"
   "$VENV/bin/pip" install -q --disable-pip-version-check -r requirements.txt -c requirements.lock 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
+  "$VENV/bin/pip" install -q --disable-pip-version-check --no-deps -r requirements-nodeps.txt 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
   touch "$DEPS_STAMP"
 fi
 

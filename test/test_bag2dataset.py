@@ -1,6 +1,8 @@
 """groot_bag2dataset on the sample bags: layout, alignment, VOS vs the oracle, atomic output, bad bags."""
 
+import ast
 import json
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -49,6 +51,61 @@ def test_robomimic_layout_with_annotation_and_provenance(converted):
             ["cube", "robot"]
         provenance = json.loads(f.attrs["provenance"])
         assert provenance["vos_backend"] == "tabletop" and len(provenance["bags"][0]["sha256"]) == 64
+
+
+def robomimic_env_metadata(path: Path) -> dict:
+    """robomimic's own ``get_env_metadata_from_dataset``, taken from its source: robomimic.utils.file_utils imports
+    the algorithms, which import torchvision at module level, and torchvision has no CPU build for this torch."""
+    import robomimic
+    source = Path(robomimic.__file__).parent / "utils" / "file_utils.py"
+    function = next(node for node in ast.parse(source.read_text()).body
+                    if isinstance(node, ast.FunctionDef) and node.name == "get_env_metadata_from_dataset")
+    namespace = {"h5py": h5py, "json": json, "os": os}
+    exec(compile(ast.Module([function], type_ignores=[]), str(source), "exec"), namespace)
+    return namespace["get_env_metadata_from_dataset"](str(path))
+
+
+def test_robomimic_s_loaders_read_the_set_with_their_defaults(converted):
+    import robomimic.utils.obs_utils as ObsUtils
+    from robomimic.utils.dataset import SequenceDataset
+    _, _, paths = converted
+    low_dim = ["joint_states", "gripper_states", "ee_pos", "ee_quat"]
+    ObsUtils.initialize_obs_modality_mapping_from_dict({"low_dim": low_dim})
+    common = dict(hdf5_path=str(paths["tabletop"]), obs_keys=low_dim, dataset_keys=("actions", "rewards", "dones"),
+                  seq_length=10)
+    train = SequenceDataset(filter_by_attribute="train", **common)   # load_next_obs, padding, no cache: defaults
+    valid = SequenceDataset(filter_by_attribute="valid", **common)
+    assert len(train.demos) == len(valid.demos) == 1 and set(train.demos) | set(valid.demos) == {"demo_0", "demo_1"}
+    item = train[0]
+    with h5py.File(paths["tabletop"]) as f:
+        demo = f["data"][train.demos[0]]
+        np.testing.assert_array_equal(item["actions"], demo["actions"][:10])
+        np.testing.assert_array_equal(item["next_obs"]["ee_pos"], demo["obs/ee_pos"][1:11])   # obs shifted by one
+        t = demo.attrs["num_samples"]
+        np.testing.assert_array_equal(demo["next_obs/object_points"][t - 1], demo["obs/object_points"][t - 1])
+        assert demo["rewards"][:].tolist() == [0.0] * (t - 1) + [1.0] and demo["dones"][-1] == 1
+    assert item["obs"]["joint_states"].shape == (10, 7) and item["rewards"].shape == (10,)
+    meta = robomimic_env_metadata(paths["tabletop"])
+    assert meta["env_name"] == "Lift" and meta["type"] == 1 and meta["env_kwargs"]["control_freq"] == 20
+    assert meta["groot"]["tasks"] == ["lift"]
+
+
+def test_images_are_shaped_as_robomimic_processes_them(converted, tmp_path):
+    import robomimic.utils.obs_utils as ObsUtils
+    work, annotation, _ = converted
+    path = tmp_path / "images.hdf5"
+    run = subprocess.run([resolve_executable("groot_policy", "groot_bag2dataset"), str(BAGS[0]), "--annotation",
+                          str(annotation), "--out", str(path), "--images", "32"], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr + run.stdout
+    ObsUtils.initialize_obs_modality_mapping_from_dict({"rgb": ["rgb"], "depth": ["depth"]})
+    with h5py.File(path) as f:
+        obs = f["data/demo_0/obs"]
+        assert obs["depth"].shape[1:] == (32, 32, 1) and obs["rgb"].shape[1:] == (32, 32, 3)
+        assert ObsUtils.process_obs(obs["depth"][:2], obs_modality="depth").shape == (2, 1, 32, 32)
+        assert ObsUtils.process_obs(obs["rgb"][:2], obs_modality="rgb").shape == (2, 3, 32, 32)
+        assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["camera_widths"] == 128
+        assert len(f["mask/train"]) == 1 and len(f["mask/valid"]) == 0   # one demo: nothing held out
 
 
 def test_each_action_is_the_command_computed_from_its_frame(converted):

@@ -3,6 +3,7 @@ the object-scale augmentation."""
 
 import json
 import math
+import stat
 import subprocess
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import torch
 
 from groot_policy.checkpoint import load_checkpoint
 from groot_policy.factory import config_named
-from groot_policy.train import load_train_config, scale_gripper_closure, scale_objects
+from groot_policy.train import default_train_config_path, load_train_config, scale_gripper_closure, scale_objects
 from groot_common.runtime import resolve_executable
 
 from annotate import SAMPLE_BAGS as BAGS, annotate_sample
@@ -45,6 +46,9 @@ def test_training_lowers_the_loss_keeps_the_best_and_resumes(dataset, tmp_path):
     # the end effector is put in the centres' units with the training set's workspace centre
     assert np.allclose(net.centre_origin.numpy(), (np.asarray(workspace.minimum) + workspace.maximum) / 2)
     assert metadata["loss"] == min(losses) and (out / "loss.png").stat().st_size > 1000
+    # every file the pipeline writes gets the mode a plain file gets (no private 0600 temporaries)
+    modes = {stat.S_IMODE(p.stat().st_mode) for p in (dataset, out / "best.pt", out / "last.pt", out / "log.json")}
+    assert len(modes) == 1, modes
     again = subprocess.run(base + ["--set", "epochs=8", "--resume"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     epochs = json.loads((out / "log.json").read_text())["epochs"]
@@ -132,3 +136,11 @@ def test_non_finite_data_or_loss_stops_training_with_a_named_error(dataset, tmp_
     if (out / "best.pt").exists():
         net, _, _ = load_checkpoint(out / "best.pt")
         assert all(torch.isfinite(p).all() for p in net.parameters())
+
+
+def test_without_config_groot_train_uses_the_shipped_cpu_config():
+    shipped = load_train_config(REPO / "config" / "train_cpu.yaml", [])
+    assert load_train_config(default_train_config_path(), []) == shipped and shipped.model == "cpu-ee"
+    usage = subprocess.run([resolve_executable("groot_policy", "groot_train"), "--help"], capture_output=True,
+                           text=True, timeout=60).stdout
+    assert "default: the shipped config/train_cpu.yaml" in " ".join(usage.split())

@@ -6,7 +6,9 @@
 Layout (docs/training.md): ``data/demo_i/obs/{object_points, centres, neighbourhoods, joint_states, gripper_states,
 ee_pos, ee_quat}``, ``data/demo_i/actions``, ``num_samples`` per demo and ``total``; ``annotation/{frame, mask}``
 with the object names; the camera intrinsics and extrinsics; provenance (source bags with SHA-256, VOS backend,
-parameters, code version). The file is written under a temporary name and renamed: a failed conversion never
+parameters, code version). What robomimic's loaders read with their defaults too: ``data.attrs["env_args"]``,
+``data/demo_i/{rewards, dones}`` (sparse: 1 on a successful episode's last step), ``data/demo_i/next_obs/*``
+(HDF5 virtual datasets over ``obs``: no second copy), ``mask/{train, valid}`` filter keys, depth as (T, S, S, 1). The file is written under a temporary name and renamed: a failed conversion never
 leaves a half file under the final name. A corrupt or truncated bag stops the conversion naming it, or with
 ``--skip-bad`` is skipped and reported. Episodes whose end event reports a failure are left out (``--keep-failed``).
 """
@@ -17,9 +19,7 @@ import argparse
 import signal
 import json
 import logging
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import List, Optional, Sequence
@@ -31,54 +31,103 @@ from tqdm import tqdm
 import groot_policy
 from groot_perception.annotation import load_annotation
 from groot_common.bags import BagError
+from groot_common.files import atomic_path
+from groot_common.osc import CONTROL_HZ
+from groot_common.tasks import TASKS
 from groot_perception.pointcloud import load_workspace
 from groot_policy.dataset import Demo, demo_from_bag, episode_end
 
 LOG = logging.getLogger("groot.bag2dataset")
+ACTION_SPACE = "OSC_POSE delta, normalized: xyz / 0.05 m, axis-angle / 0.5 rad, gripper"
+#: robomimic's EnvType of a robosuite environment (robomimic.envs.env_base.EnvType.ROBOSUITE_TYPE); the LIBERO
+#: scenes are robosuite environments too.
+ROBOSUITE_ENV_TYPE = 1
+#: Share of demos in robomimic's ``mask/valid`` filter key (its split_train_val_from_hdf5 default).
+VALID_SHARE = 0.1
+OBS_KEYS = ("object_points", "centres", "neighbourhoods", "joint_states", "gripper_states", "ee_pos", "ee_quat")
+
+
+def env_args(demos: List[Demo]) -> dict:
+    """robomimic's ``env_args``: the environment the demos were recorded in (the stand-in's task from the
+    episodes' end events; a robot with none is ``real_robot``), its controller and camera."""
+    ends = [d.end_event for d in demos if d.end_event]
+    tasks = sorted({e["task"] for e in ends if e.get("task")})
+    settings = sorted({e["setting"] for e in ends if e.get("setting")})
+    spec = TASKS.get(tasks[0]) if len(tasks) == 1 else None
+    first = demos[0].intrinsics
+    return {"env_name": spec.env_name if spec else (tasks[0] if len(tasks) == 1 else "real_robot"),
+            "type": ROBOSUITE_ENV_TYPE,
+            "env_kwargs": {"robots": ["Panda"], "controller_configs": {"type": "OSC_POSE"},
+                           "control_freq": int(CONTROL_HZ), "camera_names": ["agentview"],
+                           "camera_heights": int(first.height), "camera_widths": int(first.width),
+                           "has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False,
+                           "reward_shaping": False, "ignore_done": True},
+            "groot": {"tasks": tasks, "settings": settings, "simulator": spec.backend if spec else "",
+                      "action_space": ACTION_SPACE}}
+
+
+def split_train_valid(count: int, seed: int) -> tuple:
+    """Demo indices of robomimic's ``mask/train`` and ``mask/valid`` (a tenth held out, at least one when there
+    are two or more demos), drawn with ``seed``."""
+    order = np.random.default_rng(seed).permutation(count)
+    valid = int(round(count * VALID_SHARE)) or (1 if count > 1 else 0)
+    return sorted(order[valid:].tolist()), sorted(order[:valid].tolist())
+
+
+def write_next_obs(group: h5py.Group, names: Sequence[str], length: int) -> None:
+    """``next_obs/<name>`` as virtual datasets over ``obs/<name>`` shifted by one (the last step repeated, as
+    robomimic's conversion scripts do), in this file (".": valid under any later name)."""
+    next_obs = group.create_group("next_obs")
+    for name in names:
+        source = group["obs"][name]
+        layout = h5py.VirtualLayout(shape=source.shape, dtype=source.dtype)
+        virtual = h5py.VirtualSource(".", source.name, shape=source.shape, dtype=source.dtype)
+        if length > 1:
+            layout[:length - 1] = virtual[1:]
+        layout[length - 1] = virtual[length - 1]
+        next_obs.create_virtual_dataset(name, layout)
 
 
 def write_dataset(path: Path, demos: List[Demo], annotation, object_ids, backend: str, workspace, args) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
-        with h5py.File(temporary, "w") as f:
-            data = f.create_group("data")
-            for i, demo in enumerate(demos):
-                group = data.create_group(f"demo_{i}")
-                obs = group.create_group("obs")
-                for name in ("object_points", "centres", "neighbourhoods", "joint_states", "gripper_states", "ee_pos",
-                             "ee_quat"):
-                    obs.create_dataset(name, data=getattr(demo, name).astype(np.float32), compression="lzf")
-                if demo.rgb is not None:
-                    obs.create_dataset("rgb", data=demo.rgb, compression="lzf")
-                    obs.create_dataset("depth", data=demo.depth, compression="lzf")
-                group.create_dataset("actions", data=demo.actions)
-                group.create_dataset("stamps_ns", data=demo.stamps)
-                group.attrs.update({"num_samples": len(demo.actions), "source_bag": str(demo.bag),
-                                    "source_bag_sha256": demo.bag_sha256, "skipped_idle_frames": demo.skipped_idle,
-                                    "reused_point_frames": json.dumps(demo.reused_points),
-                                    "camera_k": demo.intrinsics.k, "T_base_camera": demo.T_base_camera})
-            data.attrs.update({"total": int(sum(len(d.actions) for d in demos)), "num_demos": len(demos),
-                               "object_ids": list(object_ids),
-                               "object_names": json.dumps([annotation.names[i - 1] for i in object_ids]),
-                               "workspace_min": list(workspace.minimum), "workspace_max": list(workspace.maximum),
-                               "action_space": "OSC_POSE delta, normalized: xyz / 0.05 m, axis-angle / 0.5 rad, gripper"})
-            ann = f.create_group("annotation")
-            ann.create_dataset("frame", data=annotation.frame)
-            ann.create_dataset("mask", data=annotation.labels)
-            ann.attrs["names"] = json.dumps(annotation.names)
-            ann.attrs["info"] = json.dumps(annotation.info, default=str)
-            f.attrs["provenance"] = json.dumps({
-                "tool": "groot_bag2dataset", "groot_policy_version": groot_policy.__version__,
-                "vos_backend": backend, "annotation": str(args.annotation), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "parameters": {"num_groups": args.num_groups, "group_size": args.group_size, "seed": args.seed},
-                "bags": [{"path": str(d.bag), "sha256": d.bag_sha256} for d in demos]})
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as temporary, h5py.File(temporary, "w") as f:
+        data = f.create_group("data")
+        for i, demo in enumerate(demos):
+            group = data.create_group(f"demo_{i}")
+            obs = group.create_group("obs")
+            for name in OBS_KEYS:
+                obs.create_dataset(name, data=getattr(demo, name).astype(np.float32), compression="lzf")
+            if demo.rgb is not None:
+                obs.create_dataset("rgb", data=demo.rgb, compression="lzf")
+                obs.create_dataset("depth", data=demo.depth[..., None], compression="lzf")   # (T, S, S, 1)
+            write_next_obs(group, list(obs), len(demo.actions))
+            length = len(demo.actions)
+            success = (demo.end_event or {}).get("success", True) is not False   # converted demos succeeded
+            group.create_dataset("rewards", data=np.eye(1, length, length - 1)[0] * float(success))
+            group.create_dataset("dones", data=np.eye(1, length, length - 1, dtype=np.int64)[0])
+            group.create_dataset("actions", data=demo.actions)
+            group.create_dataset("stamps_ns", data=demo.stamps)
+            group.attrs.update({"num_samples": len(demo.actions), "source_bag": str(demo.bag),
+                                "source_bag_sha256": demo.bag_sha256, "skipped_idle_frames": demo.skipped_idle,
+                                "reused_point_frames": json.dumps(demo.reused_points),
+                                "camera_k": demo.intrinsics.k, "T_base_camera": demo.T_base_camera})
+        data.attrs.update({"total": int(sum(len(d.actions) for d in demos)), "num_demos": len(demos),
+                           "object_ids": list(object_ids),
+                           "object_names": json.dumps([annotation.names[i - 1] for i in object_ids]),
+                           "workspace_min": list(workspace.minimum), "workspace_max": list(workspace.maximum),
+                           "action_space": ACTION_SPACE, "env_args": json.dumps(env_args(demos))})
+        train, valid = split_train_valid(len(demos), args.seed)
+        for key, indices in (("train", train), ("valid", valid)):
+            f.create_dataset(f"mask/{key}", data=np.array([f"demo_{i}" for i in indices], dtype="S"))
+        ann = f.create_group("annotation")
+        ann.create_dataset("frame", data=annotation.frame)
+        ann.create_dataset("mask", data=annotation.labels)
+        ann.attrs["names"] = json.dumps(annotation.names)
+        ann.attrs["info"] = json.dumps(annotation.info, default=str)
+        f.attrs["provenance"] = json.dumps({
+            "tool": "groot_bag2dataset", "groot_policy_version": groot_policy.__version__,
+            "vos_backend": backend, "annotation": str(args.annotation), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "parameters": {"num_groups": args.num_groups, "group_size": args.group_size, "seed": args.seed},
+            "bags": [{"path": str(d.bag), "sha256": d.bag_sha256} for d in demos]})
 
 
 def main(argv: Optional[Sequence[str]] = None) -> None:
@@ -89,9 +138,12 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--vos", choices=["tabletop", "oracle"], default="tabletop", help="VOS backend")
     parser.add_argument("--object-ids", default="", help="mask ids of the task objects (default: every annotated "
                         "id but the last, which is the robot when there are several)")
-    parser.add_argument("--num-groups", type=int, default=10)
-    parser.add_argument("--group-size", type=int, default=64)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--num-groups", type=int, default=10, help="point groups per object and frame (the "
+                        "model's tokens; the policy_node's num_groups must match)")
+    parser.add_argument("--group-size", type=int, default=64, help="points per group (nearest neighbours of each "
+                        "group centre)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the point sampling and of the train / valid "
+                        "split (mask/train, mask/valid)")
     parser.add_argument("--keep-failed", action="store_true", help="also convert episodes whose /groot/episode "
                         "end event reports success=false (left out by default: behaviour cloning copies them)")
     parser.add_argument("--keep-interrupted", action="store_true", help="also convert episodes whose recording "
@@ -131,9 +183,10 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                                            num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
                                            size=(args.width, args.height) if args.width else None,
                                            image_size=args.images))
+                demos[-1].end_event = end
             except (BagError, ValueError) as error:
                 if not args.skip_bad:
-                    sys.exit(f"groot_bag2dataset: {error} (use --skip-bad to leave it out)")
+                    sys.exit(f"groot_bag2dataset: {error} (or --skip-bad to leave the bag out)")
                 skipped.append((bag, str(error)))
         if not demos:
             sys.exit("groot_bag2dataset: no usable demo")

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Dict, Optional, Tuple
 
 import torch
 
+from groot_common.files import atomic_path
 from groot_perception.pointcloud import Workspace
 from groot_policy.factory import build_network, config_from_dict
 from groot_policy.trunk import PolicyTrunk, TrunkConfig
@@ -72,14 +71,8 @@ def save_checkpoint(path: Path, net: PolicyTrunk, workspace: Workspace, metadata
                               "max": [float(v) for v in workspace.maximum]},
                 "state_dict": net.state_dict(), "weights_sha256": weights_sha256(net.state_dict()),
                 "metadata": dict(metadata or {})}
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(handle)
-    try:
+    with atomic_path(path) as temporary:
         torch.save(document, temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def _config_from(document: Dict, path: Path) -> TrunkConfig:

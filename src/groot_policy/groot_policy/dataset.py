@@ -55,6 +55,7 @@ class Demo:
     bag_sha256: str = ""
     rgb: Optional[np.ndarray] = None        # (T, S, S, 3) uint8, for the image baseline (image_size > 0)
     depth: Optional[np.ndarray] = None      # (T, S, S) float16 metres, likewise
+    end_event: Optional[Dict] = None        # the bag's /groot/episode end event (task, setting, success), if any
 
 
 def bag_digest(bag: Path) -> str:
@@ -227,7 +228,9 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
     elif backend == "tabletop":
         if annotation.frame.shape[:2] != first["rgb"].shape[:2]:
             raise ValueError(f"annotation {annotation.frame.shape[1]}x{annotation.frame.shape[0]} and bag {bag} frames "
-                             f"{first['rgb'].shape[1]}x{first['rgb'].shape[0]}: expected the same resolution")
+                             f"{first['rgb'].shape[1]}x{first['rgb'].shape[0]}: expected the same resolution (convert "
+                             f"with --width {annotation.frame.shape[1]} --height {annotation.frame.shape[0]}, the "
+                             f"annotation's size, or annotate a frame of the bags' size)")
         # another demo: its objects stand elsewhere (found by appearance first), maybe seen from another view
         vos = tabletop_from_annotation(annotation, T)
     else:

@@ -55,6 +55,7 @@ from tqdm import tqdm
 
 from groot_common.tasks import (EVAL_SEED_BASE, FAULTS, REALTIME_FAULTS, SETTING_NAMES as SETTINGS, TASKS,
                                 task_settings)
+from groot_common.files import atomic_path
 from groot_policy.checkpoint import file_sha256 as sha256, load_checkpoint
 from groot_policy.media import episode_media
 from groot_common.runtime import PARENT_PID_VAR, resolve_executable, ros_child_environment
@@ -281,10 +282,8 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
             "cpus": os.cpu_count(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "command": [c.replace(f"{root}/", "") for c in command],
             "code": code_version(root)}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_suffix(".tmp")
-    temporary.write_text(json.dumps(cell, indent=2))
-    os.replace(temporary, path)
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(cell, indent=2))
     return cell
 
 

@@ -28,6 +28,7 @@ import yaml
 from tqdm import tqdm
 
 from groot_common.config_files import read_yaml
+from groot_common.files import atomic_path
 from groot_perception.pointcloud import Workspace
 from groot_policy.checkpoint import save_checkpoint
 from groot_policy.factory import build_network, config_named
@@ -54,6 +55,12 @@ class TrainConfig:
     gripper_closure_scale: tuple = ()   # (low, high): in each window, how far the fingers are from fully open
                                     # (the set's widest opening) scaled by one factor from U(low, high), as if they
                                     # had closed on a wider object (high = 1: the demonstrated grasp); () = off
+
+
+def default_train_config_path() -> Path:
+    """The project's ``config/train_cpu.yaml`` as shipped inside this package (groot_train's default)."""
+    from importlib import resources
+    return Path(str(resources.files("groot_policy").joinpath("data", "train_cpu.yaml")))
 
 
 def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainConfig:
@@ -127,7 +134,9 @@ class DemoSet:
                     if "rgb" not in d["obs"]:
                         raise ValueError(f"dataset {path}: no obs/rgb in demo_{i}; the RGB-D baseline needs a set "
                                          f"made with groot_bag2dataset --images SIZE")
-                    demo["rgb"], demo["depth"] = d["obs/rgb"][:], d["obs/depth"][:].astype(np.float32)
+                    depth = d["obs/depth"][:].astype(np.float32)
+                    # (T, S, S, 1) as robomimic reads depth; sets made before that have (T, S, S)
+                    demo["rgb"], demo["depth"] = d["obs/rgb"][:], depth[..., 0] if depth.ndim == 4 else depth
                 for key, values in demo.items():
                     if key != "depth" and not np.all(np.isfinite(values)):   # (invalid depth is 0 to the network)
                         bad = int(np.count_nonzero(~np.isfinite(values)))
@@ -238,10 +247,11 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         if config.save_every and (epoch + 1) % config.save_every == 0:
             save_checkpoint(out / f"epoch_{epoch + 1:03d}.pt", net, data.workspace,
                             {"epoch": epoch, "loss": epoch_loss, "dataset": str(dataset_path)})
-        torch.save({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(), "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                    "augment_rng": augment.get_state(),
-                    "epoch": epoch, "best": best, "log": log}, out / "last.pt")
+        with atomic_path(out / "last.pt") as temporary:   # a crash mid-save must not lose the run
+            torch.save({"model": net.state_dict(), "optimizer": optimizer.state_dict(),
+                        "scheduler": scheduler.state_dict(), "rng": rng.bit_generator.state,
+                        "torch_rng": torch.get_rng_state(), "augment_rng": augment.get_state(),
+                        "epoch": epoch, "best": best, "log": log}, temporary)
         (out / "log.json").write_text(json.dumps(log, indent=2))
     plot_losses(log, out / "loss.png")
     return log
@@ -264,15 +274,18 @@ def plot_losses(log: Dict, path: Path) -> None:
 
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(prog="groot_train", description=__doc__.split("\n")[0])
-    parser.add_argument("--dataset", type=Path, required=True)
+    parser.add_argument("--dataset", type=Path, required=True, help="training set (HDF5 of groot_bag2dataset)")
     parser.add_argument("--out", type=Path, required=True, help="run folder: best.pt, last.pt, log.json, loss.png")
-    parser.add_argument("--config", type=Path, help="training YAML (keys of TrainConfig)")
+    parser.add_argument("--config", type=Path, default=default_train_config_path(),
+                        help="training YAML (keys of TrainConfig; default: the shipped config/train_cpu.yaml; "
+                             "config/train_paper.yaml is the authors' model)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     try:
         config = load_train_config(args.config, args.set)
+        LOG.info("training config %s%s: %s", args.config, f" with {' '.join(args.set)}" if args.set else "", config)
         if not args.dataset.is_file():
             raise ValueError(f"dataset {args.dataset}: not found")
         log = train(args.dataset, args.out, config, resume=args.resume)
