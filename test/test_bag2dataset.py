@@ -108,6 +108,30 @@ def test_images_are_shaped_as_robomimic_processes_them(converted, tmp_path):
         assert len(f["mask/train"]) == 1 and len(f["mask/valid"]) == 0   # one demo: nothing held out
 
 
+def test_workers_convert_the_same_set_as_one_process(converted, tmp_path):
+    work, annotation, paths = converted
+    path = tmp_path / "parallel.hdf5"
+    run = subprocess.run([resolve_executable("groot_policy", "groot_bag2dataset"), *map(str, BAGS), "--annotation",
+                          str(annotation), "--out", str(path), "--workers", "2"], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr + run.stdout
+    with h5py.File(paths["tabletop"]) as serial, h5py.File(path) as parallel:
+        names = []
+        serial.visit(names.append)
+        other = []
+        parallel.visit(other.append)
+        assert names == other
+        for name in names:
+            if isinstance(serial[name], h5py.Dataset):
+                np.testing.assert_array_equal(serial[name][()], parallel[name][()], err_msg=name)
+            assert dict(serial[name].attrs).keys() == dict(parallel[name].attrs).keys()
+        assert dict(serial["data"].attrs)["total"] == dict(parallel["data"].attrs)["total"]
+    bad = subprocess.run([resolve_executable("groot_policy", "groot_bag2dataset"), str(BAGS[0]), "--annotation",
+                          str(annotation), "--out", str(tmp_path / "x.hdf5"), "--workers", "0"], capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 1 and "--workers 0: expected 1..256 processes" in bad.stderr
+
+
 def test_each_action_is_the_command_computed_from_its_frame(converted):
     _, _, paths = converted
     recorded = {}

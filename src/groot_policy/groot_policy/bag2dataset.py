@@ -16,13 +16,16 @@ leaves a half file under the final name. A corrupt or truncated bag stops the co
 from __future__ import annotations
 
 import argparse
-import signal
 import json
 import logging
+import multiprocessing
+import os
+import signal
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import Iterator, List, Optional, Sequence, Tuple
 
 import h5py
 import numpy as np
@@ -44,6 +47,8 @@ ACTION_SPACE = "OSC_POSE delta, normalized: xyz / 0.05 m, axis-angle / 0.5 rad, 
 ROBOSUITE_ENV_TYPE = 1
 #: Share of demos in robomimic's ``mask/valid`` filter key (its split_train_val_from_hdf5 default).
 VALID_SHARE = 0.1
+#: Thread-pool sizes the libraries read at import (OpenMP, OpenBLAS, MKL): one per conversion worker.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 OBS_KEYS = ("object_points", "centres", "neighbourhoods", "joint_states", "gripper_states", "ee_pos", "ee_quat")
 
 
@@ -130,6 +135,51 @@ def write_dataset(path: Path, demos: List[Demo], annotation, object_ids, backend
             "bags": [{"path": str(d.bag), "sha256": d.bag_sha256} for d in demos]})
 
 
+def convert_bag(bag: Path, args, annotation, object_ids, workspace) -> Tuple[Path, Optional[Demo], Optional[str],
+                                                                              Optional[str]]:
+    """(bag, demo, why it was left out, what was wrong with it): one bag, in this process or a worker."""
+    try:
+        end = episode_end(bag)
+        if not args.keep_interrupted and end is not None and end.get("interrupted"):
+            return bag, None, (f"interrupted episode ({end.get('reason', 'it never ended')}; --keep-interrupted "
+                               "converts what it has)"), None
+        if not args.keep_failed and end is not None and end.get("success") is False:
+            return bag, None, ("failed demonstration (its episode end reports success=false; --keep-failed "
+                               "converts it)"), None
+        demo = demo_from_bag(bag, annotation, object_ids=object_ids, workspace=workspace, backend=args.vos,
+                             num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
+                             size=(args.width, args.height) if args.width else None, image_size=args.images)
+        demo.end_event = end
+        return bag, demo, None, None
+    except (BagError, ValueError) as error:
+        return bag, None, None, str(error)
+
+
+def _worker_start() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle: it stops the pool
+
+
+def converted_bags(args, annotation, object_ids, workspace) -> Iterator[Tuple]:
+    """:func:`convert_bag` of every bag, in the order given, ``args.workers`` at a time. Each bag's conversion
+    depends on nothing but the bag and the options, so the set is the same whatever the number of workers."""
+    progress = dict(desc="bags -> demos", unit="bag", total=len(args.bags))
+    if args.workers == 1:
+        yield from tqdm((convert_bag(bag, args, annotation, object_ids, workspace) for bag in args.bags), **progress)
+        return
+    # One thread per worker: two workers on two cores must not each start a BLAS / OpenCV pool (spawned workers
+    # read these when they import numpy and cv2).
+    for name in THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
+    pool = ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_start)
+    try:
+        jobs = [pool.submit(convert_bag, bag, args, annotation, object_ids, workspace) for bag in args.bags]
+        for job in tqdm(jobs, **progress):
+            yield job.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(prog="groot_bag2dataset", description=__doc__.split("\n")[0])
     parser.add_argument("bags", nargs="+", type=Path, help="episode bags (rosbag2 folders)")
@@ -152,11 +202,15 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--width", type=int, default=0, help="model resolution: crop and resize frames as rgbd_node "
                         "does (default: as recorded; the annotation must be at this size)")
     parser.add_argument("--height", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="bags converted in this many processes at once "
+                        "(the same training set as one; e.g. the number of cores)")
     parser.add_argument("--images", type=int, default=0, metavar="SIZE",
                         help="also store each frame as SIZE x SIZE RGB + depth (for the RGB-D baseline, e.g. 84)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     try:
+        if not 1 <= args.workers <= 256:
+            raise ValueError(f"--workers {args.workers}: expected 1..256 processes")
         annotation = load_annotation(args.annotation)
         ids = [int(i) for i in args.object_ids.split(",") if i] or (
             list(range(1, len(annotation.names))) if len(annotation.names) > 1 else [1])
@@ -168,26 +222,15 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         demos, skipped, started = [], [], time.monotonic()
-        for bag in tqdm(args.bags, desc="bags -> demos", unit="bag"):
-            try:
-                end = episode_end(bag)
-                if not args.keep_interrupted and end is not None and end.get("interrupted"):
-                    skipped.append((bag, f"interrupted episode ({end.get('reason', 'it never ended')}; "
-                                         "--keep-interrupted converts what it has)"))
-                    continue
-                if not args.keep_failed and end is not None and end.get("success") is False:
-                    skipped.append((bag, "failed demonstration (its episode end reports success=false; --keep-failed "
-                                         "converts it)"))
-                    continue
-                demos.append(demo_from_bag(bag, annotation, object_ids=ids, workspace=workspace, backend=args.vos,
-                                           num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
-                                           size=(args.width, args.height) if args.width else None,
-                                           image_size=args.images))
-                demos[-1].end_event = end
-            except (BagError, ValueError) as error:
+        for bag, demo, reason, error in converted_bags(args, annotation, ids, workspace):
+            if error is not None:
                 if not args.skip_bad:
                     sys.exit(f"groot_bag2dataset: {error} (or --skip-bad to leave the bag out)")
-                skipped.append((bag, str(error)))
+                skipped.append((bag, error))
+            elif reason is not None:
+                skipped.append((bag, reason))
+            else:
+                demos.append(demo)
         if not demos:
             sys.exit("groot_bag2dataset: no usable demo")
         write_dataset(args.out, demos, annotation, ids, args.vos, workspace, args)
