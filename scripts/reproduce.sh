@@ -3,11 +3,14 @@
 #   collect (scripted expert through the graph) -> annotate (first frame, simulator masks as scribbles)
 #   -> bag2dataset (tabletop VOS) -> train (config/train_cpu.yaml's model unless MODEL=) -> checkpoints/<task>/ + provenance.json
 # TASK, N, SEED, EPOCHS, MODEL, TRAIN_SET, ACTION_NOISE, IMAGES and WORK override the defaults; stages whose output exists are skipped (resumable).
+# SEEDS="0 1 2": the paper's protocol, one model per training seed from the same demonstrations (collected with SEED):
+#   runs in $WORK/run-seed<k>, shipped to $OUT/seed<k>/; groot_eval --seeds 0 1 2 --checkpoint <one per seed>.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TASK=${TASK:-stack}
 N=${N:-50}
 SEED=${SEED:-0}
+SEEDS=${SEEDS:-}       # empty: one model, trained with SEED, in $WORK/run, shipped to $OUT
 MODEL=${MODEL:-}         # a configuration in groot_policy.factory.CONFIGS; empty: config/train_cpu.yaml's
 MODEL_SET=(); [ -n "$MODEL" ] && MODEL_SET=(--set model="$MODEL")
 # Per-task training defaults (the shipped checkpoints' recipes, docs/training.md). EPOCHS: lift 200, stack 150.
@@ -57,16 +60,30 @@ if [ ! -f "$WORK/dataset.hdf5" ]; then
   stage "bags -> training set"
   $BIN/groot_bag2dataset "$WORK"/bags/*/ --annotation "$WORK/annotation" --out "$WORK/dataset.hdf5" --images "$IMAGES"
 fi
-stage "train ($EPOCHS epochs, model ${MODEL:-of config/train_cpu.yaml}; resumes from $WORK/run/last.pt)"
-RESUME=""; [ -f "$WORK/run/last.pt" ] && RESUME="--resume"
-$BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" --out "$WORK/run" \
-  --set epochs="$EPOCHS" --set seed="$SEED" "${MODEL_SET[@]}" "${EXTRA_SET[@]}" $RESUME
-# The final epoch's checkpoint (the end of a cosine cycle), not the lowest-loss one: the lowest training loss was
-# not the most robust closed-loop policy in the project's early closed-loop runs.
-CHECKPOINT=$(printf "epoch_%03d.pt" "$EPOCHS")
-[ -f "$WORK/run/$CHECKPOINT" ] || CHECKPOINT=best.pt
-stage "ship $OUT ($CHECKPOINT)"
-$BIN/python -m groot_policy.provenance --run "$WORK/run" --checkpoint "$CHECKPOINT" --dataset "$WORK/dataset.hdf5" \
-  --annotation "$WORK/annotation" --out "$OUT" --command "make reproduce TASK=$TASK N=$N SEED=$SEED EPOCHS=$EPOCHS${MODEL:+ MODEL=$MODEL}${TRAIN_SET:+ TRAIN_SET=\"$TRAIN_SET\"} ACTION_NOISE=$ACTION_NOISE" \
-  --seconds "$(( $(date +%s) - started ))"
+train_and_ship() {   # training seed, run folder, shipped folder
+  local seed=$1 run=$2 out=$3
+  stage "train seed $seed ($EPOCHS epochs, model ${MODEL:-of config/train_cpu.yaml}; resumes from $run/last.pt)"
+  local resume=""; [ -f "$run/last.pt" ] && resume="--resume"
+  $BIN/groot_train --config config/train_cpu.yaml --dataset "$WORK/dataset.hdf5" --out "$run" \
+    --set epochs="$EPOCHS" --set seed="$seed" "${MODEL_SET[@]}" "${EXTRA_SET[@]}" $resume
+  # The final epoch's checkpoint (the end of a cosine cycle), not the lowest-loss one: the lowest training loss was
+  # not the most robust closed-loop policy in the project's early closed-loop runs.
+  local checkpoint; checkpoint=$(printf "epoch_%03d.pt" "$EPOCHS")
+  [ -f "$run/$checkpoint" ] || checkpoint=best.pt
+  stage "ship $out ($checkpoint)"
+  $BIN/python -m groot_policy.provenance --run "$run" --checkpoint "$checkpoint" --dataset "$WORK/dataset.hdf5" \
+    --annotation "$WORK/annotation" --out "$out" --command "make reproduce TASK=$TASK N=$N SEED=$SEED${SEEDS:+ SEEDS=\"$SEEDS\"} EPOCHS=$EPOCHS${MODEL:+ MODEL=$MODEL}${TRAIN_SET:+ TRAIN_SET=\"$TRAIN_SET\"} ACTION_NOISE=$ACTION_NOISE" \
+    --seconds "$(( $(date +%s) - started ))"
+}
+if [ -z "$SEEDS" ]; then
+  train_and_ship "$SEED" "$WORK/run" "$OUT"
+else
+  CHECKPOINTS=()
+  for k in $SEEDS; do
+    train_and_ship "$k" "$WORK/run-seed$k" "$OUT/seed$k"
+    CHECKPOINTS+=("$OUT/seed$k/policy.pt")
+  done
+  echo "evaluate the protocol (a trained model per seed): $BIN/groot_eval --task $TASK --seeds $SEEDS" \
+    "--checkpoint ${CHECKPOINTS[*]} --annotation $OUT/seed${SEEDS%% *}/annotation --episodes 20 --out results/eval/$TASK"
+fi
 stage "done"

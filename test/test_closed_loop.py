@@ -71,10 +71,13 @@ def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsy
     assert "contradicts --clock realtime" in capsys.readouterr().err
     assert groot_eval(base + ["--fault", "depth-noise", "--sim", "depth_noise=0.01"]) == 2
     assert "set by --fault depth-noise already" in capsys.readouterr().err
-    libero = ["--task", "libero_moka_pot"] + base[2:]
+    libero = ["--task", "libero_frying_pan"] + base[2:]
     assert groot_eval(libero + ["--settings", "canonical", "background-hard", "new-object"]) == 2
-    assert ("--settings new-object: the libero_moka_pot stand-in has no such setting (expected "
+    assert ("--settings new-object: the libero_frying_pan stand-in has no such setting (expected "
             "canonical, background-easy, background-hard, camera-easy, camera-hard)") in capsys.readouterr().err
+    three = ["--checkpoint"] + [str(tiny_lift_checkpoint)] * 3
+    assert groot_eval(base + ["--seeds", "0", "1"] + three) == 2
+    assert "--checkpoint: 3 given, expected 1 or one per --seeds entry (2)" in capsys.readouterr().err
 
 
 def test_a_realtime_cell_with_a_fault_is_its_own_row(tmp_path, tiny_lift_checkpoint, ros_env, domain_id):
@@ -120,23 +123,26 @@ def test_a_cell_another_run_holds_is_not_run_twice(tmp_path, tiny_lift_checkpoin
     assert not lock.exists()
 
 
-def cell(method, setting, seed, successes, episodes=20):
-    return {"spec": {"method": method, "setting": setting, "seed": seed, "vos": "tabletop", "checkpoint": "c"},
+def cell(method, setting, seed, successes, episodes=20, sha="c0"):
+    return {"spec": {"method": method, "setting": setting, "seed": seed, "vos": "tabletop", "checkpoint": "c",
+                     "checkpoint_sha256": sha},
             "episodes": [{"success": i < successes} for i in range(episodes)], "successes": successes,
             "wall_s": 60.0, "cpu_s": 90.0}
 
 
 def test_summary_is_mean_and_std_over_seeds_in_the_paper_layout():
     cells = [cell("groot", "canonical", 0, 18), cell("groot", "canonical", 1, 16), cell("groot", "camera-hard", 0, 12),
-             cell("baseline", "canonical", 0, 10)]
+             cell("baseline", "canonical", 0, 10),
+             cell("trained", "canonical", 0, 14, sha="a"), cell("trained", "canonical", 1, 16, sha="b")]
     rows = {(r["method"], r["setting"]): r for r in summarize(cells)}
     assert rows[("groot", "canonical")]["rates"] == [0.9, 0.8]
     assert rows[("groot", "canonical")]["mean"] == pytest.approx(0.85)
     assert rows[("groot", "canonical")]["std"] == pytest.approx(0.05)
     table = markdown_table(list(rows.values()))
     assert table.splitlines()[0] == "| method | canonical | camera-hard |"
-    assert "| groot | 85.0 ± 5.0 (2 seeds × 20) | 60.0 ± 0.0 (1 seed × 20) |" in table
+    assert "| groot | 85.0 ± 5.0 (1 model, 2 seeds × 20) | 60.0 ± 0.0 (1 seed × 20) |" in table
     assert "| baseline | 50.0 ± 0.0 (1 seed × 20) | — |" in table
+    assert "| trained | 75.0 ± 5.0 (2 trained models × 20) | — |" in table   # the paper's protocol
 
 
 def test_the_rgbd_baseline_runs_through_its_graph(tmp_path, ros_env, domain_id):

@@ -2,6 +2,8 @@
 
     groot_eval --task stack --checkpoint checkpoints/stack/policy.pt --annotation checkpoints/stack/annotation \\
         --settings canonical background-hard camera-hard new-object --seeds 0 1 2 --episodes 20 --out results/eval/stack
+    groot_eval ... --seeds 0 1 2 --checkpoint runs/seed0/policy.pt runs/seed1/policy.pt runs/seed2/policy.pt
+                                                                  # the paper's protocol: a trained model per seed
     groot_eval ... --vos oracle                                   # the perception upper bound
     groot_eval ... --setting-param camera-hard:camera_yaw_deg=30  # a magnitude of one setting
     groot_eval ... --sim horizon=200                              # any sim_bridge parameter, every setting
@@ -340,8 +342,20 @@ def summarize(cells: Sequence[Dict]) -> List[Dict]:
                      "episodes_per_seed": [len(c["episodes"]) for c in group], "rates": rates,
                      "mean": float(np.mean(rates)), "std": float(np.std(rates)),
                      "wall_s": float(sum(c["wall_s"] for c in group)), "cpu_s": float(sum(c["cpu_s"] for c in group)),
-                     "vos": group[0]["spec"]["vos"], "checkpoint": group[0]["spec"]["checkpoint"]})
+                     "vos": group[0]["spec"]["vos"], "checkpoint": group[0]["spec"]["checkpoint"],
+                     "models": len({c["spec"].get("checkpoint_sha256", c["spec"]["checkpoint"]) for c in group})})
     return rows
+
+
+def seeds_text(row: Dict) -> str:
+    """How a row's seeds were run: '3 trained models × 20' (a model per seed, the paper's protocol), '1 model,
+    3 seeds × 20' (evaluation seeds of one model) or '1 seed × 20'."""
+    seeds, episodes = len(row["rates"]), row["episodes_per_seed"][0]
+    if seeds == 1:
+        return f"1 seed × {episodes}"
+    if row.get("models", 1) == seeds:
+        return f"{seeds} trained models × {episodes}"
+    return f"{row.get('models', 1)} model{'s' if row.get('models', 1) > 1 else ''}, {seeds} seeds × {episodes}"
 
 
 def markdown_table(rows: Sequence[Dict], failures: Sequence[Dict] = ()) -> str:
@@ -358,8 +372,7 @@ def markdown_table(rows: Sequence[Dict], failures: Sequence[Dict] = ()) -> str:
         cells = []
         for s in settings:
             r = lookup.get((method, s))
-            text = "—" if r is None else (f"{100 * r['mean']:.1f} ± {100 * r['std']:.1f} ({len(r['rates'])} seed"
-                                          f"{'s' if len(r['rates']) > 1 else ''} × {r['episodes_per_seed'][0]})")
+            text = "—" if r is None else f"{100 * r['mean']:.1f} ± {100 * r['std']:.1f} ({seeds_text(r)})"
             if (method, s) in failed:
                 seeds = ", ".join(str(k) for k in sorted(failed[(method, s)]))
                 text = f"failed to run (seed {seeds})" if r is None else f"{text}; failed to run: seed {seeds}"
@@ -367,7 +380,8 @@ def markdown_table(rows: Sequence[Dict], failures: Sequence[Dict] = ()) -> str:
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     compute = sum(r["wall_s"] for r in rows)
     lines.append("")
-    lines.append(f"Success rate in % (mean ± std over seeds; seeds × episodes per seed). Compute: "
+    lines.append(f"Success rate in % (mean ± std over seeds; seeds × episodes per seed; trained models: one per "
+                 f"seed, the paper's protocol, else evaluation seeds of one model). Compute: "
                  f"{compute / 60:.1f} min wall, {sum(r['cpu_s'] for r in rows) / 60:.1f} min CPU, "
                  f"{os.cpu_count()} CPUs.")
     return "\n".join(lines)
@@ -434,7 +448,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="groot_eval", description=__doc__.split("\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     parser.add_argument("--task", default="stack", choices=sorted(TASKS))
-    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--checkpoint", type=Path, nargs="+", required=True,
+                        help="the policy; or one per --seeds entry, in order (the paper's protocol: models trained "
+                             "with different seeds, make reproduce SEEDS=...), so the ± is over trained models")
     parser.add_argument("--annotation", type=Path, help="groot_annotate folder the VOS primes on (not needed for "
                         "an RGB-D baseline checkpoint)")
     parser.add_argument("--method", default="groot", help="name of the method in the tables")
@@ -474,9 +490,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              f"(expected {', '.join(task_settings(args.task))})")
         if args.episodes < 1:
             raise ValueError(f"--episodes {args.episodes}: expected ≥ 1")
-        if not args.checkpoint.is_file():
-            raise ValueError(f"checkpoint {args.checkpoint}: not found")
-        images = checkpoint_observation(args.checkpoint, args.task) == "rgbd"
+        if len(args.checkpoint) not in (1, len(args.seeds)):
+            raise ValueError(f"--checkpoint: {len(args.checkpoint)} given, expected 1 or one per --seeds entry "
+                             f"({len(args.seeds)})")
+        for path in args.checkpoint:
+            if not path.is_file():
+                raise ValueError(f"checkpoint {path}: not found")
+        observations = {checkpoint_observation(path, args.task) for path in args.checkpoint}
+        if len(observations) > 1:
+            raise ValueError(f"--checkpoint: policies of different inputs ({', '.join(sorted(observations))}); "
+                             f"expected the same model trained with different seeds")
+        images = observations == {"rgbd"}
         if not images and (args.annotation is None or not (args.annotation / "annotation.yaml").is_file()):
             raise ValueError(f"annotation {args.annotation}/annotation.yaml: not found (--annotation is needed for "
                              f"a point-cloud policy)")
@@ -503,7 +527,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             sim = {**sim, **FAULTS[args.fault]}
         if args.new_object_correspondence and ("new-object" not in args.settings or args.vos != "tabletop"):
             raise ValueError("--new-object-correspondence: expected new-object among --settings and --vos tabletop")
-        checkpoint_sha = sha256(args.checkpoint)[:16]
+        checkpoints = dict(zip(args.seeds, args.checkpoint * len(args.seeds) if len(args.checkpoint) == 1
+                               else args.checkpoint))
+        checkpoint_sha = {seed: sha256(path)[:16] for seed, path in checkpoints.items()}
     except ValueError as error:
         print(f"groot_eval: {error}", file=sys.stderr)
         return 2
@@ -521,8 +547,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.fault:
             method += f"+{args.fault}"
         vos = f"{args.vos}+{CORRESPONDENCE}" if corresponded else args.vos
-        spec = CellSpec(method, args.task, setting, seed, args.episodes, repo_relative(args.checkpoint, root),
-                        checkpoint_sha, "" if images else repo_relative(args.annotation, root), "" if images else vos,
+        spec = CellSpec(method, args.task, setting, seed, args.episodes, repo_relative(checkpoints[seed], root),
+                        checkpoint_sha[seed], "" if images else repo_relative(args.annotation, root), "" if images else vos,
                         {**sim, **per_setting.get(setting, {})}, policy)
         if images:
             spec.graph = "config/graphs/closed_loop_rgbd.yaml"
