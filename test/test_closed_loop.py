@@ -53,6 +53,26 @@ def test_one_short_episode_runs_end_to_end_and_resumes(tmp_path, tiny_lift_check
     assert cell_file.stat().st_mtime_ns == before
 
 
+def test_cells_run_at_once_give_the_episodes_of_one_at_a_time_and_one_cell_merges(tmp_path, tiny_lift_checkpoint,
+                                                                                   ros_env, domain_id):
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
+    first = domain_id - 1 if (domain_id - 10) % 40 == 39 else domain_id   # two domains of this test's worker
+    base = ["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+            "--episodes", "1", "--sim", f"horizon={HORIZON}", "--domain-id", str(first), "--cell-timeout", "240"]
+    two = ["--settings", "canonical", "camera-hard"]
+    assert groot_eval(base + two + ["--jobs", "1", "--out", str(tmp_path / "serial")]) == 0
+    assert groot_eval(base + two + ["--jobs", "2", "--out", str(tmp_path / "parallel")]) == 0
+    for setting in ("canonical", "camera-hard"):
+        serial, parallel = (json.loads((tmp_path / run / "cells" / "groot" / setting / "seed0.json").read_text())
+                            for run in ("serial", "parallel"))
+        assert serial["episodes"] == parallel["episodes"] and serial["spec"] == parallel["spec"]
+    # one named cell, run on its own (as a scheduler's job would), joins the folder's table
+    assert groot_eval(base + ["--settings", "background-easy", "--seeds", "1", "--out", str(tmp_path / "parallel")]) == 0
+    table = (tmp_path / "parallel" / "table.md").read_text()
+    assert table.splitlines()[0] == "| method | canonical | background-easy | camera-hard |"
+    assert not list((tmp_path / "parallel").glob(".*.tmp"))   # reports written whole
+
+
 def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsys):
     assert groot_eval(["--checkpoint", str(tmp_path / "missing.pt"), "--annotation", str(tmp_path),
                        "--out", str(tmp_path / "o")]) == 2
@@ -75,6 +95,10 @@ def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsy
     assert groot_eval(libero + ["--settings", "canonical", "background-hard", "new-object"]) == 2
     assert ("--settings new-object: the libero_frying_pan stand-in has no such setting (expected "
             "canonical, background-easy, background-hard, camera-easy, camera-hard)") in capsys.readouterr().err
+    assert groot_eval(base + ["--jobs", "2", "--clock", "realtime"]) == 2
+    assert "a realtime cell measures the machine it runs on, so it runs alone" in capsys.readouterr().err
+    assert groot_eval(base + ["--jobs", "0"]) == 2
+    assert "--jobs 0 from --domain-id 150: expected 1..32 jobs" in capsys.readouterr().err
     three = ["--checkpoint"] + [str(tiny_lift_checkpoint)] * 3
     assert groot_eval(base + ["--seeds", "0", "1"] + three) == 2
     assert "--checkpoint: 3 given, expected 1 or one per --seeds entry (2)" in capsys.readouterr().err
@@ -189,31 +213,36 @@ def alive(pid):
     return "State:\tZ" not in status
 
 
-def test_terminating_groot_eval_stops_its_graph(tmp_path, tiny_lift_checkpoint, ros_env, domain_id):
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_terminating_groot_eval_stops_its_graph(tmp_path, tiny_lift_checkpoint, ros_env, domain_id, jobs):
     import signal
     import subprocess
     import time
     from groot_common.runtime import resolve_executable
     annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
     out = tmp_path / "eval"
+    settings = ["canonical", "camera-hard"][:jobs]
+    first = domain_id - 1 if (domain_id - 10) % 40 == 39 else domain_id
     process = subprocess.Popen([resolve_executable("groot_policy", "groot_eval"), "--task", "lift", "--checkpoint",
                                 str(tiny_lift_checkpoint), "--annotation", str(annotation), "--episodes", "1",
-                                "--sim", "horizon=100000", "--out", str(out), "--domain-id", str(domain_id)],
+                                "--sim", "horizon=100000", "--out", str(out), "--domain-id", str(first),
+                                "--settings", *settings, "--jobs", str(jobs)],
                                env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    log = out / "logs" / "groot" / "canonical" / "seed0.log"
+    logs = [out / "logs" / "groot" / setting / "seed0.log" for setting in settings]
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (log.is_file() and "episode 0 started" in log.read_text()):
+    while time.monotonic() < deadline and not all(log.is_file() and "episode 0 started" in log.read_text()
+                                                  for log in logs):
         time.sleep(0.5)
-    assert log.is_file() and "episode 0 started" in log.read_text()
+    assert all(log.is_file() and "episode 0 started" in log.read_text() for log in logs)
     graph = descendants(process.pid)
-    assert len(graph) >= 6, graph   # the launcher and its five nodes
+    assert len(graph) >= 6 * jobs, graph   # per cell: the launcher and its five nodes
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=60) != 0
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline and [p for p in graph if alive(p)]:
         time.sleep(0.5)
     assert [p for p in graph if alive(p)] == [], "graph processes left running"
-    assert not (out / "cells" / "groot" / "canonical" / "seed0.json").exists()
+    assert not list(out.glob("cells/**/seed*.json"))
 
 
 def test_a_cell_calls_the_code_dirty_for_changed_code_not_for_rewritten_results(tmp_path):

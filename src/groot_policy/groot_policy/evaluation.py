@@ -41,12 +41,15 @@ import csv
 import json
 import logging
 import os
+import queue
 import re
 import resource
 import signal
 import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -179,8 +182,9 @@ def stop_graph(process: subprocess.Popen) -> None:
 
 
 def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root: Path,
-             timeout_s: float) -> Dict:
-    """Run one cell's graph (or return the saved one with the same definition)."""
+             timeout_s: float, stop: Optional[threading.Event] = None) -> Dict:
+    """Run one cell's graph (or return the saved one with the same definition); ``stop`` set: the graph is
+    stopped and the cell fails (another thread's Ctrl-C or SIGTERM)."""
     path = cell_path(out, spec.method, spec.setting, spec.seed)
     if path.is_file():
         saved = json.loads(path.read_text())
@@ -188,7 +192,7 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
             return saved
         LOG.info("%s: saved with another definition; running again", path)
     with cell_lock(path):
-        return _run_unlocked(spec, path, out, env, launcher, root, timeout_s)
+        return _run_unlocked(spec, path, out, env, launcher, root, timeout_s, stop)
 
 
 class CellBusy(RuntimeError):
@@ -237,7 +241,7 @@ def _alive(pid: int) -> bool:
 
 
 def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], launcher: str, root: Path,
-                  timeout_s: float) -> Dict:
+                  timeout_s: float, stop: Optional[threading.Event] = None) -> Dict:
     command = spec.launch_command(launcher, root)
     log_path = out / "logs" / spec.method / spec.setting / f"seed{spec.seed}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -254,6 +258,10 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
                     break
                 except subprocess.TimeoutExpired:
                     pass
+                if stop is not None and stop.is_set():
+                    stop_graph(process)
+                    returncode, why = None, "stopped with groot_eval"
+                    break
                 size = log_path.stat().st_size
                 if size != last_size:
                     last_size, last_growth = size, time.monotonic()
@@ -407,14 +415,14 @@ def plot(rows: Sequence[Dict], path: Path) -> None:
     axis.set_ylim(0, 110)
     axis.legend(loc="lower left", bbox_to_anchor=(0, 1.0), ncol=min(len(methods), 3), fontsize=8, frameon=False)
     figure.tight_layout()
-    figure.savefig(path, dpi=100)
+    figure.savefig(path, dpi=100, format="png")
     plt.close(figure)
 
 
 def write_reports(out: Path) -> List[Dict]:
     cells = load_cells(out)
     rows = summarize(cells)
-    with open(out / "episodes.csv", "w", newline="") as stream:
+    with atomic_path(out / "episodes.csv") as temporary, open(temporary, "w", newline="") as stream:
         writer = csv.writer(stream)
         writer.writerow(["method", "task", "setting", "seed", "episode", "episode_id", "success", "steps", "vos",
                          "checkpoint"])
@@ -424,11 +432,15 @@ def write_reports(out: Path) -> List[Dict]:
                 writer.writerow([s["method"], s["task"], s["setting"], s["seed"], e["episode"], e["episode_id"],
                                  int(e["success"]), e["steps"], s["vos"], s["checkpoint"]])
     failures = load_failures(out)
-    (out / "summary.json").write_text(json.dumps({"rows": rows, "cells": len(cells), "failed_to_run": [
-        {**f["spec"], "error": f["error"]} for f in failures]}, indent=2))
-    (out / "table.md").write_text(markdown_table(rows, failures) + "\n")
+    # Atomic, as several groot_eval processes may fan one protocol out into this folder.
+    with atomic_path(out / "summary.json") as temporary:
+        temporary.write_text(json.dumps({"rows": rows, "cells": len(cells), "failed_to_run": [
+            {**f["spec"], "error": f["error"]} for f in failures]}, indent=2))
+    with atomic_path(out / "table.md") as temporary:
+        temporary.write_text(markdown_table(rows, failures) + "\n")
     if rows:
-        plot(rows, out / "success.png")
+        with atomic_path(out / "success.png") as temporary:
+            plot(rows, temporary)
     return rows
 
 
@@ -477,7 +489,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="results folder (resumable)")
     parser.add_argument("--media", action="store_true",
                         help="record what the policy saw and write an MP4 + overlay PNG per episode")
-    parser.add_argument("--domain-id", type=int, default=150, help="ROS domain of the evaluation graphs")
+    parser.add_argument("--domain-id", type=int, default=150, help="ROS domain of the evaluation graphs (with "
+                        "--jobs N: this one and the N - 1 after it)")
+    parser.add_argument("--jobs", type=int, default=1, help="cells run at once on this machine, each graph in a "
+                        "ROS domain of its own (lockstep cells give the same episodes whatever the number)")
     parser.add_argument("--cell-timeout", type=float, default=3600.0, help="seconds one cell may take")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
@@ -490,6 +505,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              f"(expected {', '.join(task_settings(args.task))})")
         if args.episodes < 1:
             raise ValueError(f"--episodes {args.episodes}: expected ≥ 1")
+        if not 1 <= args.jobs <= 32 or args.domain_id + args.jobs - 1 > 232:
+            raise ValueError(f"--jobs {args.jobs} from --domain-id {args.domain_id}: expected 1..32 jobs in ROS "
+                             f"domains 0..232")
+        if args.jobs > 1 and args.clock == REALTIME:
+            raise ValueError(f"--jobs {args.jobs} with --clock realtime: a realtime cell measures the machine it "
+                             f"runs on, so it runs alone (expected --jobs 1)")
         if len(args.checkpoint) not in (1, len(args.seeds)):
             raise ValueError(f"--checkpoint: {len(args.checkpoint)} given, expected 1 or one per --seeds entry "
                              f"({len(args.seeds)})")
@@ -538,9 +559,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     cells = [(setting, seed, False) for setting in args.settings for seed in args.seeds]
     if args.new_object_correspondence and not images:
         cells += [("new-object", seed, True) for seed in args.seeds]
-    failures = 0
-    progress = tqdm(cells, desc="cells", unit="cell")
-    for setting, seed, corresponded in progress:
+    def cell_spec(setting: str, seed: int, corresponded: bool) -> CellSpec:
         method = f"{args.method}+{CORRESPONDENCE}" if corresponded else args.method
         if args.clock == REALTIME:
             method += f"+{REALTIME}"
@@ -555,26 +574,65 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         elif args.media:
             spec.graph = "config/graphs/closed_loop_recorded.yaml"
             spec.media_dir = repo_relative(args.out / "recorded" / method / setting / f"seed{seed}" / "bags", root)
-        progress.set_postfix_str(f"{method} {setting} seed {seed}")
+        return spec
+
+    # --jobs N: N cells at once, each graph in a ROS domain of its own (domain-id + slot), so they never meet.
+    free_slots = queue.Queue()
+    for slot in range(args.jobs):
+        free_slots.put(slot)
+    reports = threading.Lock()
+
+    def run_one(spec: CellSpec) -> Optional[Dict]:
+        slot = free_slots.get()
         try:
-            env = ros_child_environment(domain_id=args.domain_id, **{PARENT_PID_VAR: str(os.getpid())})
-            cell = run_cell(spec, args.out, env, launcher, root,
-                            args.cell_timeout)
+            env = ros_child_environment(domain_id=args.domain_id + slot, **{PARENT_PID_VAR: str(os.getpid())})
+            cell = run_cell(spec, args.out, env, launcher, root, args.cell_timeout, stop)
         except RuntimeError as error:
+            if stop.is_set():
+                return None
             tqdm.write(f"[ERROR] {error}", file=sys.stderr)   # on its own line, not behind the progress bar
-            failures += 1
             if not isinstance(error, CellBusy):
-                record_failure(spec, args.out, str(error), root)
-                write_reports(args.out)
-            continue
-        failure_path(cell_path(args.out, method, setting, seed)).unlink(missing_ok=True)
-        tqdm.write(f"{method} {setting} seed {seed}: {cell['successes']}/{len(cell['episodes'])} "
+                with reports:
+                    record_failure(spec, args.out, str(error), root)
+                    write_reports(args.out)
+            return None
+        finally:
+            free_slots.put(slot)
+        failure_path(cell_path(args.out, spec.method, spec.setting, spec.seed)).unlink(missing_ok=True)
+        tqdm.write(f"{spec.method} {spec.setting} seed {spec.seed}: {cell['successes']}/{len(cell['episodes'])} "
                    f"({cell['wall_s']:.0f} s)")
         for e in cell["episodes"]:
             if "video" in e:
                 tqdm.write(f"  {e['episode_id']}: {'success' if e['success'] else 'failure'} after {e['steps']} "
                            f"steps; video {e['video']}, overlay {e['overlay']}")
-        write_reports(args.out)
+        with reports:
+            write_reports(args.out)
+        return cell
+
+    specs = [cell_spec(*c) for c in cells]
+    stop = threading.Event()
+    failures = 0
+    progress = tqdm(total=len(specs), desc="cells", unit="cell")
+    if args.jobs == 1:
+        for spec in specs:
+            progress.set_postfix_str(f"{spec.method} {spec.setting} seed {spec.seed}")
+            failures += run_one(spec) is None
+            progress.update()
+    else:
+        pool = ThreadPoolExecutor(max_workers=args.jobs)
+        try:
+            jobs = {pool.submit(run_one, spec): spec for spec in specs}
+            for job in as_completed(jobs):
+                spec = jobs[job]
+                failures += job.result() is None
+                progress.set_postfix_str(f"{spec.method} {spec.setting} seed {spec.seed}")
+                progress.update()
+        except BaseException:   # Ctrl-C or SIGTERM: no graph may outlive groot_eval
+            stop.set()
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    progress.close()
     rows = write_reports(args.out) if load_cells(args.out) or load_failures(args.out) else []
     print(markdown_table(rows, load_failures(args.out)))
     if failures:
