@@ -7,6 +7,7 @@ import stat
 import subprocess
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -116,7 +117,6 @@ def test_grasp_size_augmentation_keeps_open_fingers_open_and_widens_a_closed_gra
 
 
 def test_non_finite_data_or_loss_stops_training_with_a_named_error(dataset, tmp_path):
-    import h5py
     import shutil
     tool = resolve_executable("groot_policy", "groot_train")
     broken = tmp_path / "nan.hdf5"
@@ -144,3 +144,44 @@ def test_without_config_groot_train_uses_the_shipped_cpu_config():
     usage = subprocess.run([resolve_executable("groot_policy", "groot_train"), "--help"], capture_output=True,
                            text=True, timeout=60).stdout
     assert "default: the shipped config/train_cpu.yaml" in " ".join(usage.split())
+
+
+def test_torchrun_ranks_train_as_one_process_and_resume_across_world_sizes(dataset, tmp_path):
+    """Two gloo ranks on this CPU: the same global batches, the same losses, one set of weights on both ranks,
+    every target once per epoch; the run then resumes in one process. Random masking and dropout off (each rank
+    draws its own), augmentation off."""
+    import os
+    import sys
+    common = ["--config", str(REPO / "config" / "train_cpu.yaml"), "--dataset", str(dataset), "--set", "batch_size=4",
+              "--set", "gripper_closure_scale=[]", "--set", "save_every=0",
+              "--set", "model_overrides={dropout: 0.0, mask_ratio: 0.0}"]
+    env = {**os.environ, "GLOO_SOCKET_IFNAME": "lo", "OMP_NUM_THREADS": "1"}   # loopback only
+    train = [resolve_executable("groot_policy", "groot_train"), *common]
+    one = subprocess.run(train + ["--set", "epochs=3", "--out", str(tmp_path / "one")], capture_output=True, text=True,
+                         timeout=600, env=env)
+    assert one.returncode == 0, one.stderr
+    torchrun = Path(sys.executable).parent / "torchrun"
+    two = subprocess.run([str(torchrun), "--standalone", "--nproc_per_node", "2", "-m", "groot_policy.train", *common,
+                          "--set", "epochs=3", "--out", str(tmp_path / "two")], capture_output=True, text=True,
+                         timeout=600, env=env)
+    assert two.returncode == 0, two.stderr[-3000:]
+    single, parallel = (json.loads((tmp_path / run / "log.json").read_text()) for run in ("one", "two"))
+    assert parallel["world_size"] == 2 and single["world_size"] == 1
+    np.testing.assert_allclose([e["loss"] for e in parallel["epochs"]], [e["loss"] for e in single["epochs"]],
+                               rtol=1e-4)
+    with h5py.File(dataset) as f:
+        frames = int(f["data"].attrs["total"])
+    assert [e["targets"] for e in parallel["epochs"]] == [frames] * 3   # every target once an epoch
+    first, second = parallel["rank_weights_sha256"]
+    assert first == second   # both ranks hold the same weights
+    assert sorted(p.name for p in (tmp_path / "two").iterdir()) == ["best.pt", "last.pt", "log.json", "loss.png"]
+    resumed = subprocess.run(train + ["--set", "epochs=4", "--out", str(tmp_path / "two"), "--resume"],
+                             capture_output=True, text=True, timeout=600, env=env)
+    assert resumed.returncode == 0, resumed.stderr
+    log = json.loads((tmp_path / "two" / "log.json").read_text())
+    assert len(log["epochs"]) == 4 and log["world_size"] == 1
+
+
+def test_bad_model_overrides_are_refused_by_name():
+    with pytest.raises(ValueError, match=r"model_overrides \['dropot'\]: not fields of model 'cpu-ee'"):
+        load_train_config(default_train_config_path(), ["model_overrides={dropot: 0.0}"])

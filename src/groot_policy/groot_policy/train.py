@@ -3,6 +3,7 @@
     groot_train --config config/train_cpu.yaml --dataset data/stack.hdf5 --out runs/stack
     groot_train --config config/train_cpu.yaml --dataset ... --out runs/stack --set epochs=20 --set lr=3e-4
     groot_train ... --resume                      # continue from runs/stack/last.pt
+    torchrun --standalone --nproc_per_node 2 -m groot_policy.train ...   # data-parallel (groot_policy.distributed)
 
 AdamW (lr 1e-4, weight decay 1e-4), batch 16, 100 epochs, gradient clip 100, cosine annealing with warm
 restarts stepped every batch, non-overlapping windows with a random offset each epoch (see windows.py). Keeps
@@ -17,20 +18,23 @@ import json
 import logging
 import sys
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import h5py
 import numpy as np
 import torch
 import yaml
+from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from groot_common.config_files import read_yaml
 from groot_common.files import atomic_path
 from groot_perception.pointcloud import Workspace
-from groot_policy.checkpoint import save_checkpoint
+from groot_policy.checkpoint import save_checkpoint, weights_sha256
+from groot_policy.distributed import (World, all_ranks, global_sum, start, stop, with_global_batch_norm,
+                                      world_from_environment)
 from groot_policy.factory import build_network, config_named
 from groot_policy.processing import normalize_groups, workspace_centre
 from groot_policy.windows import Window, epoch_windows, gather, valid_mask
@@ -55,6 +59,8 @@ class TrainConfig:
     gripper_closure_scale: tuple = ()   # (low, high): in each window, how far the fingers are from fully open
                                     # (the set's widest opening) scaled by one factor from U(low, high), as if they
                                     # had closed on a wider object (high = 1: the demonstrated grasp); () = off
+    model_overrides: dict = field(default_factory=dict)   # fields of the model configuration set on top of
+                                    # `model`'s (e.g. {dropout: 0.0, mask_ratio: 0.0})
 
 
 def default_train_config_path() -> Path:
@@ -80,6 +86,11 @@ def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainCo
     if config.object_scale and not (len(config.object_scale) == 2 and 0 < config.object_scale[0] <= config.object_scale[1]):
         raise ValueError(f"training config object_scale {list(config.object_scale)}: expected [low, high] with "
                          f"0 < low <= high, or [] for none")
+    model_fields = {f.name for f in fields(config_named(config.model))}
+    unknown = sorted(set(config.model_overrides) - model_fields)
+    if unknown:
+        raise ValueError(f"training config model_overrides {unknown}: not fields of model {config.model!r} "
+                         f"(expected some of {sorted(model_fields)})")
     closure = config.gripper_closure_scale
     if closure and not (len(closure) == 2 and 0 < closure[0] <= closure[1] <= 1):
         raise ValueError(f"training config gripper_closure_scale {list(closure)}: expected [low, high] with "
@@ -158,16 +169,30 @@ class DemoSet:
         return out
 
 
-def network_for(dataset_path: Path, model: str):
-    """The training set read for configuration ``model`` and a fresh network sized to it, with the set's
-    proprioception statistics: (DemoSet, model config, network). ``groot_train`` and bench/train_bench.py."""
-    named = config_named(model)
+class LossOf(torch.nn.Module):
+    """The network's training loss as a module's forward, which DistributedDataParallel wraps."""
+
+    def __init__(self, net) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, batch: Dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.net.loss(batch)
+
+
+def network_for(dataset_path: Path, model: str, overrides: Optional[Dict] = None):
+    """The training set read for configuration ``model`` (with ``overrides`` of its fields) and a fresh network
+    sized to it, with the set's proprioception statistics: (DemoSet, model config, network). ``groot_train`` and
+    bench/train_bench.py."""
+    overrides = dict(overrides or {})
+    named = config_named(model, **overrides)
     images = named.observation == "rgbd"
     data = DemoSet(dataset_path, images=images, ee_position=named.ee_dim > 0)
     if images:
-        model_config = config_named(model, image_size=int(data.demos[0]["rgb"].shape[1]))
+        model_config = config_named(model, **{**overrides, "image_size": int(data.demos[0]["rgb"].shape[1])})
     else:
-        model_config = config_named(model, num_objects=data.num_objects, group_size=data.group_size)
+        model_config = config_named(model, **{**overrides, "num_objects": data.num_objects,
+                                              "group_size": data.group_size})
     net = build_network(model_config)
     net.set_proprio_statistics(np.concatenate([d["joints"] for d in data.demos]),
                                np.concatenate([d["gripper"] for d in data.demos]))
@@ -176,12 +201,28 @@ def network_for(dataset_path: Path, model: str):
     return data, model_config, net
 
 
-def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = False) -> Dict:
+def batch_bounds(count: int, batch_size: int) -> List[Tuple[int, int]]:
+    """Global batches of an epoch's ``count`` windows: ``batch_size`` each, a last one under half of it joined
+    to the one before (so no rank of a data-parallel run ever gets an empty share, whatever the world size)."""
+    bounds = [(i, min(i + batch_size, count)) for i in range(0, count, batch_size)]
+    if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] < batch_size // 2:
+        bounds[-2:] = [(bounds[-2][0], count)]
+    return bounds
+
+
+def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = False, world: World = World(),
+          device: Optional[str] = None) -> Dict:
+    """Train on ``dataset_path`` into ``out``; ``world``: this process's rank under torchrun (rank 0 alone
+    writes), the same training as one process (:mod:`groot_policy.distributed`)."""
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    augment = torch.Generator().manual_seed(config.seed + 1)
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    data, model_config, net = network_for(dataset_path, config.model)
+    # Augmentation draws per rank (each rank augments its own share of a batch).
+    augment = torch.Generator().manual_seed(config.seed + 1 + 1000 * world.rank)
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    data, model_config, net = network_for(dataset_path, config.model, config.model_overrides)
+    if world.distributed and config.batch_size < 2 * world.size:
+        raise ValueError(f"training config batch_size {config.batch_size}: the global batch, split over "
+                         f"{world.size} ranks; expected at least {2 * world.size} (two windows per rank)")
     if config.object_scale and model_config.observation == "rgbd":
         raise ValueError(f"training config object_scale: scales object point groups; model {config.model!r} reads "
                          "images (set object_scale: [] for it)")
@@ -189,13 +230,18 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         raise ValueError(f"training config gripper_closure_scale: scales the finger opening; model {config.model!r} "
                          f"has {model_config.gripper_dim} gripper inputs, expected 1")
     net = net.to(device)
+    model = net
+    if world.distributed:   # the statistics and gradients of the global batch (groot_policy.distributed)
+        with_global_batch_norm(net)
+        model = DistributedDataParallel(LossOf(net), device_ids=[world.local_rank] if device != "cpu" else None)
+        torch.manual_seed(config.seed + world.rank)   # dropout and group masks: each rank its own draws
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     # T_0 in epochs, stepped with the fractional epoch: each cycle ends exactly at a multiple of restart_epochs
     # (where epoch_<n>.pt is saved), however many windows an epoch's random offsets cut.
     scheduler = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(optimizer, T_0=config.restart_epochs)
     out.mkdir(parents=True, exist_ok=True)
     log = {"config": config.__dict__, "model": model_config.to_dict(), "dataset": str(dataset_path), "epochs": [],
-           "device": device}
+           "device": device, "world_size": world.size}
     start_epoch, best = 0, float("inf")
     if resume and (out / "last.pt").is_file():
         state = torch.load(out / "last.pt", map_location=device, weights_only=True)
@@ -211,35 +257,54 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
         if "augment_rng" in state:
             augment.set_state(state["augment_rng"])
         start_epoch, best, log = state["epoch"] + 1, state["best"], state["log"]
+        log["world_size"] = world.size
         LOG.info("resumed at epoch %d (best loss %.4f)", start_epoch, best)
-    for epoch in tqdm(range(start_epoch, config.epochs), desc="epochs", initial=start_epoch, total=config.epochs):
+    for epoch in tqdm(range(start_epoch, config.epochs), desc="epochs", initial=start_epoch, total=config.epochs,
+                      disable=not world.leader):
         net.train()
-        windows = epoch_windows(data.lengths, model_config.history, rng)
-        started, losses, targets = time.monotonic(), [], 0
-        batches = int(np.ceil(len(windows) / config.batch_size))
-        for b, i in enumerate(range(0, len(windows), config.batch_size)):
-            batch = data.batch(windows[i:i + config.batch_size], device, net.observation_keys)
+        windows = epoch_windows(data.lengths, model_config.history, rng)   # the same on every rank
+        started, loss_sum, targets = time.monotonic(), 0.0, 0
+        bounds = batch_bounds(len(windows), config.batch_size)
+        if len(windows[bounds[0][0]:bounds[0][1]]) < world.size:
+            raise ValueError(f"dataset {dataset_path}: {len(windows)} windows an epoch, fewer than the "
+                             f"{world.size} ranks")
+        for b, (i, j) in enumerate(bounds):
+            share = world.share(windows[i:j])
+            batch = data.batch(share, device, net.observation_keys)
             if config.object_scale:
                 scale_objects(batch, *config.object_scale, augment)
             if config.gripper_closure_scale:
                 scale_gripper_closure(batch, data.widest_opening, *config.gripper_closure_scale, augment)
-            loss = net.loss(batch)
-            if not torch.isfinite(loss):
+            loss = model(batch) if world.distributed else net.loss(batch)
+            share_targets = float(batch["valid"].sum())
+            finite = bool(torch.isfinite(loss))
+            if world.distributed:   # every rank stops together, or none does
+                finite = global_sum(world, [0.0 if finite else 1.0])[0] == 0
+            if not finite:
                 raise ValueError(f"epoch {epoch}, batch {b}: the loss is {loss.item()}; training stopped before the "
                                  f"weights took it (lower the learning rate, or check the dataset); "
                                  + (f"{out / 'best.pt'} holds the best epoch so far ({best:.4f})"
                                     if np.isfinite(best) else "no checkpoint was written"))
+            objective = loss
+            if world.distributed:   # DDP averages over ranks: the global batch's mean, as in one process
+                batch_targets = sum(float(valid_mask(w, data.lengths[w.demo]).sum()) for w in windows[i:j])
+                objective = loss * (share_targets * world.size / max(batch_targets, 1.0))
             optimizer.zero_grad()
-            loss.backward()
+            objective.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
             optimizer.step()
-            scheduler.step(epoch + (b + 1) / batches)
-            losses.append(loss.item() * float(batch["valid"].sum()))
-            targets += int(batch["valid"].sum())
-        epoch_loss = sum(losses) / max(targets, 1)
+            scheduler.step(epoch + (b + 1) / len(bounds))
+            loss_sum += loss.item() * share_targets
+            targets += int(share_targets)
+        loss_sum, targets = global_sum(world, [loss_sum, targets])
+        epoch_loss = loss_sum / max(targets, 1)
         wall = time.monotonic() - started
         log["epochs"].append({"epoch": epoch, "loss": epoch_loss, "wall_s": wall, "targets_per_s": targets / wall,
-                              "lr": scheduler.get_last_lr()[0]})
+                              "targets": int(targets), "lr": scheduler.get_last_lr()[0]})
+        if world.distributed:   # what each rank holds after the epoch: one set of weights, or a bug
+            log["rank_weights_sha256"] = all_ranks(world, weights_sha256(net.state_dict()))
+        if not world.leader:
+            continue
         if epoch_loss < best:
             best = epoch_loss
             save_checkpoint(out / "best.pt", net, data.workspace, {"epoch": epoch, "loss": epoch_loss,
@@ -253,7 +318,8 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
                         "torch_rng": torch.get_rng_state(), "augment_rng": augment.get_state(),
                         "epoch": epoch, "best": best, "log": log}, temporary)
         (out / "log.json").write_text(json.dumps(log, indent=2))
-    plot_losses(log, out / "loss.png")
+    if world.leader:
+        plot_losses(log, out / "loss.png")
     return log
 
 
@@ -283,14 +349,25 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+    world = world_from_environment()
+    if not world.leader:
+        logging.getLogger().setLevel(logging.WARNING)   # one log per run: rank 0's
     try:
         config = load_train_config(args.config, args.set)
         LOG.info("training config %s%s: %s", args.config, f" with {' '.join(args.set)}" if args.set else "", config)
         if not args.dataset.is_file():
             raise ValueError(f"dataset {args.dataset}: not found")
-        log = train(args.dataset, args.out, config, resume=args.resume)
+        device = start(world)
+        try:
+            if world.distributed:
+                LOG.info("data-parallel: %d ranks, %s", world.size, "nccl" if device != "cpu" else "gloo")
+            log = train(args.dataset, args.out, config, resume=args.resume, world=world, device=device)
+        finally:
+            stop(world)
     except (ValueError, KeyError, OSError) as error:
         sys.exit(f"groot_train: {error}")
+    if not world.leader:
+        return
     last = log["epochs"][-1] if log["epochs"] else None
     if last:
         best = min(log["epochs"], key=lambda e: e["loss"])
