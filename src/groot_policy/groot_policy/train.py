@@ -18,6 +18,7 @@ import json
 import logging
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -61,6 +62,8 @@ class TrainConfig:
                                     # had closed on a wider object (high = 1: the demonstrated grasp); () = off
     model_overrides: dict = field(default_factory=dict)   # fields of the model configuration set on top of
                                     # `model`'s (e.g. {dropout: 0.0, mask_ratio: 0.0})
+    mixed_precision: bool = True    # on a GPU: the forward pass in bfloat16 autocast (no loss scaling needed);
+                                    # on the CPU always float32
 
 
 def default_train_config_path() -> Path:
@@ -240,8 +243,9 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
     # (where epoch_<n>.pt is saved), however many windows an epoch's random offsets cut.
     scheduler = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(optimizer, T_0=config.restart_epochs)
     out.mkdir(parents=True, exist_ok=True)
+    mixed_precision = config.mixed_precision and str(device).startswith("cuda")
     log = {"config": config.__dict__, "model": model_config.to_dict(), "dataset": str(dataset_path), "epochs": [],
-           "device": device, "world_size": world.size}
+           "device": device, "world_size": world.size, "mixed_precision": mixed_precision}
     start_epoch, best = 0, float("inf")
     if resume and (out / "last.pt").is_file():
         state = torch.load(out / "last.pt", map_location=device, weights_only=True)
@@ -275,7 +279,8 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
                 scale_objects(batch, *config.object_scale, augment)
             if config.gripper_closure_scale:
                 scale_gripper_closure(batch, data.widest_opening, *config.gripper_closure_scale, augment)
-            loss = model(batch) if world.distributed else net.loss(batch)
+            with torch.autocast("cuda", dtype=torch.bfloat16) if mixed_precision else nullcontext():
+                loss = (model(batch) if world.distributed else net.loss(batch)).float()
             share_targets = float(batch["valid"].sum())
             finite = bool(torch.isfinite(loss))
             if world.distributed:   # every rank stops together, or none does
