@@ -20,48 +20,42 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
-# --- Python dependencies -------------------------------------------------------------------------
-if [ ! -x "$VENV/bin/python" ]; then
-  echo "setup: creating $VENV"
-  "$PYTHON" -m venv "$VENV"
-fi
-DEPS_STAMP="$VENV/.groot-deps-installed"
-if [ ! -f "$DEPS_STAMP" ] || [ requirements.txt -nt "$DEPS_STAMP" ] || [ requirements.lock -nt "$DEPS_STAMP" ] \
-    || [ requirements-nodeps.txt -nt "$DEPS_STAMP" ]; then
-  echo "setup: installing pinned dependencies (first run: a few minutes)"
-  "$VENV/bin/pip" install -q --disable-pip-version-check -r requirements.txt -c requirements.lock 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
-  "$VENV/bin/pip" install -q --disable-pip-version-check --no-deps -r requirements-nodeps.txt 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
-  touch "$DEPS_STAMP"
-fi
+# --- The venvs -------------------------------------------------------------------------------------
+FILTER="is ignored: it is neither a file nor a directory"   # pip's notice about the local registry mirrors
+pip_quiet() { "$@" 2>&1 | { grep -v "$FILTER" || true; }; }
 
-# --- The workspace packages (reinstalled whenever a file under src/ or config/ changes) -----------------
-PKG_STAMP="$VENV/.groot-packages-installed"
-if [ ! -f "$PKG_STAMP" ] || [ -n "$(find src config -newer "$PKG_STAMP" -type f -not -path '*/__pycache__*' -print -quit)" ]; then
-  echo "setup: installing src/groot_common src/groot_perception src/groot_policy src/groot_bridge"
-  "$VENV/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall \
-    src/groot_common src/groot_perception src/groot_policy src/groot_bridge 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
-  rm -rf src/*/build src/*/*.egg-info
-  touch "$PKG_STAMP"
-fi
+# venv VENV WHAT REQUIREMENTS LOCK NODEPS PACKAGES...: create VENV; install its pinned dependencies (and NODEPS, a
+# requirements file installed without dependencies, or "") when a requirements file is newer than the stamp; and
+# the workspace PACKAGES (non-editable) whenever a file under them or config/ changed.
+venv() {
+  local venv=$1 what=$2 requirements=$3 lock=$4 nodeps=$5; shift 5
+  if [ ! -x "$venv/bin/python" ]; then
+    echo "setup: creating $venv"
+    "$PYTHON" -m venv "$venv"
+  fi
+  local deps_stamp="$venv/.groot-deps-installed"
+  if [ ! -f "$deps_stamp" ] || [ "$requirements" -nt "$deps_stamp" ] || [ "$lock" -nt "$deps_stamp" ] \
+      || { [ -n "$nodeps" ] && [ "$nodeps" -nt "$deps_stamp" ]; }; then
+    echo "setup: installing $what's pinned dependencies (first run: a few minutes)"
+    pip_quiet "$venv/bin/pip" install -q --disable-pip-version-check -r "$requirements" -c "$lock"
+    [ -z "$nodeps" ] || pip_quiet "$venv/bin/pip" install -q --disable-pip-version-check --no-deps -r "$nodeps"
+    touch "$deps_stamp"
+  fi
+  local packages_stamp="$venv/.groot-packages-installed"
+  if [ ! -f "$packages_stamp" ] || [ -n "$(find "$@" config -newer "$packages_stamp" -type f -not -path '*/__pycache__*' -print -quit)" ]; then
+    echo "setup: installing $* into $venv"
+    pip_quiet "$venv/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall "$@"
+    rm -rf src/*/build src/*/*.egg-info
+    touch "$packages_stamp"
+  fi
+}
 
-# --- The LIBERO venv: the paper's LIBERO scenes (robosuite 1.4.0, mujoco 3.17, numpy 2: docs/libero.md) ----------
+# The project venv: torch (CPU), ROS 2 wheels, robosuite 1.5, the four packages. requirements-nodeps.txt: robomimic,
+# without the torchvision it declares (none for this torch).
+venv "$VENV" "the project venv" requirements.txt requirements.lock requirements-nodeps.txt \
+  src/groot_common src/groot_perception src/groot_policy src/groot_bridge
+# The LIBERO venv: the paper's LIBERO scenes (robosuite 1.4.0, mujoco 3.17, numpy 2: docs/libero.md).
 # sim_bridge_node moves itself here for a LIBERO task; only groot_common and groot_bridge are installed in it.
 LIBERO_VENV=${LIBERO_VENV:-.venv-libero}
-if [ ! -x "$LIBERO_VENV/bin/python" ]; then
-  echo "setup: creating $LIBERO_VENV"
-  "$PYTHON" -m venv "$LIBERO_VENV"
-fi
-LIBERO_STAMP="$LIBERO_VENV/.groot-deps-installed"
-if [ ! -f "$LIBERO_STAMP" ] || [ requirements-libero.txt -nt "$LIBERO_STAMP" ] || [ requirements-libero.lock -nt "$LIBERO_STAMP" ]; then
-  echo "setup: installing the LIBERO venv's pinned dependencies (first run: a few minutes, 2 GB)"
-  "$LIBERO_VENV/bin/pip" install -q --disable-pip-version-check -r requirements-libero.txt -c requirements-libero.lock 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
-  touch "$LIBERO_STAMP"
-fi
-LIBERO_PKG_STAMP="$LIBERO_VENV/.groot-packages-installed"
-if [ ! -f "$LIBERO_PKG_STAMP" ] || [ -n "$(find src/groot_common src/groot_bridge config -newer "$LIBERO_PKG_STAMP" -type f -not -path '*/__pycache__*' -print -quit)" ]; then
-  echo "setup: installing src/groot_common src/groot_bridge into $LIBERO_VENV"
-  "$LIBERO_VENV/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall \
-    src/groot_common src/groot_bridge 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
-  rm -rf src/*/build src/*/*.egg-info
-  touch "$LIBERO_PKG_STAMP"
-fi
+venv "$LIBERO_VENV" "the LIBERO venv (2 GB)" requirements-libero.txt requirements-libero.lock "" \
+  src/groot_common src/groot_bridge
