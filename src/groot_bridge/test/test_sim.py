@@ -262,3 +262,10 @@ def test_leaving_out_the_mask_render_changes_no_camera_image():
     assert pairs[-1][0].masks.any() and not pairs[-1][1].masks.any()
     with_masks.close()
     without.close()
+
+
+def test_every_perturbation_field_is_a_parameter_of_the_bridge():
+    from dataclasses import fields
+    from groot_bridge.nodes.sim_bridge_node import PARAMETER_TYPES, PERTURBATION_PARAMETERS
+    assert set(PERTURBATION_PARAMETERS) == {f.name for f in fields(Perturbation)}
+    assert set(PERTURBATION_PARAMETERS.values()) <= set(PARAMETER_TYPES)
