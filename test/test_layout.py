@@ -113,3 +113,28 @@ def test_every_graph_that_records_requires_its_recorder():
             if node["executable"] == "recorder_node":
                 assert node.get("required"), f"{graph.name}: recorder {node['name']!r} is not required"
                 assert node.get("stop_last"), f"{graph.name}: recorder {node['name']!r} stops with the others"
+
+
+#: rosdep keys of the third-party modules the packages import (ROS message packages are their own keys).
+ROSDEP_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "cv2": "python3-opencv", "torch": "python3-torch",
+               "h5py": "python3-h5py", "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm"}
+ROS_PACKAGES = {"rclpy", "ament_index_python", "builtin_interfaces", "std_msgs", "std_srvs", "sensor_msgs",
+                "geometry_msgs", "diagnostic_msgs", "rcl_interfaces", "rosgraph_msgs"}
+
+
+def test_package_xml_declares_what_each_package_imports():
+    """`rosdep install` brings what the code imports (pip-only ones are named in a comment of package.xml)."""
+    from xml.etree import ElementTree
+    for package in PACKAGES:
+        document = ElementTree.parse(REPO / "src" / package / "package.xml")
+        declared = {e.text for e in document.getroot() if e.tag in ("depend", "exec_depend")}
+        imported = set()
+        for path in (REPO / "src" / package / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Import):
+                    imported |= {a.name.split(".")[0] for a in node.names}
+                elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                    imported.add(node.module.split(".")[0])
+        needed = {ROSDEP_KEYS[m] for m in imported if m in ROSDEP_KEYS} | (imported & ROS_PACKAGES)
+        needed |= {p for p in imported & set(PACKAGES) if p != package}
+        assert needed <= declared, (package, sorted(needed - declared))

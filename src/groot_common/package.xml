@@ -18,6 +18,7 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- Not in rosdep: rosbags (pip: requirements.txt). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,6 +1,19 @@
+import os
+
 from setuptools import find_packages, setup
 
 PACKAGE = "groot_common"
+
+
+def config_files():
+    """The project's config/ (parameter files, graphs, the Fast DDS profile; ``config`` here is a link to it) as
+    share/groot_common/config/..., where an installed groot_launch / groot_eval finds it through the ament index."""
+    entries = []
+    for folder, _, files in sorted(os.walk("config")):
+        wanted = sorted(os.path.join(folder, f) for f in files if f.endswith((".yaml", ".xml")))
+        if wanted:
+            entries.append((os.path.join("share", PACKAGE, folder), wanted))
+    return entries
 
 setup(
     name=PACKAGE,
@@ -10,6 +23,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
+        *config_files(),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

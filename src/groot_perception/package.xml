@@ -19,6 +19,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-torch</exec_depend>
+  <!-- Not in rosdep: rf-cutie, open3d-cpu (pip: requirements.txt); pyrealsense2 for realsense_node (librealsense). -->
 
   <test_depend>python3-pytest</test_depend>
 

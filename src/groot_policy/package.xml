@@ -17,6 +17,12 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-h5py</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- Not in rosdep: robomimic, for the tests (pip, without its dependencies: requirements-nodeps.txt). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -45,7 +45,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import yaml
 
-from groot_common.config_files import read_yaml
+from groot_common.config_files import find_config, read_yaml
 from groot_common.runtime import (HEARTBEAT_FD_VAR, PARENT_PID_VAR, die_with_parent, format_parameter,
                                   resolve_executable, ros_child_environment)
 
@@ -326,7 +326,8 @@ class GraphLauncher:
 
 def main(argv: Optional[Sequence[str]] = None) -> None:
     parser = argparse.ArgumentParser(prog="groot_launch", description=__doc__.split("\n")[0])
-    parser.add_argument("graph", help="graph YAML, e.g. config/graphs/talker_listener.yaml")
+    parser.add_argument("graph", help="graph YAML, e.g. config/graphs/talker_listener.yaml; outside the checkout "
+                        "the installed one of that path or name (share/groot_common/config/graphs/)")
     parser.add_argument("-p", "--param", action="append", default=[], metavar="NODE.PARAM=VALUE",
                         help="override a node parameter (repeatable)")
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every node")
@@ -339,7 +340,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     die_with_parent()   # under groot_eval: a killed evaluation takes its graph with it
     logging.basicConfig(level=logging.INFO, format="[launch] %(message)s")
     try:
-        specs = load_graph(args.graph, args.param)
+        specs = load_graph(find_config(args.graph), args.param)
         if args.dry_run:
             for spec in specs:
                 print(f"{spec.name}: {' '.join(spec.command())}")

@@ -60,6 +60,7 @@ from tqdm import tqdm
 
 from groot_common.tasks import (EVAL_SEED_BASE, FAULTS, REALTIME_FAULTS, SETTING_NAMES as SETTINGS, TASKS,
                                 task_settings)
+from groot_common.config_files import installed_config_dir
 from groot_common.files import atomic_path
 from groot_policy.checkpoint import file_sha256 as sha256, load_checkpoint
 from groot_policy.media import episode_media
@@ -76,11 +77,15 @@ STARTED = re.compile(r"episode (\d+) started: (\S+)")
 
 
 def repository_root() -> Path:
-    """The checkout holding ``config/graphs`` (the working directory, else above this installed module)."""
+    """The checkout holding ``config/graphs`` (the working directory, else above this installed module), else the
+    install's share/groot_common (its config/, through the ament index): groot_eval runs outside a checkout too."""
     for candidate in (Path.cwd(), *Path(__file__).resolve().parents):
         if (candidate / "config/graphs/closed_loop.yaml").is_file():
             return candidate
-    raise ValueError("config/graphs/closed_loop.yaml not found: run groot_eval from the groot-ros checkout")
+    installed = installed_config_dir().parent
+    if (installed / "config/graphs/closed_loop.yaml").is_file():
+        return installed
+    raise ValueError(f"config/graphs/closed_loop.yaml not found: not in a groot-ros checkout, nor in {installed}")
 
 
 def repo_relative(path: Path, root: Path) -> str:
