@@ -36,7 +36,7 @@ venv() {
   local deps_stamp="$venv/.groot-deps-installed"
   if [ ! -f "$deps_stamp" ] || [ "$requirements" -nt "$deps_stamp" ] || [ "$lock" -nt "$deps_stamp" ] \
       || { [ -n "$nodeps" ] && [ "$nodeps" -nt "$deps_stamp" ]; }; then
-    echo "setup: installing $what's pinned dependencies (first run: a few minutes)"
+    echo "setup: installing the pinned dependencies of $what (first run: a few minutes)"
     pip_quiet "$venv/bin/pip" install -q --disable-pip-version-check -r "$requirements" -c "$lock"
     [ -z "$nodeps" ] || pip_quiet "$venv/bin/pip" install -q --disable-pip-version-check --no-deps -r "$nodeps"
     touch "$deps_stamp"
