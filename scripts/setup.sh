@@ -7,8 +7,9 @@ cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
 
-# --- Debian packages: OSMesa/EGL for MuJoCo offscreen rendering, libusb for open3d's import ---------------
-APT_PACKAGES=(libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libusb-1.0-0)
+# --- Debian packages: OSMesa/EGL for MuJoCo offscreen rendering, libusb for open3d's import, cmake and g++ for
+# building tf2_msgs ------------------------------------------------------------------------------------------
+APT_PACKAGES=(libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libusb-1.0-0 cmake g++)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -54,6 +55,14 @@ venv() {
 # without the torchvision it declares (none for this torch).
 venv "$VENV" "the project venv" requirements.txt requirements.lock requirements-nodeps.txt \
   src/groot_common src/groot_perception src/groot_policy src/groot_bridge
+# tf2_msgs, not among the PyPI ROS wheels, built from its definition (interfaces/) into the project venv: the
+# camera's extrinsics also go out on /tf_static, where RViz and Foxglove look (scripts/build_interfaces.sh).
+INTERFACES_STAMP="$VENV/.groot-interfaces-installed"
+if [ ! -f "$INTERFACES_STAMP" ] || [ -n "$(find interfaces requirements-rosidl.txt -newer "$INTERFACES_STAMP" -type f -print -quit)" ]; then
+  echo "setup: building interfaces/ (tf2_msgs) into $VENV (cmake; first run: a minute)"
+  bash scripts/build_interfaces.sh "$VENV"
+  touch "$INTERFACES_STAMP"
+fi
 # The LIBERO venv: the paper's LIBERO scenes (robosuite 1.4.0, mujoco 3.17, numpy 2: docs/libero.md).
 # sim_bridge_node moves itself here for a LIBERO task; only groot_common and groot_bridge are installed in it.
 LIBERO_VENV=${LIBERO_VENV:-.venv-libero}

@@ -63,6 +63,8 @@ TOPICS: Dict[str, TopicSpec] = {spec.name: spec for spec in (
     TopicSpec("/groot/rgbd/depth", "sensor_msgs/msg/Image", PIPELINE),
     TopicSpec("/groot/rgbd/camera_info", "sensor_msgs/msg/CameraInfo", PIPELINE),
     TopicSpec("/groot/camera_extrinsics", "geometry_msgs/msg/TransformStamped", LATCHED),
+    # ... and as the static transform RViz, Foxglove and tf2 read (base frame -> camera optical frame).
+    TopicSpec("/tf_static", "tf2_msgs/msg/TFMessage", LATCHED),
     TopicSpec("/groot/masks", "sensor_msgs/msg/Image", PIPELINE),
     TopicSpec("/groot/object_points", "sensor_msgs/msg/PointCloud2", PIPELINE),
     TopicSpec("/joint_states", "sensor_msgs/msg/JointState", JOINT_STATES),
@@ -84,6 +86,7 @@ RGBD_COLOR = TOPICS["/groot/rgbd/color"]
 RGBD_DEPTH = TOPICS["/groot/rgbd/depth"]
 RGBD_CAMERA_INFO = TOPICS["/groot/rgbd/camera_info"]
 CAMERA_EXTRINSICS = TOPICS["/groot/camera_extrinsics"]
+TF_STATIC = TOPICS["/tf_static"]
 MASKS = TOPICS["/groot/masks"]
 OBJECT_POINTS = TOPICS["/groot/object_points"]
 JOINT_STATES_TOPIC = TOPICS["/joint_states"]

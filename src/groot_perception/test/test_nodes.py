@@ -31,7 +31,7 @@ def test_rgbd_node_publishes_synchronized_model_resolution_frames(ros_context, s
     node, executor = probe(ros_context)
     got = {}
     for key, spec in (("color", topics.RGBD_COLOR), ("depth", topics.RGBD_DEPTH), ("info", topics.RGBD_CAMERA_INFO),
-                      ("extrinsics", topics.CAMERA_EXTRINSICS)):
+                      ("extrinsics", topics.CAMERA_EXTRINSICS), ("tf_static", topics.TF_STATIC)):
         node.create_subscription(spec.msg_type, spec.name, lambda m, k=key: got.setdefault(k, []).append(m), spec.qos)
     color_pub = node.create_publisher(Image, topics.CAMERA_COLOR.name, topics.SENSOR_DATA)
     depth_pub = node.create_publisher(Image, topics.CAMERA_DEPTH.name, topics.SENSOR_DATA)
@@ -70,6 +70,11 @@ def test_rgbd_node_publishes_synchronized_model_resolution_frames(ros_context, s
     # The latched extrinsics are a fourth stream: under load they may come after the first frame.
     assert spin_until(executor, lambda: got.get("extrinsics"), timeout=15), rgbd.output()
     assert np.allclose(transform_to_matrix(got["extrinsics"][-1])[0], T_BASE_CAMERA)
+    # ... and on /tf_static as tf2_msgs/TFMessage, where RViz and Foxglove place the camera
+    assert spin_until(executor, lambda: got.get("tf_static"), timeout=15), rgbd.output()
+    (static,) = got["tf_static"][-1].transforms
+    assert (static.header.frame_id, static.child_frame_id) == ("panda_link0", "cam")
+    assert np.allclose(transform_to_matrix(static)[0], T_BASE_CAMERA)
     # A frame with the wrong depth encoding is refused by name, and nothing is published for it.
     bad_stamps = set()
 

@@ -47,6 +47,12 @@ class RgbdNode(Node):
         self.info_pub = self.create_publisher(CameraInfo, topics.RGBD_CAMERA_INFO.name, topics.RGBD_CAMERA_INFO.qos)
         self.extrinsics_pub = self.create_publisher(TransformStamped, topics.CAMERA_EXTRINSICS.name,
                                                     topics.CAMERA_EXTRINSICS.qos)
+        try:   # tf2_msgs: on every ROS 2 install; in a PyPI venv built by scripts/setup.sh
+            self.tf_static_pub = self.create_publisher(topics.TF_STATIC.msg_type, topics.TF_STATIC.name,
+                                                       topics.TF_STATIC.qos)
+        except ValueError as error:
+            self.tf_static_pub = None
+            self.get_logger().warning(f"{topics.TF_STATIC.name} not published: {error}")
         if calibration_file:
             calibration = load_calibration(calibration_file)
             self.set_extrinsics(matrix_to_transform(calibration.T_base_camera, calibration.parent_frame,
@@ -73,6 +79,8 @@ class RgbdNode(Node):
         transform_to_matrix(msg, source=origin)  # validates before anything is republished
         self.extrinsics = msg
         self.extrinsics_pub.publish(msg)
+        if self.tf_static_pub is not None:
+            self.tf_static_pub.publish(topics.TF_STATIC.msg_type(transforms=[msg]))
         self.get_logger().info(f"T_base_camera ({msg.header.frame_id} -> {msg.child_frame_id}) from {origin}")
 
     def on_frame(self, color_msg: Image, depth_msg: Image, info_msg: CameraInfo) -> None:
