@@ -220,7 +220,7 @@ class RunningNode:
 
 class GraphLauncher:
     def __init__(self, specs: Sequence[NodeSpec], *, domain_id: Optional[int] = None,
-                 shutdown_timeout: float = 10.0, heartbeat_timeout: float = 15.0, out=None) -> None:
+                 shutdown_timeout: float = 10.0, heartbeat_timeout: float = 30.0, out=None) -> None:
         self.specs = list(specs)
         self.shutdown_timeout = shutdown_timeout
         self.heartbeat_timeout = heartbeat_timeout
@@ -333,8 +333,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for every node")
     parser.add_argument("--shutdown-timeout", type=float, default=10.0,
                         help="seconds to wait after SIGINT before escalating (default 10)")
-    parser.add_argument("--heartbeat-timeout", type=float, default=15.0,
-                        help="seconds without a node's heartbeat before it counts as hung (default 15)")
+    parser.add_argument("--heartbeat-timeout", type=float, default=30.0,
+                        help="seconds without a node's heartbeat before it counts as hung (default 30)")
     parser.add_argument("--dry-run", action="store_true", help="print the node commands and exit")
     args = parser.parse_args(argv)
     die_with_parent()   # under groot_eval: a killed evaluation takes its graph with it
