@@ -190,9 +190,10 @@ def test_the_oracle_vos_closed_loop_answers_every_frame(tmp_path, tiny_lift_chec
     assert groot_eval(["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
                        "--episodes", "2", "--vos", "oracle", "--sim", f"horizon={HORIZON}", "--out", str(out),
                        "--domain-id", str(domain_id), "--cell-timeout", "240"]) == 0
-    cell = json.loads((out / "cells" / "groot" / "canonical" / "seed0.json").read_text())
+    # its own row by default: a tabletop run into the same folder keeps its cells
+    cell = json.loads((out / "cells" / "groot+oracle-vos" / "canonical" / "seed0.json").read_text())
     assert [e["steps"] for e in cell["episodes"]] == [HORIZON, HORIZON] and cell["spec"]["vos"] == "oracle"
-    log = (out / "logs" / "groot" / "canonical" / "seed0.log").read_text()
+    log = (out / "logs" / "groot+oracle-vos" / "canonical" / "seed0.log").read_text()
     assert "no mask for this frame" not in log and "no /sim/masks mask arrived" not in log, log[-3000:]
 
 

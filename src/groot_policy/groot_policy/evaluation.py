@@ -470,7 +470,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              "with different seeds, make reproduce SEEDS=...), so the ± is over trained models")
     parser.add_argument("--annotation", type=Path, help="groot_annotate folder the VOS primes on (not needed for "
                         "an RGB-D baseline checkpoint)")
-    parser.add_argument("--method", default="groot", help="name of the method in the tables")
+    parser.add_argument("--method", help="name of the method in the tables (default: groot, or groot+oracle-vos "
+                        "with --vos oracle, so the two never overwrite each other's cells)")
     parser.add_argument("--settings", nargs="+", default=["canonical"], choices=SETTINGS)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--episodes", type=int, default=20)
@@ -501,6 +502,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--cell-timeout", type=float, default=3600.0, help="seconds one cell may take")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+    if args.method is None:
+        args.method = "groot" if args.vos == "tabletop" else f"groot+{args.vos}-vos"
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # as SystemExit, so a running graph is stopped
     try:
         root = repository_root()
