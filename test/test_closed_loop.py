@@ -7,6 +7,7 @@ import re
 import pytest
 import torch
 
+from groot_common.testing import DOMAINS_PER_WORKER, FIRST_DOMAIN
 from groot_perception.pointcloud import load_workspace
 from groot_policy.checkpoint import save_checkpoint
 from groot_policy.evaluation import main as groot_eval, markdown_table, summarize
@@ -16,6 +17,11 @@ from groot_policy.model import GrootPolicyNet
 from annotate import annotate_sample
 
 HORIZON = 6
+
+
+def two_domains(domain_id: int) -> int:
+    """The first of two consecutive ROS domains inside this test's worker's range (``--jobs 2`` uses both)."""
+    return domain_id - 1 if (domain_id - FIRST_DOMAIN) % DOMAINS_PER_WORKER == DOMAINS_PER_WORKER - 1 else domain_id
 
 
 @pytest.fixture
@@ -56,7 +62,7 @@ def test_one_short_episode_runs_end_to_end_and_resumes(tmp_path, tiny_lift_check
 def test_cells_run_at_once_give_the_episodes_of_one_at_a_time_and_one_cell_merges(tmp_path, tiny_lift_checkpoint,
                                                                                    ros_env, domain_id):
     annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
-    first = domain_id - 1 if (domain_id - 10) % 40 == 39 else domain_id   # two domains of this test's worker
+    first = two_domains(domain_id)
     base = ["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
             "--episodes", "1", "--sim", f"horizon={HORIZON}", "--domain-id", str(first), "--cell-timeout", "240"]
     two = ["--settings", "canonical", "camera-hard"]
@@ -223,7 +229,7 @@ def test_terminating_groot_eval_stops_its_graph(tmp_path, tiny_lift_checkpoint, 
     annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
     out = tmp_path / "eval"
     settings = ["canonical", "camera-hard"][:jobs]
-    first = domain_id - 1 if (domain_id - 10) % 40 == 39 else domain_id
+    first = two_domains(domain_id)
     process = subprocess.Popen([resolve_executable("groot_policy", "groot_eval"), "--task", "lift", "--checkpoint",
                                 str(tiny_lift_checkpoint), "--annotation", str(annotation), "--episodes", "1",
                                 "--sim", "horizon=100000", "--out", str(out), "--domain-id", str(first),
