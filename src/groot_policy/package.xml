@@ -22,7 +22,9 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- Not in rosdep: robomimic, for the tests (pip, without its dependencies: requirements-nodeps.txt). -->
+  <!-- Not in rosdep: robomimic and lerobot-dataset, for the tests (pip, without their dependencies:
+       requirements-nodeps.txt); pyarrow and av (PyAV), which groot_export writes parquet and mp4 with (pip:
+       requirements.txt). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -20,5 +20,6 @@ setup(
     entry_points={"console_scripts": ["groot_bag2dataset = groot_policy.bag2dataset:main",
                                       "groot_train = groot_policy.train:main",
                                       "policy_node = groot_policy.nodes.policy_node:main",
-                                      "groot_eval = groot_policy.evaluation:main"]},
+                                      "groot_eval = groot_policy.evaluation:main",
+                                      "groot_export = groot_policy.export:main"]},
 )

@@ -22,6 +22,7 @@ class TaskSpec:
     suite: str = ""                   # LIBERO: the benchmark suite the task comes from
     settings: Tuple[str, ...] = ()    # the generalization settings its stand-in has; () = all of SETTING_NAMES
     new_object: str = ""              # LIBERO: the object category the first object is built from in new-object
+    instruction: str = ""             # the task in words (LeRobot's per-frame "task"; LIBERO's language goal)
 
     @property
     def object_ids(self) -> List[int]:
@@ -37,22 +38,26 @@ LIBERO_SETTINGS: Tuple[str, ...] = ("canonical", "background-easy", "background-
 LIBERO_NEW_OBJECT_SETTINGS: Tuple[str, ...] = LIBERO_SETTINGS + ("new-object",)
 
 TASKS: Dict[str, TaskSpec] = {
-    "lift": TaskSpec("Lift", ("cube",), ("cube",), 150),
-    "stack": TaskSpec("Stack", ("cubeA", "cubeB"), ("red cube", "green cube"), 300),
-    "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400),
+    "lift": TaskSpec("Lift", ("cube",), ("cube",), 150, instruction="lift the cube"),
+    "stack": TaskSpec("Stack", ("cubeA", "cubeB"), ("red cube", "green cube"), 300,
+                      instruction="stack the red cube on the green cube"),
+    "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400, instruction="put the can into its bin"),
     # The paper's LIBERO scenes (docs/libero.md). Its third task, "reposition the yellow and white mug", is not
     # among the bundled ones: libero_mug_on_plate is the closest (the same mug, put on the right-hand plate).
     # New-object: LIBERO's yellow moka pot, its white porcelain mug; it has no second frying pan.
     "libero_moka_pot": TaskSpec("KITCHEN_SCENE3_put_the_moka_pot_on_the_stove", ("moka_pot_1", "flat_stove_1"),
                                 ("moka pot", "stove"), 600, backend="libero", suite="libero_90",
-                                settings=LIBERO_NEW_OBJECT_SETTINGS, new_object="yellow_moka_pot"),
+                                settings=LIBERO_NEW_OBJECT_SETTINGS, new_object="yellow_moka_pot",
+                                instruction="put the moka pot on the stove"),
     "libero_frying_pan": TaskSpec("KITCHEN_SCENE3_put_the_frying_pan_on_the_stove",
                                   ("chefmate_8_frypan_1", "flat_stove_1"), ("frying pan", "stove"), 600,
-                                  backend="libero", suite="libero_90", settings=LIBERO_SETTINGS),
+                                  backend="libero", suite="libero_90", settings=LIBERO_SETTINGS,
+                                  instruction="put the frying pan on the stove"),
     "libero_mug_on_plate": TaskSpec("LIVING_ROOM_SCENE5_put_the_yellow_and_white_mug_on_the_right_plate",
                                     ("white_yellow_mug_1", "plate_2"), ("yellow and white mug", "right plate"), 600,
                                     backend="libero", suite="libero_90", settings=LIBERO_NEW_OBJECT_SETTINGS,
-                                    new_object="white_porcelain_mug"),
+                                    new_object="white_porcelain_mug",
+                                    instruction="put the yellow and white mug on the right plate"),
 }
 
 #: Simulator seeds from here on are evaluation episodes (``groot_eval``); demonstrations use 0..N-1. The LIBERO

@@ -38,7 +38,7 @@ from groot_common.files import atomic_path
 from groot_common.osc import CONTROL_HZ
 from groot_common.tasks import TASKS
 from groot_perception.pointcloud import load_workspace
-from groot_policy.dataset import Demo, demo_from_bag, episode_end
+from groot_policy.dataset import Demo, add_episode_options, demo_from_bag, episode_end, left_out
 
 LOG = logging.getLogger("groot.bag2dataset")
 ACTION_SPACE = "OSC_POSE delta, normalized: xyz / 0.05 m, axis-angle / 0.5 rad, gripper"
@@ -140,12 +140,9 @@ def convert_bag(bag: Path, args, annotation, object_ids, workspace) -> Tuple[Pat
     """(bag, demo, why it was left out, what was wrong with it): one bag, in this process or a worker."""
     try:
         end = episode_end(bag)
-        if not args.keep_interrupted and end is not None and end.get("interrupted"):
-            return bag, None, (f"interrupted episode ({end.get('reason', 'it never ended')}; --keep-interrupted "
-                               "converts what it has)"), None
-        if not args.keep_failed and end is not None and end.get("success") is False:
-            return bag, None, ("failed demonstration (its episode end reports success=false; --keep-failed "
-                               "converts it)"), None
+        reason = left_out(end, args.keep_failed, args.keep_interrupted)
+        if reason is not None:
+            return bag, None, reason, None
         demo = demo_from_bag(bag, annotation, object_ids=object_ids, workspace=workspace, backend=args.vos,
                              num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
                              size=(args.width, args.height) if args.width else None, image_size=args.images)
@@ -194,14 +191,7 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
                         "group centre)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the point sampling and of the train / valid "
                         "split (mask/train, mask/valid)")
-    parser.add_argument("--keep-failed", action="store_true", help="also convert episodes whose /groot/episode "
-                        "end event reports success=false (left out by default: behaviour cloning copies them)")
-    parser.add_argument("--keep-interrupted", action="store_true", help="also convert episodes whose recording "
-                        "stopped before they ended (an end event marked interrupted; left out by default)")
-    parser.add_argument("--skip-bad", action="store_true", help="skip unreadable or unusable bags and report them")
-    parser.add_argument("--width", type=int, default=0, help="model resolution: crop and resize frames as rgbd_node "
-                        "does (default: as recorded; the annotation must be at this size)")
-    parser.add_argument("--height", type=int, default=0)
+    add_episode_options(parser)   # --width / --height: the annotation must be at this size
     parser.add_argument("--workers", type=int, default=1, help="bags converted in this many processes at once "
                         "(the same training set as one; e.g. the number of cores)")
     parser.add_argument("--images", type=int, default=0, metavar="SIZE",

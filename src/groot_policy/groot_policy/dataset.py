@@ -86,6 +86,29 @@ def episode_end(bag: Path) -> Optional[Dict]:
     return end
 
 
+def left_out(end: Optional[Dict], keep_failed: bool, keep_interrupted: bool) -> Optional[str]:
+    """Why an episode with end event ``end`` is not a demonstration (None: it is): behaviour cloning copies a
+    failed one, and an interrupted one never ended (``--keep-failed`` / ``--keep-interrupted`` take them)."""
+    if not keep_interrupted and end is not None and end.get("interrupted"):
+        return f"interrupted episode ({end.get('reason', 'it never ended')}; --keep-interrupted takes what it has)"
+    if not keep_failed and end is not None and end.get("success") is False:
+        return "failed demonstration (its episode end reports success=false; --keep-failed takes it)"
+    return None
+
+
+def add_episode_options(parser) -> None:
+    """The command-line options of the tools that read episode bags as demonstrations (groot_bag2dataset,
+    groot_export): which episodes count, what to do with a bad bag, the model resolution."""
+    parser.add_argument("--keep-failed", action="store_true", help="also take episodes whose /groot/episode end "
+                        "event reports success=false (left out by default: behaviour cloning copies them)")
+    parser.add_argument("--keep-interrupted", action="store_true", help="also take episodes whose recording "
+                        "stopped before they ended (an end event marked interrupted; left out by default)")
+    parser.add_argument("--skip-bad", action="store_true", help="skip unreadable or unusable bags and report them")
+    parser.add_argument("--width", type=int, default=0, help="model resolution: crop and resize frames as rgbd_node "
+                        "does (default: as recorded)")
+    parser.add_argument("--height", type=int, default=0)
+
+
 def read_episode(bag: Path):
     """Everything a demo needs from one bag, keyed by header stamp."""
     wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,
@@ -203,11 +226,11 @@ def prepare_frames(frames: Dict[int, Dict], width: int, height: int) -> None:
             entry["sim_masks"] = crop_resize(entry["sim_masks"], width, height, nearest=True)
 
 
-def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], workspace: Workspace,
-                  backend: str = "tabletop", num_groups: int = 10, group_size: int = 64, seed: int = 0,
-                  size: Optional[tuple] = None, image_size: int = 0) -> Demo:
-    """One demo; ``size`` = (width, height) of the model resolution (default: as recorded); ``image_size`` > 0
-    also keeps each model-resolution frame resized to that square (the RGB-D baseline's input)."""
+def episode_steps(bag: Path, size: Optional[tuple] = None):
+    """A bag's control steps as a demonstration has them: (frames, actions, stamps, T_base_camera, idle steps
+    skipped): the streams aligned per camera frame (:func:`align_streams`), cropped and resized to ``size`` =
+    (width, height) as rgbd_node does (default: as recorded), from the first motion on (the idle frames before it
+    left out). ``groot_bag2dataset`` and ``groot_export`` both read episodes through it."""
     frames, actions, T = read_episode(bag)
     if size is not None:
         prepare_frames(frames, *size)
@@ -218,7 +241,15 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
     first_motion = next((i for i, s in enumerate(stamps) if np.abs(actions[s][:6]).max() >= IDLE_THRESHOLD), None)
     if first_motion is None:
         raise ValueError(f"bag {bag}: the arm never moves (every command below {IDLE_THRESHOLD})")
-    stamps = stamps[first_motion:]
+    return frames, actions, stamps[first_motion:], T, first_motion
+
+
+def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], workspace: Workspace,
+                  backend: str = "tabletop", num_groups: int = 10, group_size: int = 64, seed: int = 0,
+                  size: Optional[tuple] = None, image_size: int = 0) -> Demo:
+    """One demo; ``size`` = (width, height) of the model resolution (default: as recorded); ``image_size`` > 0
+    also keeps each model-resolution frame resized to that square (the RGB-D baseline's input)."""
+    frames, actions, stamps, T, first_motion = episode_steps(bag, size)
     first = frames[stamps[0]]
     if backend == "oracle":
         if "sim_masks" not in first:
