@@ -38,6 +38,8 @@ from groot_common.camera import CameraIntrinsics
 from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, stamp_to_ns,
                                        transform_to_matrix)
 from groot_common.runtime import resolve_executable, ros_child_environment
+from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
+from groot_perception.robot_model import robot_mask
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
 
 REPO = Path(__file__).resolve().parents[1]
@@ -64,7 +66,7 @@ def collect(task: str, setting: str, episodes: int, domain_id: int) -> Path:
 def load_frames(bag: Path):
     frames = {}
     wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name, "/sim/masks",
-              topics.SOURCE_EXTRINSICS.name]
+              topics.SOURCE_EXTRINSICS.name, topics.JOINT_STATES_TOPIC.name]
     camera = None
     for topic, type_name, _, raw in iter_messages(bag, wanted):
         msg = deserialize(raw, type_name)
@@ -72,7 +74,12 @@ def load_frames(bag: Path):
             camera, _, _ = transform_to_matrix(msg, source=f"{bag} {topic}")   # T_base_camera
             continue
         entry = frames.setdefault(stamp_to_ns(msg.header.stamp), {})
-        if topic == topics.CAMERA_INFO.name:
+        if topic == topics.JOINT_STATES_TOPIC.name:   # the stand-in stamps them with the frame's stamp
+            index = {n: i for i, n in enumerate(msg.name)}
+            position = np.asarray(msg.position)
+            entry["joints"] = (position[[index[n] for n in ARM_JOINT_NAMES]],
+                               position[[index[n] for n in FINGER_JOINT_NAMES]])
+        elif topic == topics.CAMERA_INFO.name:
             entry["intrinsics"] = camera_info_to_intrinsics(msg)
         elif topic == "/sim/masks":
             entry["truth"] = image_to_array(msg).copy()
@@ -80,13 +87,19 @@ def load_frames(bag: Path):
             entry["depth"] = depth_to_metres(image_to_array(msg), msg.encoding)
         else:
             entry["rgb"] = image_to_array(msg).copy()
-    return [frames[s] for s in sorted(frames) if len(frames[s]) == 4], camera
+    return [frames[s] for s in sorted(frames) if len(frames[s]) == 5], camera
 
 
-def evaluate(frames, object_ids, annotation=None, camera=None):
+def robot_pixels(frame, camera, use: bool):
+    """The robot's pixels from its joint states (``--robot-model``), else None."""
+    return robot_mask(frame["depth"], frame["intrinsics"], camera, *frame["joints"]) if use else None
+
+
+def evaluate(frames, object_ids, annotation=None, camera=None, use_robot_model=False):
     """IoU per object over the episode; primed on its first frame's true mask, or on ``annotation`` (then
     carried into ``camera``, the episode's T_base_camera, and every frame scored). Also returns the scored
-    frames, which ``outputs`` follow."""
+    frames, which ``outputs`` follow. ``use_robot_model``: the tracker is told which pixels the arm's joint
+    states put the arm on (timed with it)."""
     if annotation is not None:
         vos = tabletop_from_annotation(annotation, camera)
         scored = frames
@@ -100,7 +113,7 @@ def evaluate(frames, object_ids, annotation=None, camera=None):
     times, outputs = [], []
     for frame in scored:
         start = time.perf_counter()
-        out = vos.step(frame["rgb"], frame["depth"])
+        out = vos.step(frame["rgb"], frame["depth"], robot_pixels=robot_pixels(frame, camera, use_robot_model))
         times.append(time.perf_counter() - start)
         outputs.append(out)
         for k in object_ids:
@@ -136,6 +149,8 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", default=SETTINGS)
     parser.add_argument("--prime", choices=("first-frame", "annotation"), default="first-frame",
                         help="prime on each episode's first true mask, or on checkpoints/<task>/annotation")
+    parser.add_argument("--robot-model", action="store_true",
+                        help="tell the tracker the arm's pixels from its joint states (groot_perception.robot_model)")
     parser.add_argument("--name", default=None,
                         help="results name under bench/results/vos/ (default: vos, or vos_annotation with "
                              "--prime annotation); e.g. vos_libero for the LIBERO tasks")
@@ -156,7 +171,8 @@ def main() -> None:
         for bag in bags:
             frames, camera = load_frames(bag)
             object_ids = [k for k in np.unique(frames[0]["truth"]) if 0 < k < frames[0]["truth"].max()]
-            scores, visible, times, outputs, scored = evaluate(frames, object_ids, annotations.get(task), camera)
+            scores, visible, times, outputs, scored = evaluate(frames, object_ids, annotations.get(task), camera,
+                                                               args.robot_model)
             for k in object_ids:
                 per_object.setdefault(int(k), []).extend(scores[k])
                 per_object_visible.setdefault(int(k), []).extend(visible[k])
@@ -188,8 +204,10 @@ def main() -> None:
     name = args.name or ("vos" if args.prime == "first-frame" else "vos_annotation")
     primed = ("primed with the first frame's true mask" if args.prime == "first-frame" else
               "primed on the shipped training annotation, as in the closed loop")
+    if args.robot_model:
+        primed += "; the arm's pixels from its joint states"
     save_results("vos", name, f"Weight-free tabletop VOS vs simulator masks ({primed})", table, backend="tabletop",
-                 prime=args.prime, rows=rows, fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
+                 prime=args.prime, robot_model=args.robot_model, rows=rows, fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
     if overlays:
         width = max(o.shape[1] for _, o in overlays)
         canvas = [cv2.putText(np.pad(o, ((24, 0), (0, width - o.shape[1]), (0, 0))), title, (4, 17),

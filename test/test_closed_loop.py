@@ -105,6 +105,9 @@ def test_bad_arguments_are_refused_by_name(tmp_path, tiny_lift_checkpoint, capsy
     assert "a realtime cell measures the machine it runs on, so it runs alone" in capsys.readouterr().err
     assert groot_eval(base + ["--jobs", "0"]) == 2
     assert "--jobs 0 from --domain-id 150: expected 1..32 jobs" in capsys.readouterr().err
+    assert groot_eval(base + ["--vos", "oracle", "--robot-model"]) == 2
+    assert "--robot-model: tells the tabletop tracker the arm's pixels; expected --vos tabletop" in \
+        capsys.readouterr().err
     three = ["--checkpoint"] + [str(tiny_lift_checkpoint)] * 3
     assert groot_eval(base + ["--seeds", "0", "1"] + three) == 2
     assert "--checkpoint: 3 given, expected 1 or one per --seeds entry (2)" in capsys.readouterr().err
@@ -123,6 +126,25 @@ def test_a_realtime_cell_with_a_fault_is_its_own_row(tmp_path, tiny_lift_checkpo
     assert cell["spec"]["policy_parameters"] == {"clock_mode": "realtime"}
     assert cell["episodes"][0]["steps"] == 10
     assert "groot+realtime+dropped-frames" in (out / "table.md").read_text()
+
+
+def test_the_robot_model_cell_is_its_own_row_and_old_cells_keep_their_spec(tmp_path, tiny_lift_checkpoint, ros_env,
+                                                                           domain_id):
+    """--robot-model: vos_node runs with robot_model panda, as method <method>+robot-model; a cell's recorded spec
+    names vos_parameters only when set (so the cells written before the field existed still resume)."""
+    from groot_policy.evaluation import CellSpec
+    annotation = annotate_sample(tmp_path / "annotation", size=224, env=ros_env)
+    out = tmp_path / "eval"
+    assert groot_eval(["--task", "lift", "--checkpoint", str(tiny_lift_checkpoint), "--annotation", str(annotation),
+                       "--episodes", "1", "--sim", "horizon=10", "--robot-model", "--out", str(out),
+                       "--domain-id", str(domain_id), "--cell-timeout", "240"]) == 0
+    cell = json.loads((out / "cells" / "groot+robot-model" / "canonical" / "seed0.json").read_text())
+    assert cell["spec"]["vos_parameters"] == {"robot_model": "panda"} and cell["episodes"][0]["steps"] == 10
+    log = (out / "logs" / "groot+robot-model" / "canonical" / "seed0.log").read_text()
+    assert "no /joint_states" not in log   # every frame had the arm's joint states
+    plain = CellSpec("groot", "lift", "canonical", 0, 20, "c.pt", "0" * 16, "a", "tabletop")
+    assert "vos_parameters" not in plain.as_dict()
+    assert "vos_node.robot_model" not in " ".join(plain.launch_command("groot_launch", tmp_path))
 
 
 def test_a_cell_another_run_holds_is_not_run_twice(tmp_path, tiny_lift_checkpoint, capsys):

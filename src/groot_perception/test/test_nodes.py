@@ -205,6 +205,78 @@ def test_vos_node_streams_masks_with_the_color_stamp(ros_context, spawn_node, tm
     node.destroy_node()
 
 
+def test_vos_node_gives_the_arm_s_pixels_to_the_robot_with_the_robot_model(ros_context, spawn_node, tmp_path):
+    """robot_model panda: the pixels the recorded joint states put the arm on are the robot's in every mask (never
+    the cube's), and the cube is tracked as well as without it."""
+    import subprocess
+    from pathlib import Path
+
+    from groot_perception.annotation import iou
+    from groot_perception.robot_model import robot_mask
+    from groot_common.bags import deserialize, iter_messages
+    from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
+    from groot_common.runtime import resolve_executable
+
+    bag = Path(__file__).resolve().parents[3] / "bags" / "sample" / "lift-canonical-seed7"
+    annotation = tmp_path / "annotation"
+    made = subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(bag),
+                           "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation)],
+                          capture_output=True, text=True, timeout=120)
+    assert made.returncode == 0, made.stderr
+    wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name, "/sim/masks",
+              topics.JOINT_STATES_TOPIC.name]
+    frames, extrinsics = {}, None
+    for topic, type_name, _, raw in iter_messages(bag, wanted + [topics.SOURCE_EXTRINSICS.name]):
+        if topic == topics.SOURCE_EXTRINSICS.name:
+            extrinsics = raw
+            continue
+        frames.setdefault(stamp_to_ns(deserialize(raw, type_name).header.stamp), {})[topic] = raw
+    ordered = [frames[s] for s in sorted(frames) if len(frames[s]) == len(wanted)]
+    T = transform_to_matrix(deserialize(extrinsics, "geometry_msgs/msg/TransformStamped"))[0]
+    vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(annotation),
+                                                                 "robot_model": "panda"})
+    node, executor = probe(ros_context)
+    masks = {}
+    node.create_subscription(Image, topics.MASKS.name, lambda m: masks.__setitem__(stamp_to_ns(m.header.stamp), m),
+                             topics.MASKS.qos)
+    pubs = {topics.JOINT_STATES_TOPIC.name: node.create_publisher(
+                topics.JOINT_STATES_TOPIC.msg_type, topics.JOINT_STATES_TOPIC.name, topics.JOINT_STATES_TOPIC.qos),
+            topics.CAMERA_COLOR.name: node.create_publisher(Image, topics.RGBD_COLOR.name, topics.PIPELINE),
+            topics.CAMERA_DEPTH.name: node.create_publisher(Image, topics.RGBD_DEPTH.name, topics.PIPELINE),
+            topics.CAMERA_INFO.name: node.create_publisher(CameraInfo, topics.RGBD_CAMERA_INFO.name, topics.PIPELINE)}
+    extrinsics_pub = node.create_publisher(TransformStamped, topics.CAMERA_EXTRINSICS.name,
+                                           topics.CAMERA_EXTRINSICS.qos)
+    extrinsics_pub.publish(extrinsics)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=30), \
+        vos.output()
+    spin_until(executor, lambda: False, timeout=0.5)   # the latched extrinsics reach it first
+    scores, robot_share = [], []
+    for frame in ordered[:30]:
+        color = deserialize(frame[topics.CAMERA_COLOR.name], "sensor_msgs/msg/Image")
+        stamp = stamp_to_ns(color.header.stamp)
+        for topic, publisher in pubs.items():
+            publisher.publish(frame[topic])
+        assert spin_until(executor, lambda: stamp in masks, timeout=10), vos.output()
+        out = image_to_array(masks[stamp])
+        truth = image_to_array(deserialize(frame["/sim/masks"], "sensor_msgs/msg/Image"))
+        depth_msg = deserialize(frame[topics.CAMERA_DEPTH.name], "sensor_msgs/msg/Image")
+        from groot_common.messages import depth_to_metres
+        depth = depth_to_metres(image_to_array(depth_msg), depth_msg.encoding)
+        joints = deserialize(frame[topics.JOINT_STATES_TOPIC.name], "sensor_msgs/msg/JointState")
+        index = {n: i for i, n in enumerate(joints.name)}
+        arm = robot_mask(depth, camera_info_to_intrinsics(deserialize(frame[topics.CAMERA_INFO.name],
+                                                                       "sensor_msgs/msg/CameraInfo")), T,
+                         [joints.position[index[n]] for n in ARM_JOINT_NAMES],
+                         [joints.position[index[n]] for n in FINGER_JOINT_NAMES])
+        if arm.any():
+            robot_share.append(float(np.mean(out[arm] == 2)))
+        scores.append(iou(out == 1, truth == 1))
+    assert robot_share and min(robot_share) == 1.0
+    assert np.mean(scores) > 0.85, scores
+    executor.shutdown()
+    node.destroy_node()
+
+
 def test_vos_node_refuses_a_missing_annotation(spawn_node, tmp_path):
     vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(tmp_path / "none")})
     assert vos.process.wait(timeout=60) != 0

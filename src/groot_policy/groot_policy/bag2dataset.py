@@ -131,7 +131,8 @@ def write_dataset(path: Path, demos: List[Demo], annotation, object_ids, backend
         f.attrs["provenance"] = json.dumps({
             "tool": "groot_bag2dataset", "groot_policy_version": groot_policy.__version__,
             "vos_backend": backend, "annotation": str(args.annotation), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "parameters": {"num_groups": args.num_groups, "group_size": args.group_size, "seed": args.seed},
+            "parameters": {"num_groups": args.num_groups, "group_size": args.group_size, "seed": args.seed,
+                           "robot_model": args.robot_model},
             "bags": [{"path": str(d.bag), "sha256": d.bag_sha256} for d in demos]})
 
 
@@ -145,7 +146,8 @@ def convert_bag(bag: Path, args, annotation, object_ids, workspace) -> Tuple[Pat
             return bag, None, reason, None
         demo = demo_from_bag(bag, annotation, object_ids=object_ids, workspace=workspace, backend=args.vos,
                              num_groups=args.num_groups, group_size=args.group_size, seed=args.seed,
-                             size=(args.width, args.height) if args.width else None, image_size=args.images)
+                             size=(args.width, args.height) if args.width else None, image_size=args.images,
+                             robot_model=args.robot_model)
         demo.end_event = end
         return bag, demo, None, None
     except (BagError, ValueError) as error:
@@ -183,6 +185,8 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     parser.add_argument("--annotation", type=Path, required=True, help="annotation folder (groot_annotate)")
     parser.add_argument("--out", type=Path, required=True, help="HDF5 file to write")
     parser.add_argument("--vos", choices=["tabletop", "oracle"], default="tabletop", help="VOS backend")
+    parser.add_argument("--robot-model", choices=["none", "panda"], default="none", help="tell the tabletop "
+                        "tracker the arm's pixels from the recorded joint states (vos_node robot_model)")
     parser.add_argument("--object-ids", default="", help="mask ids of the task objects (default: every annotated "
                         "id but the last, which is the robot when there are several)")
     parser.add_argument("--num-groups", type=int, default=10, help="point groups per object and frame (the "

@@ -25,6 +25,7 @@ from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, e
 from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, twist_to_action
 from groot_perception.pointcloud import ObjectCloudState, Workspace, group_points, object_points
 from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
+from groot_perception.robot_model import robot_mask
 from groot_common.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.tabletop import tabletop_from_annotation
@@ -246,9 +247,10 @@ def episode_steps(bag: Path, size: Optional[tuple] = None):
 
 def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], workspace: Workspace,
                   backend: str = "tabletop", num_groups: int = 10, group_size: int = 64, seed: int = 0,
-                  size: Optional[tuple] = None, image_size: int = 0) -> Demo:
+                  size: Optional[tuple] = None, image_size: int = 0, robot_model: str = "none") -> Demo:
     """One demo; ``size`` = (width, height) of the model resolution (default: as recorded); ``image_size`` > 0
-    also keeps each model-resolution frame resized to that square (the RGB-D baseline's input)."""
+    also keeps each model-resolution frame resized to that square (the RGB-D baseline's input); ``robot_model``
+    panda: the tabletop tracker is told the arm's pixels from the recorded joint states."""
     frames, actions, stamps, T, first_motion = episode_steps(bag, size)
     first = frames[stamps[0]]
     if backend == "oracle":
@@ -272,7 +274,11 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
         f = frames[s]
         if backend == "oracle":
             vos.feed(s, f["sim_masks"])
-        masks = vos.step(f["rgb"], f["depth"], stamp_ns=s)
+        if robot_model == "panda" and backend == "tabletop":   # as vos_node robot_model panda does live
+            masks = vos.step(f["rgb"], f["depth"], stamp_ns=s,
+                             robot_pixels=robot_mask(f["depth"], f["intrinsics"], T, f["joints"], f["fingers"]))
+        else:
+            masks = vos.step(f["rgb"], f["depth"], stamp_ns=s)
         points.append(object_points(f["depth"], masks, f["intrinsics"], T, object_ids, workspace=workspace,
                                     state=state, rng=rng))
     points = np.stack(points)

@@ -8,6 +8,7 @@
     groot_eval ... --setting-param camera-hard:camera_yaw_deg=30  # a magnitude of one setting
     groot_eval ... --sim horizon=200                              # any sim_bridge parameter, every setting
     groot_eval ... --settings new-object --new-object-correspondence   # also: new-object primed by correspondence
+    groot_eval ... --robot-model                                  # the arm's pixels from its joints: <method>+robot-model
     groot_eval ... --clock realtime                               # the robot does not wait: rows <method>+realtime
     groot_eval ... --clock realtime --fault dropped-frames        # a deployment fault: rows <method>+realtime+NAME
 
@@ -126,8 +127,17 @@ class CellSpec:
     vos: str
     sim_parameters: Dict[str, str] = field(default_factory=dict)
     policy_parameters: Dict[str, str] = field(default_factory=dict)
+    vos_parameters: Dict[str, str] = field(default_factory=dict)
     graph: str = "config/graphs/closed_loop.yaml"
     media_dir: str = ""     # with the recorded graph: where the episode bags go
+
+    def as_dict(self) -> Dict:
+        """The spec as its cell file records it; ``vos_parameters`` only when set, so the cells written before
+        it existed still match their spec (and are not run again)."""
+        spec = asdict(self)
+        if not spec["vos_parameters"]:
+            del spec["vos_parameters"]
+        return spec
 
     def launch_command(self, launcher: str, root: Path) -> List[str]:
         params = {"sim_bridge.task": self.task, "sim_bridge.setting": self.setting,
@@ -144,6 +154,7 @@ class CellSpec:
             params["sim_bridge.publish_sim_truth"] = "false"
         params.update({f"sim_bridge.{k}": v for k, v in self.sim_parameters.items()})
         params.update({f"policy_node.{k}": v for k, v in self.policy_parameters.items()})
+        params.update({f"vos_node.{k}": v for k, v in self.vos_parameters.items()})
         if self.media_dir:
             params["recorder.output_dir"] = str(root / self.media_dir)
         command = [launcher, str(root / self.graph)]
@@ -193,7 +204,7 @@ def run_cell(spec: CellSpec, out: Path, env: Dict[str, str], launcher: str, root
     path = cell_path(out, spec.method, spec.setting, spec.seed)
     if path.is_file():
         saved = json.loads(path.read_text())
-        if saved.get("spec") == asdict(spec) and len(saved.get("episodes", [])) == spec.episodes:
+        if saved.get("spec") == spec.as_dict() and len(saved.get("episodes", [])) == spec.episodes:
             return saved
         LOG.info("%s: saved with another definition; running again", path)
     with cell_lock(path):
@@ -291,7 +302,7 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
                            f"{len(episodes)}/{spec.episodes} episodes; see {log_path}")
     if spec.media_dir:
         episodes = attach_media(root / spec.media_dir, episodes, root)
-    cell = {"spec": asdict(spec), "episodes": episodes, "successes": sum(e["success"] for e in episodes),
+    cell = {"spec": spec.as_dict(), "episodes": episodes, "successes": sum(e["success"] for e in episodes),
             "wall_s": round(wall, 1), "cpu_s": round((after.ru_utime - before.ru_utime) +
                                                     (after.ru_stime - before.ru_stime), 1),
             "cpus": os.cpu_count(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -306,7 +317,7 @@ def record_failure(spec: CellSpec, out: Path, error: str, root: Path) -> None:
     """A cell whose graph hung, crashed or stalled: recorded as failed to run, with why, never as 0/N."""
     path = failure_path(cell_path(out, spec.method, spec.setting, spec.seed))
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"spec": asdict(spec), "error": error.replace(f"{root}/", ""),
+    path.write_text(json.dumps({"spec": spec.as_dict(), "error": error.replace(f"{root}/", ""),
                                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "code": code_version(root)},
                                indent=2))
 
@@ -476,6 +487,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--vos", default="tabletop", choices=["tabletop", "oracle"])
+    parser.add_argument("--robot-model", action="store_true",
+                        help="the tracker is told the arm's pixels from its joint states (vos_node robot_model "
+                             "panda; method <method>+robot-model)")
     parser.add_argument("--clock", default="lockstep", choices=CLOCKS,
                         help="lockstep: the simulator waits for each command (deterministic); realtime: it does not "
                              "(method <method>+realtime)")
@@ -554,6 +568,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             if clash:
                 raise ValueError(f"--sim {', '.join(clash)}: set by --fault {args.fault} already")
             sim = {**sim, **FAULTS[args.fault]}
+        if args.robot_model and args.vos != "tabletop":
+            raise ValueError(f"--robot-model: tells the tabletop tracker the arm's pixels; expected --vos tabletop "
+                             f"(not {args.vos})")
         if args.new_object_correspondence and ("new-object" not in args.settings or args.vos != "tabletop"):
             raise ValueError("--new-object-correspondence: expected new-object among --settings and --vos tabletop")
         checkpoints = dict(zip(args.seeds, args.checkpoint * len(args.seeds) if len(args.checkpoint) == 1
@@ -569,6 +586,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         cells += [("new-object", seed, True) for seed in args.seeds]
     def cell_spec(setting: str, seed: int, corresponded: bool) -> CellSpec:
         method = f"{args.method}+{CORRESPONDENCE}" if corresponded else args.method
+        if args.robot_model:
+            method += "+robot-model"
         if args.clock == REALTIME:
             method += f"+{REALTIME}"
         if args.fault:
@@ -576,7 +595,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         vos = f"{args.vos}+{CORRESPONDENCE}" if corresponded else args.vos
         spec = CellSpec(method, args.task, setting, seed, args.episodes, repo_relative(checkpoints[seed], root),
                         checkpoint_sha[seed], "" if images else repo_relative(args.annotation, root), "" if images else vos,
-                        {**sim, **per_setting.get(setting, {})}, policy)
+                        {**sim, **per_setting.get(setting, {})}, policy,
+                        {"robot_model": "panda"} if args.robot_model and not images else {})
         if images:
             spec.graph = "config/graphs/closed_loop_rgbd.yaml"
         elif args.media:

@@ -7,6 +7,10 @@ default), ``cutie`` (learned, from ``cutie_checkpoint``; :mod:`groot_perception.
 simulator's ``/sim/masks``, for ablations and measurement only). The backend in use and the per-frame time are
 logged.
 
+``robot_model: panda`` tells the tracker which pixels the arm covers, placed by its newest ``/joint_states`` and the
+camera extrinsics (:mod:`groot_perception.robot_model`): never an object's, so a silver arm is not taken for a silver
+moka pot (tabletop backend; ``none`` leaves the arm to the tracker's colour class).
+
 New object instances (:mod:`groot_perception.correspondence`): ``~/correspond`` (``std_srvs/Trigger``) finds the
 annotation's objects in the latest frame, re-primes the tracker on that frame and saves the result as an annotation
 folder beside the original (``<annotation>_correspond_<stamp>``, with ``correspondence.png``); an ambiguous
@@ -22,7 +26,7 @@ from collections import deque
 import numpy as np
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -33,7 +37,9 @@ from groot_perception.correspondence import Correspondence, correspondence_folde
 from groot_perception.matchers import MATCHERS, make_matcher
 from groot_common.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
                                        new_episode_id, stamp_to_ns, transform_to_matrix)
+from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from groot_perception.rgbd import crop_resize
+from groot_perception.robot_model import robot_mask
 from groot_common.runtime import describe, node_main
 from groot_common.diagnostics import SyncMonitor
 from groot_perception.vos.oracle import OracleVos
@@ -43,6 +49,7 @@ from groot_perception.vos.cutie import CutieVos
 
 SIM_MASKS = topics.SIM_MASKS
 BACKENDS = ("tabletop", "oracle", "cutie")
+ROBOT_MODELS = ("none", "panda")
 THROTTLE_S = 2.0
 
 
@@ -88,6 +95,18 @@ class VosNode(Node):
             self.backend = CutieVos(cutie_checkpoint, model=cutie_model)
         else:
             self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
+        self.robot_model = p("robot_model", "none", describe(
+            f"the arm's pixels from its joint states and the extrinsics, never an object's: {' | '.join(ROBOT_MODELS)} "
+            "(tabletop backend)", read_only=True)).value
+        if self.robot_model not in ROBOT_MODELS:
+            raise ValueError(f"vos_node robot_model {self.robot_model!r}: expected one of {', '.join(ROBOT_MODELS)}")
+        if self.robot_model != "none" and self.backend_name != "tabletop":
+            raise ValueError(f"vos_node robot_model {self.robot_model}: the tabletop backend's (backend is "
+                             f"{self.backend_name!r}); expected robot_model none")
+        self.joint_states = deque(maxlen=64)   # (stamp ns, arm, fingers), newest last
+        if self.robot_model != "none":
+            self.create_subscription(JointState, topics.JOINT_STATES_TOPIC.name, self.on_joint_states,
+                                     topics.JOINT_STATES_TOPIC.qos)
         self.primed = False
         self.frame_ms = deque(maxlen=1000)
         self.publisher = self.create_publisher(Image, topics.MASKS.name, topics.MASKS.qos)
@@ -179,6 +198,34 @@ class VosNode(Node):
             self.T_base_camera = T
             self.primed = False   # re-prime in the new view on the next frame
 
+    def on_joint_states(self, msg: JointState) -> None:
+        index = {name: i for i, name in enumerate(msg.name)}
+        missing = [n for n in ARM_JOINT_NAMES + FINGER_JOINT_NAMES if n not in index]
+        position = np.asarray(msg.position, np.float64)
+        if missing or len(position) != len(msg.name) or not np.all(np.isfinite(position)):
+            self.get_logger().error(f"{topics.JOINT_STATES_TOPIC.name}: expected finite positions of "
+                                    f"{ARM_JOINT_NAMES + FINGER_JOINT_NAMES}" + (f" (missing {missing})" if missing
+                                                                                else "") + "; not used",
+                                    throttle_duration_sec=THROTTLE_S)
+            return
+        self.joint_states.append((stamp_to_ns(msg.header.stamp), position[[index[n] for n in ARM_JOINT_NAMES]],
+                                  position[[index[n] for n in FINGER_JOINT_NAMES]]))
+
+    def robot_pixels(self, depth: np.ndarray, intrinsics: CameraIntrinsics, stamp_ns: int):
+        """The arm's pixels for the frame stamped ``stamp_ns`` (its joint state, else the newest one before it);
+        None without a robot model, or while no joint state or extrinsics arrived yet (the frame is tracked
+        without: a frame must never go unanswered, a lockstep source waits for it)."""
+        if self.robot_model == "none":
+            return None
+        if self.T_base_camera is None or not self.joint_states:
+            self.get_logger().warning(f"robot_model {self.robot_model}: no {topics.JOINT_STATES_TOPIC.name} or "
+                                      f"{topics.CAMERA_EXTRINSICS.name} yet; this frame is tracked without it",
+                                      throttle_duration_sec=THROTTLE_S)
+            return None
+        earlier = [state for state in self.joint_states if state[0] <= stamp_ns]
+        _, arm, fingers = earlier[-1] if earlier else self.joint_states[0]
+        return robot_mask(depth, intrinsics, self.T_base_camera, arm, fingers)
+
     def on_episode(self, msg: String) -> None:
         episode_id = new_episode_id(msg.data, self.episode_id)
         if episode_id is not None:
@@ -232,7 +279,10 @@ class VosNode(Node):
             if not self.primed:
                 self.prime()
             start = time.perf_counter()
-            mask = self.backend.step(color, depth, stamp_ns=stamp_to_ns(color_msg.header.stamp))
+            stamp_ns = stamp_to_ns(color_msg.header.stamp)
+            robot = self.robot_pixels(depth, intrinsics, stamp_ns)
+            mask = (self.backend.step(color, depth, stamp_ns=stamp_ns) if robot is None else
+                    self.backend.step(color, depth, stamp_ns=stamp_ns, robot_pixels=robot))
             if mask.shape != color.shape[:2]:   # the simulator's masks are at the camera resolution
                 mask = crop_resize(mask, color.shape[1], color.shape[0], nearest=True)
             self.frame_ms.append((time.perf_counter() - start) * 1e3)

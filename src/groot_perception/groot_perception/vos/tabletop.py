@@ -249,7 +249,10 @@ class TabletopVos:
         return points, valid
 
     # --- step ----------------------------------------------------------------------------------------
-    def step(self, frame: np.ndarray, depth_m: np.ndarray, *, stamp_ns: Optional[int] = None) -> np.ndarray:
+    def step(self, frame: np.ndarray, depth_m: np.ndarray, *, stamp_ns: Optional[int] = None,
+             robot_pixels: Optional[np.ndarray] = None) -> np.ndarray:
+        """``robot_pixels``: (H, W) bool, the pixels the robot's body covers as its joint states place it
+        (:func:`groot_perception.robot_model.robot_mask`): never an object's, the robot's when it is tracked."""
         if not self.primed:
             raise VosNotPrimedError("tabletop VOS: reset() with the annotation frame and mask first")
         if frame.shape[:2] != depth_m.shape or depth_m.shape != self._rays.shape[:2]:
@@ -259,10 +262,16 @@ class TabletopVos:
         height = points @ self.normal + self.offset
         foreground = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M)
         foreground[foreground] = self.table.contains(points[foreground])
+        if robot_pixels is not None:
+            if robot_pixels.shape != depth_m.shape:
+                raise ValueError(f"tabletop VOS: robot pixels {robot_pixels.shape}: expected {depth_m.shape}")
+            foreground &= ~robot_pixels
         out = np.zeros(depth_m.shape, np.uint8)
         if not foreground.any():
             for obj in self.objects:
                 obj.hidden_frames += 1
+            if robot_pixels is not None and self.robot_id is not None:
+                out[robot_pixels] = self.robot_id
             return out
         rows, cols = np.nonzero(foreground)
         chroma = lab_chroma_index(frame)[rows, cols]
@@ -324,6 +333,8 @@ class TabletopVos:
             out[region & (out == 0)] = obj.object_id
             region = self._grow(out, obj.object_id, continuous, foreground)
             self._update(obj, region, points, valid)
+        if robot_pixels is not None and self.robot_id is not None:
+            out[robot_pixels] = self.robot_id
         if self.robot_region is not None:
             self.robot_region = out == self.robot_id
         return out
