@@ -169,28 +169,6 @@ def robot_mask(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera:
             inside = np.repeat(np.repeat(inside, step, axis=0), step, axis=1)[:v1 - v0, :u1 - u0]
         mask[v0:v1, u0:u1] |= inside
     return mask
-    # Every pixel in the base frame once; no depth: a point no capsule reaches. The capsule tests below run in
-    # the camera frame's units but with base-frame points, so each is a few array operations on its box.
-    valid = np.isfinite(depth_m) & (depth_m > 0)
-    z = np.where(valid, depth_m, np.float32(1e6))
-    rays = pixel_rays(intrinsics)
-    points = ((rays * z[..., None]).reshape(-1, 3) @ T_base_camera[:3, :3].T.astype(np.float32)
-              + T_base_camera[:3, 3].astype(np.float32)).reshape(height, width, 3)
-    for c, (a, b, r, box) in enumerate(zip(starts, ends, radii, boxes)):
-        if box is None:
-            continue
-        reach = r + (margin if c < fingers_from else 0.0)   # a grasped object touches the fingers' inside
-        v0, v1, u0, u1 = box
-        step = 2 if r >= COARSE_RADIUS else 1   # a thick link's edge: 2 px blocks; the hand and fingers exact
-        p = points[v0:v1:step, u0:u1:step] - a.astype(np.float32)
-        axis = (b - a).astype(np.float32)
-        s = np.clip(p @ (axis / max(float(axis @ axis), 1e-12)), 0.0, 1.0)
-        d = p - s[..., None] * axis
-        inside = np.einsum("ijk,ijk->ij", d, d) <= reach ** 2
-        if step > 1:
-            inside = np.repeat(np.repeat(inside, step, axis=0), step, axis=1)[:v1 - v0, :u1 - u0]
-        mask[v0:v1, u0:u1] |= inside
-    return mask
 
 
 _RAYS: dict = {}

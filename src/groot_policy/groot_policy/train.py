@@ -60,6 +60,8 @@ class TrainConfig:
     gripper_closure_scale: tuple = ()   # (low, high): in each window, how far the fingers are from fully open
                                     # (the set's widest opening) scaled by one factor from U(low, high), as if they
                                     # had closed on a wider object (high = 1: the demonstrated grasp); () = off
+    latency_steps: dict = field(default_factory=dict)   # {steps: probability}: realtime latency augmentation
+                                    # (latency_targets); {} = lockstep, a frame's action applied right after it
     model_overrides: dict = field(default_factory=dict)   # fields of the model configuration set on top of
                                     # `model`'s (e.g. {dropout: 0.0, mask_ratio: 0.0})
     mixed_precision: bool = True    # on a GPU: the forward pass in bfloat16 autocast (no loss scaling needed);
@@ -98,7 +100,22 @@ def load_train_config(path: Optional[Path], overrides: Sequence[str]) -> TrainCo
     if closure and not (len(closure) == 2 and 0 < closure[0] <= closure[1] <= 1):
         raise ValueError(f"training config gripper_closure_scale {list(closure)}: expected [low, high] with "
                          f"0 < low <= high <= 1, or [] for none")
+    if config.latency_steps:
+        latency = {int(k): float(v) for k, v in config.latency_steps.items()}
+        if min(latency) < 1 or min(latency.values()) < 0 or abs(sum(latency.values()) - 1.0) > 1e-6:
+            raise ValueError(f"training config latency_steps {config.latency_steps}: expected {{steps: probability}} "
+                             f"with steps >= 1 and probabilities summing to 1 (e.g. {{2: 0.55, 3: 0.4, 4: 0.05}}), "
+                             f"or {{}} for lockstep")
+        config = replace(config, latency_steps=latency)
     return config
+
+
+def draw_latency(latency_steps: Dict[int, float], shape: Tuple[int, ...], generator: torch.Generator) -> np.ndarray:
+    """Per window step, a latency in steps drawn from ``{steps: probability}``."""
+    steps = torch.tensor(list(latency_steps))
+    weights = torch.tensor(list(latency_steps.values()), dtype=torch.float64)
+    draws = torch.multinomial(weights, int(np.prod(shape)), replacement=True, generator=generator)
+    return steps[draws].reshape(shape).numpy()
 
 
 def scale_objects(batch: Dict[str, torch.Tensor], low: float, high: float, generator: torch.Generator) -> None:
@@ -163,13 +180,37 @@ class DemoSet:
         self.num_objects = self.demos[0]["centres"].shape[1]
         self.group_size = self.demos[0]["neighbourhoods"].shape[3]
 
-    def batch(self, windows: List[Window], device, keys=("centres", "neighbourhoods", "joints", "gripper")
-              ) -> Dict[str, torch.Tensor]:
-        keys = (*keys, "actions")
-        out = {k: torch.from_numpy(np.stack([gather(self.demos[w.demo][k], w) for w in windows])).to(device)
-               for k in keys}
+    def batch(self, windows: List[Window], device, keys=("centres", "neighbourhoods", "joints", "gripper"),
+              latency: Optional[np.ndarray] = None) -> Dict[str, torch.Tensor]:
+        """``latency``: (windows, history) steps from each frame to its action (draw_latency): the latency
+        augmentation of a realtime graph (latency_targets); None: lockstep."""
+        if latency is None:
+            out = {k: torch.from_numpy(np.stack([gather(self.demos[w.demo][k], w) for w in windows])).to(device)
+                   for k in (*keys, "actions")}
+        else:
+            out = latency_targets(self.demos, windows, keys, latency, device)
         out["valid"] = torch.from_numpy(np.stack([valid_mask(w, self.lengths[w.demo]) for w in windows])).to(device)
         return out
+
+
+def latency_targets(demos: List[Dict[str, np.ndarray]], windows: List[Window], keys: Sequence[str],
+                    latency: np.ndarray, device) -> Dict[str, torch.Tensor]:
+    """Training windows as a realtime graph presents them: the network acts on frame k about one step after it
+    was taken, with the robot's state of then (policy_node's ``robot_state: newest``), and its command moves the
+    arm ``latency`` steps after the frame. So a window step keeps its frame's object tokens, takes the next step's
+    arm and gripper state, and as its target the action demonstrated ``latency`` steps later (the motion the
+    demonstration made at the moment the command is applied). Steps past a demo's end repeat its last one."""
+    state_keys = {"joints", "gripper"}
+    out: Dict[str, List[np.ndarray]] = {k: [] for k in (*keys, "actions")}
+    for window, lags in zip(windows, latency):
+        demo = demos[window.demo]
+        last = len(demo["actions"]) - 1
+        frames = np.clip(window.steps(), 0, last)
+        for key in keys:
+            shift = np.minimum(lags, 1) if key in state_keys else 0
+            out[key].append(demo[key][np.clip(frames + shift, 0, last)])
+        out["actions"].append(demo["actions"][np.clip(frames + lags, 0, last)])
+    return {k: torch.from_numpy(np.stack(v)).to(device) for k, v in out.items()}
 
 
 class LossOf(torch.nn.Module):
@@ -274,7 +315,9 @@ def train(dataset_path: Path, out: Path, config: TrainConfig, resume: bool = Fal
                              f"{world.size} ranks")
         for b, (i, j) in enumerate(bounds):
             share = world.share(windows[i:j])
-            batch = data.batch(share, device, net.observation_keys)
+            latency = (draw_latency(config.latency_steps, (len(share), model_config.history), augment)
+                       if config.latency_steps else None)
+            batch = data.batch(share, device, net.observation_keys, latency)
             if config.object_scale:
                 scale_objects(batch, *config.object_scale, augment)
             if config.gripper_closure_scale:

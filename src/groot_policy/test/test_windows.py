@@ -1,8 +1,9 @@
 """Non-overlapping training windows: every target once per epoch, with a context the windowed definition gives."""
 
 import numpy as np
+import pytest
 
-from groot_policy.windows import epoch_windows, gather, overlapping_windows, valid_mask
+from groot_policy.windows import Window, epoch_windows, gather, overlapping_windows, valid_mask
 
 LENGTHS = [23, 7, 40]
 H = 10
@@ -54,3 +55,25 @@ def test_straightforward_loop_encodes_each_frame_history_times():
     ours = epoch_windows(LENGTHS, H, np.random.default_rng(0))
     frames = lambda ws: sum(H for _ in ws)
     assert frames(overlapping) / frames(ours) > 0.8 * H  # ~10x less encoder work per epoch
+
+
+def test_latency_windows_pair_a_frame_with_the_next_state_and_the_action_applied_later():
+    """The realtime latency augmentation (train.latency_targets): a window step keeps its frame's object tokens,
+    takes the next step's arm state and the action demonstrated ``lag`` steps after the frame; past the end of
+    a demo, its last step."""
+    import torch
+    from groot_policy.train import draw_latency, latency_targets, load_train_config
+    steps = np.arange(10, dtype=np.float32)[:, None]
+    demo = {"centres": steps, "joints": steps * 10, "gripper": steps * 100, "actions": steps * 1000}
+    lags = np.array([[2, 3, 2, 4]])
+    batch = latency_targets([demo], [Window(0, 5, 4)], ("centres", "joints", "gripper"), lags, "cpu")
+    assert batch["centres"][0, :, 0].tolist() == [5, 6, 7, 8]
+    assert batch["joints"][0, :, 0].tolist() == [60, 70, 80, 90]
+    assert batch["gripper"][0, :, 0].tolist() == [600, 700, 800, 900]
+    assert batch["actions"][0, :, 0].tolist() == [7000, 9000, 9000, 9000]
+    draws = draw_latency({2: 0.55, 3: 0.4, 4: 0.05}, (400, 10), torch.Generator().manual_seed(0))
+    assert set(np.unique(draws)) <= {2, 3, 4} and abs((draws == 2).mean() - 0.55) < 0.03
+    assert load_train_config(None, ["latency_steps={2: 0.5, 3: 0.5}"]).latency_steps == {2: 0.5, 3: 0.5}
+    for bad in ("{0: 1.0}", "{2: 0.5, 3: 0.2}"):
+        with pytest.raises(ValueError, match="latency_steps"):
+            load_train_config(None, [f"latency_steps={bad}"])
