@@ -10,6 +10,7 @@ command ready (by frame) or the last one again.
 
     .venv/bin/python bench/delay_probe.py --task stack --delay 2 --state frame  [--seeds 100000-100009]
     .venv/bin/python bench/delay_probe.py --task stack --delay 2-4 --state newest
+    .venv/bin/python bench/delay_probe.py --task stack --delay 2-4 --checkpoint RUN/epoch_150.pt --label latency
 
 Results: bench/results/delay_probe/delay_probe_<task>_<delay>_<state>.{json,md}.
 """
@@ -78,6 +79,7 @@ def main() -> None:
     parser.add_argument("--state", default="newest", choices=("frame", "newest"))
     parser.add_argument("--seeds", default="100000-100009")
     parser.add_argument("--checkpoint", type=Path, help="default: checkpoints/<task>/policy.pt")
+    parser.add_argument("--label", default="", help="results name suffix for another checkpoint (e.g. latency)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
@@ -93,9 +95,13 @@ def main() -> None:
     successes = sum(e["success"] for e in episodes)
     table = ("| task | delay (steps) | robot state | successes |\n|---|---|---|---|\n"
              f"| {args.task} | {args.delay} | {args.state} | {successes} of {len(episodes)} |")
-    save_results("delay_probe", f"delay_probe_{args.task}_{args.delay}_{args.state}",
+    checkpoint = args.checkpoint or ROOT / "checkpoints" / args.task / "policy.pt"
+    save_results("delay_probe", f"delay_probe_{args.task}_{args.delay}_{args.state}"
+                 + (f"_{args.label}" if args.label else ""),
                  f"Observation-to-action delay in-process ({args.task}, the simulator's masks, GMM mode)", table,
-                 task=args.task, delay=args.delay, state=args.state, episodes=episodes)
+                 task=args.task, delay=args.delay, state=args.state, episodes=episodes,
+                 checkpoint=str(checkpoint.resolve().relative_to(ROOT)) if checkpoint.resolve().is_relative_to(ROOT)
+                 else checkpoint.name)
 
 
 if __name__ == "__main__":
