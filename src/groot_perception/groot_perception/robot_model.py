@@ -143,21 +143,21 @@ def robot_mask(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera:
     camera_from_base[:3, 3] = -T_base_camera[:3, :3].T @ T_base_camera[:3, 3]
     starts, ends, radii = body.segments(joints, fingers)
     fingers_from = len(radii) - 2
-    boxes = [pixel_box(a, b, r + (margin if c < fingers_from else 0.0), camera_from_base, intrinsics)
-             for c, (a, b, r) in enumerate(zip(starts, ends, radii))]
-    mask = np.zeros((height, width), bool)
-    if all(box is None for box in boxes):
-        return mask
+    reaches = radii + np.where(np.arange(len(radii)) < fingers_from, margin, 0.0)   # fingers: no margin
     # The capsules in the camera frame (a few points) rather than every pixel in the base frame; no depth: a
     # point no capsule reaches.
     starts = starts @ camera_from_base[:3, :3].T + camera_from_base[:3, 3]
     ends = ends @ camera_from_base[:3, :3].T + camera_from_base[:3, 3]
+    boxes = pixel_boxes(starts, ends, reaches, intrinsics)
+    mask = np.zeros((height, width), bool)
+    if all(box is None for box in boxes):
+        return mask
     z = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, np.float32(1e6))
     points = pixel_rays(intrinsics) * z[..., None]
     for c, (a, b, r, box) in enumerate(zip(starts, ends, radii, boxes)):
         if box is None:
             continue
-        reach = r + (margin if c < fingers_from else 0.0)   # a grasped object touches the fingers' inside
+        reach = reaches[c]
         v0, v1, u0, u1 = box
         step = 2 if r >= COARSE_RADIUS else 1   # a thick link's edge: 2 px blocks; the hand and fingers exact
         p = points[v0:v1:step, u0:u1:step] - a.astype(np.float32)
@@ -185,27 +185,31 @@ def pixel_rays(intrinsics: CameraIntrinsics) -> np.ndarray:
     return _RAYS[key]
 
 
-def pixel_box(a: np.ndarray, b: np.ndarray, reach: float, camera_from_base: np.ndarray,
-              intrinsics: CameraIntrinsics):
-    """(v0, v1, u0, u1): the image rows and columns a capsule can cover (its 3-D bounding box projected); None
-    when it is behind the camera or outside the image. A box that reaches behind the camera: the whole image."""
-    corners = np.array([[x, y, z] for x in (min(a[0], b[0]) - reach, max(a[0], b[0]) + reach)
-                        for y in (min(a[1], b[1]) - reach, max(a[1], b[1]) + reach)
-                        for z in (min(a[2], b[2]) - reach, max(a[2], b[2]) + reach)])
-    camera = corners @ camera_from_base[:3, :3].T + camera_from_base[:3, 3]
-    if np.all(camera[:, 2] <= 0):
-        return None
-    if np.any(camera[:, 2] <= 1e-3):
-        return 0, intrinsics.height, 0, intrinsics.width
-    u = intrinsics.fx * camera[:, 0] / camera[:, 2] + intrinsics.cx
-    v = intrinsics.fy * camera[:, 1] / camera[:, 2] + intrinsics.cy
-    u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, intrinsics.width)
-    v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, intrinsics.height)
-    return None if u0 >= u1 or v0 >= v1 else (v0, v1, u0, u1)
-
-
-def capsules_in_camera(joints, fingers, T_base_camera: np.ndarray, body: PandaBody = PandaBody()) -> List[np.ndarray]:
-    """The body's segment end points in the camera frame (for drawing)."""
-    starts, ends, _ = body.segments(joints, fingers)
-    T = np.linalg.inv(T_base_camera)
-    return [np.stack([T[:3, :3] @ s + T[:3, 3], T[:3, :3] @ e + T[:3, 3]]) for s, e in zip(starts, ends)]
+def pixel_boxes(starts: np.ndarray, ends: np.ndarray, reaches: np.ndarray, intrinsics: CameraIntrinsics) -> List:
+    """Per capsule (camera frame), (v0, v1, u0, u1): the image rows and columns it can cover — its end points'
+    projections widened by its radius at its nearest depth, times (1 + the widest ray slope) for the off-axis
+    stretch — or None when it is behind the camera or outside the image; one reaching behind the camera: the whole
+    image."""
+    near = np.minimum(starts[:, 2], ends[:, 2]) - reaches
+    far = np.maximum(starts[:, 2], ends[:, 2]) + reaches
+    safe = np.maximum(near, 1e-3)
+    ends_z = np.maximum(np.stack([starts[:, 2], ends[:, 2]], 1), 1e-3)
+    u = intrinsics.fx * np.stack([starts[:, 0], ends[:, 0]], 1) / ends_z + intrinsics.cx
+    v = intrinsics.fy * np.stack([starts[:, 1], ends[:, 1]], 1) / ends_z + intrinsics.cy
+    slope = np.max(np.abs(np.stack([starts[:, :2] / ends_z[:, :1], ends[:, :2] / ends_z[:, 1:]], 1)), axis=(1, 2))
+    ru = intrinsics.fx * reaches * (1.0 + slope) / safe
+    rv = intrinsics.fy * reaches * (1.0 + slope) / safe
+    boxes = []
+    for c in range(len(reaches)):
+        if far[c] <= 0:
+            boxes.append(None)
+            continue
+        if near[c] <= 1e-3:
+            boxes.append((0, intrinsics.height, 0, intrinsics.width))
+            continue
+        u0 = max(int(np.floor(u[c].min() - ru[c])), 0)
+        u1 = min(int(np.ceil(u[c].max() + ru[c])) + 1, intrinsics.width)
+        v0 = max(int(np.floor(v[c].min() - rv[c])), 0)
+        v1 = min(int(np.ceil(v[c].max() + rv[c])) + 1, intrinsics.height)
+        boxes.append(None if u0 >= u1 or v0 >= v1 else (v0, v1, u0, u1))
+    return boxes

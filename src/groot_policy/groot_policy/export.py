@@ -86,7 +86,8 @@ def episode_from_bag(bag: Path, task: str = "", size: Optional[tuple] = None) ->
     ee = [frames[s]["ee"] for s in stamps]
     return Episode(
         bag=Path(bag), task=task, rgb=np.stack([frames[s]["rgb"] for s in stamps]),
-        state=np.stack([np.concatenate([frames[s]["joints"], frames[s]["fingers"]]) for s in stamps]).astype(np.float32),
+        state=np.stack([np.concatenate([frames[s]["joints"], frames[s]["fingers"]])
+                        for s in stamps]).astype(np.float32),
         ee_pose=np.stack([np.concatenate([m[:3, 3], matrix_to_quaternion(m[:3, :3])]) for m in ee]).astype(np.float32),
         action=np.stack([actions[s] for s in stamps]).astype(np.float32),
         success=None if end is None or "success" not in end else bool(end["success"]))
