@@ -76,6 +76,23 @@ def backproject(depth_m: np.ndarray, intrinsics: CameraIntrinsics, pixels: Optio
     return np.stack([x, y, z], axis=-1)
 
 
+_RAYS: Dict[Tuple, np.ndarray] = {}
+
+
+def pixel_rays(intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(H, W, 3) float32 camera-frame rays at unit depth (OpenCV optical axes): ``rays * depth[..., None]`` is
+    :func:`backproject` of every pixel. Kept (read-only) for the newest camera model."""
+    key = (intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
+    if key not in _RAYS:
+        v, u = np.indices((intrinsics.height, intrinsics.width))
+        rays = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy,
+                         np.ones((intrinsics.height, intrinsics.width))], -1).astype(np.float32)
+        rays.flags.writeable = False
+        _RAYS.clear()   # one camera at a time in practice; never grows
+        _RAYS[key] = rays
+    return _RAYS[key]
+
+
 @dataclass
 class ObjectCloudState:
     """Per-stream memory: the previous points of each object (reused when its mask is empty)."""

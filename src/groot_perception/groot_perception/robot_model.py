@@ -17,6 +17,7 @@ from typing import List, Sequence, Tuple
 import numpy as np
 
 from groot_common.camera import CameraIntrinsics
+from groot_perception.pointcloud import pixel_rays
 
 #: Franka Panda, modified DH (Craig): a, d, alpha per joint 1..7, then the flange (d = 0.107 m).
 DH_A = (0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088, 0.0)
@@ -81,11 +82,10 @@ COARSE_RADIUS = 0.045
 
 
 class PandaBody:
-    """Capsules of a Panda placed by its joint states; ``scale`` grows or shrinks every radius (fitting)."""
+    """Capsules of a Panda placed by its joint states."""
 
-    def __init__(self, capsules: Sequence[Capsule] = PANDA_ARM, scale: float = 1.0) -> None:
+    def __init__(self, capsules: Sequence[Capsule] = PANDA_ARM) -> None:
         self.capsules = tuple(capsules)
-        self.scale = float(scale)
 
     def segments(self, joints: Sequence[float], fingers: Sequence[float]) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(starts (C, 3), ends (C, 3), radii (C,)) in the base frame, both fingers included."""
@@ -95,7 +95,7 @@ class PandaBody:
             pose = frames[c.frame]
             starts.append(pose[:3, :3] @ c.start + pose[:3, 3])
             ends.append(pose[:3, :3] @ c.end + pose[:3, 3])
-            radii.append(c.radius * self.scale)
+            radii.append(c.radius)
         hand = frames[9]
         fingers = np.asarray(fingers, np.float64)
         if fingers.shape != (2,) or not np.all(np.isfinite(fingers)):
@@ -106,27 +106,6 @@ class PandaBody:
             ends.append(hand[:3, :3] @ (0.0, y, FINGER_TIP_Z) + hand[:3, 3])
             radii.append(FINGER_RADIUS)
         return np.asarray(starts), np.asarray(ends), np.asarray(radii)
-
-    def contains(self, points: np.ndarray, joints, fingers, margin: float = 0.0) -> np.ndarray:
-        """(N,) bool: which base-frame points lie within ``margin`` of the body."""
-        points = np.asarray(points, np.float64).reshape(-1, 3)
-        inside = np.zeros(len(points), bool)
-        if not len(points):
-            return inside
-        starts, ends, radii = self.segments(joints, fingers)
-        fingers_from = len(radii) - 2
-        for c, (a, b, r) in enumerate(zip(starts, ends, radii)):
-            reach = r + (margin if c < fingers_from else 0.0)   # a grasped object touches the fingers' inside
-            # only the points in the capsule's bounding box need the distance to its segment
-            box = np.all((points >= np.minimum(a, b) - reach) & (points <= np.maximum(a, b) + reach), axis=1)
-            near = np.flatnonzero(box & ~inside)
-            if not len(near):
-                continue
-            axis, p = b - a, points[near]
-            t = np.clip((p - a) @ axis / max(float(axis @ axis), 1e-12), 0.0, 1.0)
-            d = p - (a + t[:, None] * axis)
-            inside[near[np.einsum("ij,ij->i", d, d) <= reach ** 2]] = True
-        return inside
 
 
 def robot_mask(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray, joints, fingers, *,
@@ -169,20 +148,6 @@ def robot_mask(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera:
             inside = np.repeat(np.repeat(inside, step, axis=0), step, axis=1)[:v1 - v0, :u1 - u0]
         mask[v0:v1, u0:u1] |= inside
     return mask
-
-
-_RAYS: dict = {}
-
-
-def pixel_rays(intrinsics: CameraIntrinsics) -> np.ndarray:
-    """(H, W, 3) camera-frame rays at unit depth (OpenCV optical axes), kept per camera model."""
-    key = (intrinsics.width, intrinsics.height, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
-    if key not in _RAYS:
-        v, u = np.indices((intrinsics.height, intrinsics.width), dtype=np.float32)
-        _RAYS.clear()   # one camera at a time in practice; never grows
-        _RAYS[key] = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy,
-                               np.ones_like(u)], axis=-1).astype(np.float32)
-    return _RAYS[key]
 
 
 def pixel_boxes(starts: np.ndarray, ends: np.ndarray, reaches: np.ndarray, intrinsics: CameraIntrinsics) -> List:

@@ -34,6 +34,7 @@ import numpy as np
 
 from groot_common.camera import CameraIntrinsics
 from groot_perception.vos.protocol import VosNotPrimedError, check_reset_inputs
+from groot_perception.pointcloud import pixel_rays
 from groot_common.messages import depth_to_metres
 
 BINS = 32                     # per chroma axis
@@ -201,10 +202,7 @@ class TabletopVos:
             raise ValueError(f"tabletop VOS: intrinsics {intrinsics.width}x{intrinsics.height} do not match the "
                              f"{frame.shape[1]}x{frame.shape[0]} frame")
         self.intrinsics = intrinsics
-        h, w = depth_m.shape
-        v, u = np.indices((h, w))
-        self._rays = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy,
-                               np.ones((h, w))], -1).astype(np.float32)
+        self._rays = pixel_rays(intrinsics)
         self.robot_id = self.robot_id_setting if self.robot_id_setting is not None else (
             ids[-1] if len(ids) > 1 else None)
         points, valid = self._points(depth_m)
