@@ -35,8 +35,8 @@ from groot_common import topics
 from groot_perception.annotation import iou, load_annotation, palette_image
 from groot_common.bags import deserialize, iter_messages
 from groot_common.camera import CameraIntrinsics
-from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, stamp_to_ns,
-                                       transform_to_matrix)
+from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, joint_positions,
+                                       stamp_to_ns, transform_to_matrix)
 from groot_common.runtime import resolve_executable, ros_child_environment
 from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from groot_perception.robot_model import robot_mask
@@ -75,10 +75,8 @@ def load_frames(bag: Path):
             continue
         entry = frames.setdefault(stamp_to_ns(msg.header.stamp), {})
         if topic == topics.JOINT_STATES_TOPIC.name:   # the stand-in stamps them with the frame's stamp
-            index = {n: i for i, n in enumerate(msg.name)}
-            position = np.asarray(msg.position)
-            entry["joints"] = (position[[index[n] for n in ARM_JOINT_NAMES]],
-                               position[[index[n] for n in FINGER_JOINT_NAMES]])
+            entry["joints"] = (joint_positions(msg, ARM_JOINT_NAMES, source=f"{bag} {topic}"),
+                               joint_positions(msg, FINGER_JOINT_NAMES, source=f"{bag} {topic}"))
         elif topic == topics.CAMERA_INFO.name:
             entry["intrinsics"] = camera_info_to_intrinsics(msg)
         elif topic == "/sim/masks":

@@ -160,13 +160,11 @@ def test_pointcloud_node_publishes_fixed_size_base_frame_objects(ros_context, sp
     node.destroy_node()
 
 
-def test_vos_node_streams_masks_with_the_color_stamp(ros_context, spawn_node, tmp_path):
-    """The sample bag's frames through vos_node (tabletop), primed from an annotation of its first frame."""
+def annotated_sample_bag(tmp_path):
+    """The lift sample bag and an annotation of its first frame (``groot_annotate --scribbles-from-sim-masks``)."""
     import subprocess
     from pathlib import Path
 
-    from groot_perception.annotation import iou
-    from groot_common.bags import deserialize, iter_messages
     from groot_common.runtime import resolve_executable
 
     bag = Path(__file__).resolve().parents[3] / "bags" / "sample" / "lift-canonical-seed7"
@@ -175,12 +173,27 @@ def test_vos_node_streams_masks_with_the_color_stamp(ros_context, spawn_node, tm
                            "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation)],
                           capture_output=True, text=True, timeout=120)
     assert made.returncode == 0, made.stderr
+    return bag, annotation
+
+
+def recorded_frames(bag, wanted):
+    """The bag's raw messages of ``wanted`` topics grouped by header stamp, in stamp order, only the stamps that
+    have every one of them."""
+    from groot_common.bags import deserialize, iter_messages
     frames = {}
-    for topic, type_name, _, raw in iter_messages(bag, [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name,
-                                                        topics.CAMERA_INFO.name, "/sim/masks"]):
-        msg = deserialize(raw, type_name)
-        frames.setdefault(stamp_to_ns(msg.header.stamp), {})[topic] = raw
-    ordered = [frames[s] for s in sorted(frames) if len(frames[s]) == 4]
+    for topic, type_name, _, raw in iter_messages(bag, wanted):
+        frames.setdefault(stamp_to_ns(deserialize(raw, type_name).header.stamp), {})[topic] = raw
+    return [frames[s] for s in sorted(frames) if len(frames[s]) == len(wanted)]
+
+
+def test_vos_node_streams_masks_with_the_color_stamp(ros_context, spawn_node, tmp_path):
+    """The sample bag's frames through vos_node (tabletop), primed from an annotation of its first frame."""
+    from groot_perception.annotation import iou
+    from groot_common.bags import deserialize
+
+    bag, annotation = annotated_sample_bag(tmp_path)
+    ordered = recorded_frames(bag, [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,
+                                    "/sim/masks"])
     vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(annotation)})
     node, executor = probe(ros_context)
     masks = {}
@@ -208,30 +221,16 @@ def test_vos_node_streams_masks_with_the_color_stamp(ros_context, spawn_node, tm
 def test_vos_node_gives_the_arm_s_pixels_to_the_robot_with_the_robot_model(ros_context, spawn_node, tmp_path):
     """robot_model panda: the pixels the recorded joint states put the arm on are the robot's in every mask (never
     the cube's), and the cube is tracked as well as without it."""
-    import subprocess
-    from pathlib import Path
-
     from groot_perception.annotation import iou
     from groot_perception.robot_model import robot_mask
     from groot_common.bags import deserialize, iter_messages
+    from groot_common.messages import depth_to_metres, joint_positions
     from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
-    from groot_common.runtime import resolve_executable
 
-    bag = Path(__file__).resolve().parents[3] / "bags" / "sample" / "lift-canonical-seed7"
-    annotation = tmp_path / "annotation"
-    made = subprocess.run([resolve_executable("groot_perception", "groot_annotate"), str(bag),
-                           "--scribbles-from-sim-masks", "--names", "cube,robot", "--out", str(annotation)],
-                          capture_output=True, text=True, timeout=120)
-    assert made.returncode == 0, made.stderr
-    wanted = [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name, "/sim/masks",
-              topics.JOINT_STATES_TOPIC.name]
-    frames, extrinsics = {}, None
-    for topic, type_name, _, raw in iter_messages(bag, wanted + [topics.SOURCE_EXTRINSICS.name]):
-        if topic == topics.SOURCE_EXTRINSICS.name:
-            extrinsics = raw
-            continue
-        frames.setdefault(stamp_to_ns(deserialize(raw, type_name).header.stamp), {})[topic] = raw
-    ordered = [frames[s] for s in sorted(frames) if len(frames[s]) == len(wanted)]
+    bag, annotation = annotated_sample_bag(tmp_path)
+    ordered = recorded_frames(bag, [topics.CAMERA_COLOR.name, topics.CAMERA_DEPTH.name, topics.CAMERA_INFO.name,
+                                    "/sim/masks", topics.JOINT_STATES_TOPIC.name])
+    extrinsics = next(raw for _, _, _, raw in iter_messages(bag, [topics.SOURCE_EXTRINSICS.name]))
     T = transform_to_matrix(deserialize(extrinsics, "geometry_msgs/msg/TransformStamped"))[0]
     vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(annotation),
                                                                  "robot_model": "panda"})
@@ -260,14 +259,11 @@ def test_vos_node_gives_the_arm_s_pixels_to_the_robot_with_the_robot_model(ros_c
         out = image_to_array(masks[stamp])
         truth = image_to_array(deserialize(frame["/sim/masks"], "sensor_msgs/msg/Image"))
         depth_msg = deserialize(frame[topics.CAMERA_DEPTH.name], "sensor_msgs/msg/Image")
-        from groot_common.messages import depth_to_metres
         depth = depth_to_metres(image_to_array(depth_msg), depth_msg.encoding)
         joints = deserialize(frame[topics.JOINT_STATES_TOPIC.name], "sensor_msgs/msg/JointState")
-        index = {n: i for i, n in enumerate(joints.name)}
         arm = robot_mask(depth, camera_info_to_intrinsics(deserialize(frame[topics.CAMERA_INFO.name],
                                                                        "sensor_msgs/msg/CameraInfo")), T,
-                         [joints.position[index[n]] for n in ARM_JOINT_NAMES],
-                         [joints.position[index[n]] for n in FINGER_JOINT_NAMES])
+                         joint_positions(joints, ARM_JOINT_NAMES), joint_positions(joints, FINGER_JOINT_NAMES))
         if arm.any():
             robot_share.append(float(np.mean(out[arm] == 2)))
         scores.append(iou(out == 1, truth == 1))

@@ -36,7 +36,7 @@ from groot_common.camera import CameraIntrinsics
 from groot_perception.correspondence import Correspondence, correspondence_folder, write_correspondence
 from groot_perception.matchers import MATCHERS, make_matcher
 from groot_common.messages import (array_to_image, camera_info_to_intrinsics, depth_to_metres, image_to_array,
-                                       new_episode_id, stamp_to_ns, transform_to_matrix)
+                                       joint_positions, new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from groot_perception.rgbd import crop_resize
 from groot_perception.robot_model import robot_mask
@@ -199,17 +199,13 @@ class VosNode(Node):
             self.primed = False   # re-prime in the new view on the next frame
 
     def on_joint_states(self, msg: JointState) -> None:
-        index = {name: i for i, name in enumerate(msg.name)}
-        missing = [n for n in ARM_JOINT_NAMES + FINGER_JOINT_NAMES if n not in index]
-        position = np.asarray(msg.position, np.float64)
-        if missing or len(position) != len(msg.name) or not np.all(np.isfinite(position)):
-            self.get_logger().error(f"{topics.JOINT_STATES_TOPIC.name}: expected finite positions of "
-                                    f"{ARM_JOINT_NAMES + FINGER_JOINT_NAMES}" + (f" (missing {missing})" if missing
-                                                                                else "") + "; not used",
-                                    throttle_duration_sec=THROTTLE_S)
+        try:
+            arm = joint_positions(msg, ARM_JOINT_NAMES, source=topics.JOINT_STATES_TOPIC.name)
+            fingers = joint_positions(msg, FINGER_JOINT_NAMES, source=topics.JOINT_STATES_TOPIC.name)
+        except ValueError as error:
+            self.get_logger().error(f"{error}; not used", throttle_duration_sec=THROTTLE_S)
             return
-        self.joint_states.append((stamp_to_ns(msg.header.stamp), position[[index[n] for n in ARM_JOINT_NAMES]],
-                                  position[[index[n] for n in FINGER_JOINT_NAMES]]))
+        self.joint_states.append((stamp_to_ns(msg.header.stamp), arm, fingers))
 
     def robot_pixels(self, depth: np.ndarray, intrinsics: CameraIntrinsics, stamp_ns: int):
         """The arm's pixels for the frame stamped ``stamp_ns`` (its joint state, else the newest one before it);
