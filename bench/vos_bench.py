@@ -10,10 +10,14 @@ Results: bench/results/vos/vos.{json,md} and vos_overlays.png.
 
 ``--prime annotation`` primes the tracker as every closed loop does instead: on the shipped training annotation
 (``checkpoints/<task>/annotation``, a canonical frame, no clutter), carried into the episode's camera pose, the
-objects searched for over the table; every frame is scored, the first included. Results: vos_annotation.*.
+objects searched for over the table; every frame is scored, the first included, and the first frame gives the
+correct-object rate: the share of (episode, object) primings whose first mask overlaps the object's true mask
+with IoU >= 0.5 (not a look-alike's, not nothing). Results: vos_annotation.*.
 
     .venv/bin/python bench/vos_bench.py [--episodes 3] [--tasks stack pick_place_can] [--settings ...]
         [--prime first-frame|annotation] [--name NAME]
+    .venv/bin/python bench/vos_bench.py --tasks lift stack --settings lookalike-clutter --prime annotation \
+        --episodes 10 --name vos_lookalike [--seed 600] [--sim lookalike_delta_e=10 lookalikes=6]
     .venv/bin/python bench/vos_bench.py --tasks libero_moka_pot --settings canonical camera-easy camera-hard \
         --name vos_libero
 """
@@ -46,16 +50,21 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "bench" / "data" / "vos"
 SETTINGS = ["canonical", "background-easy", "background-hard", "camera-easy", "camera-hard", "new-object"]
 VISIBLE_PIXELS = 50
+FIRST_FRAME_IOU = 0.5     # a first mask at least this close to the object's true mask found the right object
 
 
-def collect(task: str, setting: str, episodes: int, domain_id: int) -> Path:
-    out = DATA / task / setting
+def collect(task: str, setting: str, episodes: int, domain_id: int, seed: int = 500, sim=()) -> Path:
+    """Episodes of ``setting`` (``sim``: sim_bridge parameter overrides, KEY=VALUE) from simulator seed ``seed``
+    on, recorded once into their own folder."""
+    name = setting + (f"-seed{seed}" if seed != 500 else "") + "".join(f"-{item.replace('=', '')}" for item in sim)
+    out = DATA / task / name
     if out.is_dir() and len([p for p in out.iterdir() if (p / "metadata.yaml").is_file()]) >= episodes:
         return out
     command = [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/collect.yaml"),
                "-p", f"sim_bridge.task={task}", "-p", f"expert_teleop.task={task}", "-p",
                f"sim_bridge.episodes={episodes}", "-p", f"sim_bridge.setting={setting}", "-p",
-               f"sim_bridge.seed=500", "-p", f"recorder.output_dir={out}"]
+               f"sim_bridge.seed={seed}", "-p", f"recorder.output_dir={out}"]
+    command += [arg for item in sim for arg in ("-p", f"sim_bridge.{item}")]
     result = subprocess.run(command, env=ros_child_environment(domain_id=domain_id), capture_output=True, text=True,
                             timeout=3600)
     if result.returncode != 0:
@@ -149,6 +158,10 @@ def main() -> None:
                         help="prime on each episode's first true mask, or on checkpoints/<task>/annotation")
     parser.add_argument("--robot-model", action="store_true",
                         help="tell the tracker the arm's pixels from its joint states (groot_perception.robot_model)")
+    parser.add_argument("--seed", type=int, default=500,
+                        help="the first episode's simulator seed (500: the episodes the tracker was tuned on)")
+    parser.add_argument("--sim", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="sim_bridge parameters on top of the setting, e.g. lookalike_delta_e=10 lookalikes=6")
     parser.add_argument("--name", default=None,
                         help="results name under bench/results/vos/ (default: vos, or vos_annotation with "
                              "--prime annotation); e.g. vos_libero for the LIBERO tasks")
@@ -163,9 +176,9 @@ def main() -> None:
     rows, overlays = [], []
     jobs = [(t, s) for t in args.tasks for s in args.settings]
     for index, (task, setting) in enumerate(tqdm(jobs, desc="collect + evaluate")):
-        folder = collect(task, setting, args.episodes, 140 + index)
+        folder = collect(task, setting, args.episodes, 140 + index, args.seed, args.sim)
         bags = sorted(p for p in folder.iterdir() if (p / "metadata.yaml").is_file())[: args.episodes]
-        per_object, per_object_visible, all_times = {}, {}, []
+        per_object, per_object_visible, all_times, first_correct = {}, {}, [], []
         for bag in bags:
             frames, camera = load_frames(bag)
             object_ids = [k for k in np.unique(frames[0]["truth"]) if 0 < k < frames[0]["truth"].max()]
@@ -174,6 +187,8 @@ def main() -> None:
             for k in object_ids:
                 per_object.setdefault(int(k), []).extend(scores[k])
                 per_object_visible.setdefault(int(k), []).extend(visible[k])
+                if args.prime == "annotation":
+                    first_correct.append(scores[k][0] >= FIRST_FRAME_IOU)
             all_times += times
             if bag == bags[0]:
                 picks = np.linspace(0, len(outputs) - 1, 5).astype(int)[1:]  # approach, grasp, carry, place
@@ -182,21 +197,25 @@ def main() -> None:
                 strip = np.concatenate(strip, 1)
                 overlays.append((f"{task} / {setting}", cv2.resize(strip, (strip.shape[1] // 2, strip.shape[0] // 2),
                                                                     interpolation=cv2.INTER_AREA)))
-        rows.append({"task": task, "setting": setting, "episodes": len(bags), "frames": len(all_times),
+        rows.append({"task": task, "setting": setting + "".join(f" {item}" for item in args.sim),
+                     "seed": args.seed, "episodes": len(bags), "frames": len(all_times),
                      "iou_all": {k: float(np.mean(v)) for k, v in per_object.items()},
                      "iou_visible": {k: float(np.mean(v)) for k, v in per_object_visible.items()},
                      "iou_min": {k: float(np.min(v)) for k, v in per_object.items()},
+                     "first_frame_correct": float(np.mean(first_correct)) if first_correct else None,
                      "fps_224": 1.0 / float(np.median(all_times)),
                      "ms_p99_224": float(np.percentile(all_times, 99) * 1e3)})
-    sample, _ = load_frames(sorted(p for p in (DATA / args.tasks[0] / args.settings[0]).iterdir()
+    sample, _ = load_frames(sorted(p for p in collect(args.tasks[0], args.settings[0], args.episodes, 140,
+                                                      args.seed, args.sim).iterdir()
                                    if (p / "metadata.yaml").is_file())[0])
     fps_640 = speed_at(sample, 640, 480)
     table = ("| task | setting | frames | IoU per object, all frames | IoU, frames with >= 50 px visible | "
-             "fps 224 (p99 ms) |\n|---|---|---|---|---|---|\n")
+             "first frame correct | fps 224 (p99 ms) |\n|---|---|---|---|---|---|---|\n")
     table += "\n".join(
         f"| {r['task']} | {r['setting']} | {r['frames']} | "
         + ", ".join(f"{v:.3f}" for v in r["iou_all"].values()) + " | "
-        + ", ".join(f"{v:.3f}" for v in r["iou_visible"].values())
+        + ", ".join(f"{v:.3f}" for v in r["iou_visible"].values()) + " | "
+        + (f"{100 * r['first_frame_correct']:.0f} %" if r["first_frame_correct"] is not None else "—")
         + f" | {r['fps_224']:.0f} ({r['ms_p99_224']:.1f}) |" for r in rows)
     table += f"\n\ntabletop at 640x480: {fps_640:.0f} frames/s (median)."
     name = args.name or ("vos" if args.prime == "first-frame" else "vos_annotation")

@@ -284,6 +284,9 @@ class LiberoTask(SimTask):
     def max_distractors(self) -> int:
         return self._built.distractors
 
+    def max_lookalikes(self) -> int:
+        return 0   # its distractors are LIBERO's own objects (background-hard), its task objects textured meshes
+
     def _check_textures(self, perturbation: Perturbation) -> None:
         # by name (every reset reapplies the perturbation: no look-up of LIBERO's texture folder each episode)
         if _texture_names(perturbation) != _texture_names(self._built):

@@ -30,6 +30,10 @@ SETTINGS: Dict[str, Perturbation] = {
     "camera-hard": Perturbation(camera_yaw_deg=CAMERA_HARD_YAW_DEG, camera_pitch_deg=10.0),
     "new-object": Perturbation(object_scale=1.2, object_aspect=1.25,
                                object_rgba=((0.95, 0.6, 0.1, 1.0), (0.2, 0.4, 0.95, 1.0))),
+    # Beyond the paper: background-hard's two boxes and four copies of the task objects' boxes (their material,
+    # colour ΔE 20 away, size ×0.8–1.2) standing 7–15 cm from the object each copies.
+    "lookalike-clutter": Perturbation(distractors=2, lookalikes=4, lookalike_delta_e=20.0,
+                                      lookalike_size_spread=0.2, lookalike_clearance_m=0.07),
 }
 
 #: The LIBERO scenes' settings (docs/libero.md): the same recolouring and camera moves; background-hard retextures

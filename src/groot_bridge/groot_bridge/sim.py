@@ -65,6 +65,13 @@ class Perturbation:
     camera_bump_pitch_deg: float = 0.0
     # LIBERO: the first task object built from another LIBERO object category (another object of its kind)
     object_category: Optional[str] = None
+    # Look-alikes: boxes of a task object's material and shape (copy i of object i mod K), each of its colour
+    # moved by lookalike_delta_e (CIELAB ΔE, in a hue direction drawn per episode) and its size times a factor
+    # drawn in 1 ± lookalike_size_spread, standing lookalike_clearance_m .. + LOOKALIKE_RING_M from the object.
+    lookalikes: int = 0
+    lookalike_delta_e: float = 20.0
+    lookalike_size_spread: float = 0.2
+    lookalike_clearance_m: float = 0.07
 
     def is_canonical(self) -> bool:
         return self == Perturbation()
@@ -83,6 +90,11 @@ DISTRACTOR_SETS = {
 }
 #: Minimum centre distance (m) between a distractor and a task object or another distractor.
 DISTRACTOR_CLEARANCE = 0.09
+#: Look-alikes (Perturbation.lookalikes): at most this many, built into the scene only when the stand-in is made
+#: with some (the scene of every other setting stays the same model); each stands within this ring beyond its
+#: clearance from the object it copies.
+MAX_LOOKALIKES = 6
+LOOKALIKE_RING_M = 0.08
 
 
 @dataclass(frozen=True)
@@ -100,14 +112,37 @@ class HandBoard:
 HAND_BODY = "robot0_right_hand"
 
 
+#: The robosuite tasks whose objects are boxes (look-alikes copy them).
+BOX_TASKS = ("Lift", "Stack")
+
+
+def colour_at_delta_e(rgb: Sequence[float], delta_e: float, rng: np.random.Generator, tries: int = 32) -> np.ndarray:
+    """An sRGB colour (components 0..1) ``delta_e`` from ``rgb`` in CIELAB, moved in the a*b* plane in a direction
+    drawn from ``rng``; of directions whose colour the sRGB gamut clips, the one that stays nearest ``delta_e``."""
+    import cv2
+    lab = cv2.cvtColor(np.asarray(rgb, np.float32).reshape(1, 1, 3), cv2.COLOR_RGB2LAB).reshape(3)
+    best, best_error = np.asarray(rgb, np.float32), np.inf
+    for angle in rng.uniform(0, 2 * np.pi, tries):
+        moved = lab + delta_e * np.array([0.0, np.cos(angle), np.sin(angle)], np.float32)
+        candidate = np.clip(cv2.cvtColor(moved.reshape(1, 1, 3), cv2.COLOR_LAB2RGB).reshape(3), 0.0, 1.0)
+        achieved = np.linalg.norm(cv2.cvtColor(candidate.reshape(1, 1, 3), cv2.COLOR_RGB2LAB).reshape(3) - lab)
+        if abs(achieved - delta_e) < best_error:
+            best, best_error = candidate, abs(achieved - delta_e)
+        if best_error < 0.1 * delta_e + 0.5:
+            break
+    return best
+
+
 def distractor_half_height(kind: str, size: Sequence[float]) -> float:
     return float(size[0] if kind == "ball" else size[1] if kind == "cylinder" else size[2])
 
 
-def _with_distractors(base_cls, hand_board: Optional[HandBoard] = None, distractor_set: str = "boxes"):
+def _with_distractors(base_cls, hand_board: Optional[HandBoard] = None, distractor_set: str = "boxes",
+                      lookalike_of: Tuple[str, ...] = ()):
     """``base_cls`` with MAX_DISTRACTORS extra free objects (``DISTRACTOR_SETS[distractor_set]``) merged into its
     model (robosuite scenes cannot gain bodies at run time, so they are always built and parked when a setting
-    does not use them), and optionally a calibration plate on the hand."""
+    does not use them), optionally MAX_LOOKALIKES copies of the box objects named ``lookalike_of`` (in turn), and
+    optionally a calibration plate on the hand."""
     from robosuite.models.objects import BallObject, BoxObject, CylinderObject
     classes = {"box": BoxObject, "cylinder": CylinderObject, "ball": BallObject}
 
@@ -119,12 +154,21 @@ def _with_distractors(base_cls, hand_board: Optional[HandBoard] = None, distract
                                                  rgba=list(DISTRACTOR_RGBA[i]))
                                    for i, (kind, size) in enumerate(DISTRACTOR_SETS[distractor_set])]
         self.model.merge_objects(self.distractor_objects)
+        self.lookalike_objects, self.lookalike_sources = [], []
+        if lookalike_of:
+            sources = {obj.name: obj for obj in self.model.mujoco_objects if obj.name in lookalike_of}
+            for i in range(MAX_LOOKALIKES):
+                source = sources[lookalike_of[i % len(lookalike_of)]]
+                self.lookalike_objects.append(BoxObject(name=f"lookalike{i}", size=list(source.size),
+                                                        rgba=list(source.rgba), material=source.material))
+                self.lookalike_sources.append(source.name)
+            self.model.merge_objects(self.lookalike_objects)
         if hand_board is not None:
             _add_hand_board(self.model, hand_board)
 
     # robosuite's metaclass registers every subclass by name; the name says what it is.
     suffix = ("WithDistractors" if distractor_set == "boxes" else f"With{distractor_set.title()}Distractors") + (
-        "AndHandBoard" if hand_board is not None else "")
+        "AndLookalikes" if lookalike_of else "") + ("AndHandBoard" if hand_board is not None else "")
     return type(f"{base_cls.__name__}{suffix}", (base_cls,), {"_load_model": _load_model})
 
 
@@ -206,6 +250,8 @@ class SimTask:
         if distractor_set not in DISTRACTOR_SETS:
             raise ValueError(f"distractor set {distractor_set!r}: expected one of {', '.join(DISTRACTOR_SETS)}")
         self.distractor_set = distractor_set
+        # Look-alike bodies only when asked for: every other setting's scene stays the model it always was.
+        self._lookalike_slots = MAX_LOOKALIKES if perturbation.lookalikes else 0
         self.env = self._make_env(hand_board)
         self.sim = self.env.sim
         self.model = self.sim.model
@@ -233,7 +279,18 @@ class SimTask:
         kwargs = dict(robots="Panda", controller_configs=controller, has_renderer=False,
                       has_offscreen_renderer=False, use_camera_obs=False, control_freq=int(CONTROL_HZ),
                       hard_reset=False, horizon=100_000, ignore_done=True, reward_shaping=False, seed=self.seed)
-        return _with_distractors(REGISTERED_ENVS[self.spec.env_name], hand_board, self.distractor_set)(**kwargs)
+        return _with_distractors(REGISTERED_ENVS[self.spec.env_name], hand_board, self.distractor_set,
+                                 self._lookalike_sources())(**kwargs)
+
+    def _lookalike_sources(self) -> Tuple[str, ...]:
+        """The task objects look-alikes copy (its boxes); none unless the stand-in was made with look-alikes."""
+        if not self._lookalike_slots:
+            return ()
+        boxes = tuple(name for name in self.spec.objects if self.spec.env_name in BOX_TASKS)
+        if not boxes:
+            raise ValueError(f"lookalikes: the {self.task_name} stand-in's objects are not boxes (look-alikes are "
+                             f"copies of box objects: tasks {', '.join(t for t, s in TASKS.items() if s.env_name in BOX_TASKS)})")
+        return boxes
 
     def _robot_instances(self) -> Tuple[str, ...]:
         """The robosuite instance names that make up the robot (arm, gripper, mount)."""
@@ -340,6 +397,15 @@ class SimTask:
             raise ValueError(f"object_rgba: expected one or more RGBA colours (used in turn for {self.spec.objects})")
         if not 0 <= perturbation.distractors <= self.max_distractors():
             raise ValueError(f"distractors: expected 0..{self.max_distractors()}, got {perturbation.distractors}")
+        if not 0 <= perturbation.lookalikes <= self.max_lookalikes():
+            raise ValueError(f"lookalikes: expected 0..{self.max_lookalikes()} (the look-alikes this stand-in was "
+                             f"built with: build it with the perturbation that asks for them), got "
+                             f"{perturbation.lookalikes}")
+        if not (0.0 <= perturbation.lookalike_delta_e <= 100.0 and 0.0 <= perturbation.lookalike_size_spread <= 0.5
+                and 0.0 <= perturbation.lookalike_clearance_m <= 0.3):
+            raise ValueError(f"lookalike_delta_e {perturbation.lookalike_delta_e}, lookalike_size_spread "
+                             f"{perturbation.lookalike_size_spread}, lookalike_clearance_m "
+                             f"{perturbation.lookalike_clearance_m}: expected 0..100, 0..0.5 and 0..0.3 m")
         if not 0.5 <= perturbation.object_scale <= 2.0 or not 0.5 <= perturbation.object_aspect <= 2.0:
             raise ValueError("object_scale and object_aspect: expected values in 0.5..2.0")
         camera_moved = (perturbation.camera_yaw_deg or perturbation.camera_pitch_deg or any(perturbation.camera_shift)
@@ -390,6 +456,7 @@ class SimTask:
                     m.geom_rgba[g] = perturbation.object_rgba[k % len(perturbation.object_rgba)]
         self.perturbation = perturbation
         self._place_distractors()
+        self._place_lookalikes()
         self.sim.forward()
 
     def background_materials(self) -> Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...]]:
@@ -398,6 +465,9 @@ class SimTask:
 
     def max_distractors(self) -> int:
         return MAX_DISTRACTORS
+
+    def max_lookalikes(self) -> int:
+        return self._lookalike_slots
 
     def _check_textures(self, perturbation: Perturbation) -> None:
         for name in (perturbation.table_texture, perturbation.floor_texture, perturbation.wall_texture):
@@ -481,6 +551,66 @@ class SimTask:
                 position, quat = [10.0 + i, 10.0, 0.05], [1.0, 0.0, 0.0, 0.0]  # on the floor, out of view
             self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([position, quat]))
             self.sim.data.set_joint_qvel(obj.joints[0], np.zeros(6))
+
+    def _place_lookalikes(self) -> None:
+        """Stand the first ``lookalikes`` copies near the objects they copy, resized and recoloured for this
+        episode; park the rest (after the distractors, which keep their spots)."""
+        objects = getattr(self.env, "lookalike_objects", [])
+        if not objects:
+            return
+        p, m = self.perturbation, self.model
+        rng = np.random.default_rng([self.seed, 104729])   # per episode, independent of the distractors' draws
+        taken = [self.sim.data.xpos[b][:2].copy() for b in self._object_bodies] + [
+            self.sim.data.get_joint_qpos(obj.joints[0])[:2].copy() for obj in self.env.distractor_objects[
+                :p.distractors]]
+        low, high = self.distractor_region()
+        table_z = self.env.table_offset[2]
+        for i, (obj, source) in enumerate(zip(objects, self.env.lookalike_sources)):
+            k = self.spec.objects.index(source)
+            source_geom = m.geom_name2id(self.mujoco_object(source).visual_geoms[0])
+            factor = 1.0 + rng.uniform(-p.lookalike_size_spread, p.lookalike_size_spread)
+            rgba = np.ones(4)
+            rgba[:3] = colour_at_delta_e(self._geom_colour(source_geom), p.lookalike_delta_e, rng)
+            half_height = float(m.geom_size[source_geom][2] * factor)
+            for name in obj.contact_geoms + obj.visual_geoms:
+                g = m.geom_name2id(name)
+                m.geom_size[g] = m.geom_size[source_geom] * factor
+                m.geom_rbound[g] = m.geom_rbound[source_geom] * factor
+                m._model.geom_aabb[g, 3:] = m._model.geom_aabb[source_geom, 3:] * factor
+            for name in obj.visual_geoms:   # flat: the copy's texture cannot be recoloured, its mean colour can
+                g = m.geom_name2id(name)
+                m.geom_matid[g], m.geom_rgba[g] = -1, rgba
+            position, quat = [20.0 + i, 10.0, 0.05], [1.0, 0.0, 0.0, 0.0]   # on the floor, out of view
+            if i < p.lookalikes:
+                centre = taken[k]
+                for _ in range(500):
+                    angle = rng.uniform(0, 2 * np.pi)
+                    xy = centre + rng.uniform(p.lookalike_clearance_m, p.lookalike_clearance_m + LOOKALIKE_RING_M
+                                              ) * np.array([np.cos(angle), np.sin(angle)])
+                    inside = np.all(xy >= low) and np.all(xy <= high)
+                    if inside and all(np.linalg.norm(xy - other) >= p.lookalike_clearance_m for other in taken):
+                        break
+                taken.append(xy)
+                yaw = rng.uniform(0, np.pi)
+                position, quat = [xy[0], xy[1], table_z + half_height + 0.005], [np.cos(yaw / 2), 0.0, 0.0,
+                                                                                np.sin(yaw / 2)]
+            self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([position, quat]))
+            self.sim.data.set_joint_qvel(obj.joints[0], np.zeros(6))
+
+    def _geom_colour(self, geom: int) -> np.ndarray:
+        """A geom's mean colour as rendered unlit (sRGB 0..1): its material's texture mean times the material's
+        colour, else its own colour."""
+        m, mujoco = self.model._model, self._mj
+        material = m.geom_matid[geom]
+        if material < 0:
+            return m.geom_rgba[geom, :3].astype(np.float64)
+        colour = m.mat_rgba[material, :3].astype(np.float64)
+        texture = m.mat_texid[material, mujoco.mjtTextureRole.mjTEXROLE_RGB]
+        if texture >= 0:
+            size = m.tex_width[texture] * m.tex_height[texture] * m.tex_nchannel[texture]
+            data = m.tex_data[m.tex_adr[texture]:m.tex_adr[texture] + size].reshape(-1, m.tex_nchannel[texture])
+            colour = colour * data[:, :3].mean(0) / 255.0
+        return colour
 
     # --- episode -----------------------------------------------------------------------------------------
     def reset(self, seed: Optional[int] = None) -> Observation:

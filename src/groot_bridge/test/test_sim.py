@@ -269,3 +269,45 @@ def test_every_perturbation_field_is_a_parameter_of_the_bridge():
     from groot_bridge.nodes.sim_bridge_node import PARAMETER_TYPES, PERTURBATION_PARAMETERS
     assert set(PERTURBATION_PARAMETERS) == {f.name for f in fields(Perturbation)}
     assert set(PERTURBATION_PARAMETERS.values()) <= set(PARAMETER_TYPES)
+
+
+def test_lookalikes_copy_the_task_objects_near_them_in_nearby_colours_and_sizes():
+    import cv2
+    setting = perturbation_for("lookalike-clutter")
+    sim = SimTask("stack", seed=0, perturbation=setting)
+    try:
+        plain = SimTask("stack", render=False)
+        assert plain.model._model.nbody + 6 == sim.model._model.nbody   # built only when asked for
+        plain.close()
+        obs = sim.reset(seed=5)
+        m = sim.model
+        objects = [sim.sim.data.xpos[b][:2] for b in sim._object_bodies]
+        copies = sim.env.lookalike_objects
+        assert len(copies) == 6 and sim.env.lookalike_sources == ["cubeA", "cubeB"] * 3
+        for i, (copy, source) in enumerate(zip(copies, sim.env.lookalike_sources)):
+            xyz = sim.sim.data.xpos[m.body_name2id(copy.root_body)]
+            if i >= setting.lookalikes:
+                assert xyz[0] > 5.0   # parked
+                continue
+            k = sim.spec.objects.index(source)
+            distance = np.linalg.norm(xyz[:2] - objects[k])
+            assert setting.lookalike_clearance_m - 1e-3 <= distance <= setting.lookalike_clearance_m + 0.08 + 1e-3
+            assert abs(xyz[2] - TABLE_TOP_WORLD_Z) < 0.06
+            visual = m.geom_name2id(copy.visual_geoms[0])
+            original = m.geom_name2id(sim.mujoco_object(source).visual_geoms[0])
+            factor = m.geom_size[visual][0] / m.geom_size[original][0]
+            assert 0.8 - 1e-6 <= factor <= 1.2 + 1e-6
+            lab = [cv2.cvtColor(np.asarray(c, np.float32).reshape(1, 1, 3), cv2.COLOR_RGB2LAB).reshape(3)
+                   for c in (m.geom_rgba[visual][:3], sim._geom_colour(original))]
+            assert abs(np.linalg.norm(lab[0] - lab[1]) - setting.lookalike_delta_e) < 0.1 * setting.lookalike_delta_e + 0.5
+        assert set(np.unique(obs.masks)) <= {0, 1, 2, 3}   # the copies are background in the masks
+        again = sim.reset(seed=5)
+        assert np.array_equal(again.rgb, obs.rgb)   # the same episode seed, the same look-alikes
+        with pytest.raises(ValueError, match="lookalikes: expected 0..6"):
+            sim.set_perturbation(Perturbation(lookalikes=7))
+    finally:
+        sim.close()
+    with pytest.raises(ValueError, match="lookalikes: expected 0..0"):
+        SimTask("lift", render=False).set_perturbation(Perturbation(lookalikes=2))
+    with pytest.raises(ValueError, match="setting 'lookalike-clutter': the pick_place_can stand-in has"):
+        perturbation_for_task("pick_place_can", "lookalike-clutter")

@@ -31,8 +31,11 @@ class TaskSpec:
 
 
 #: The paper's generalization settings, in table order.
-SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard",
-                                  "new-object")
+PAPER_SETTING_NAMES: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy",
+                                        "camera-hard", "new-object")
+#: Every setting of the robosuite stand-in, in table order: the paper's, then look-alike clutter (copies of the task
+#: objects' boxes, near them, of nearby colours and sizes: docs/simulation.md).
+SETTING_NAMES: Tuple[str, ...] = PAPER_SETTING_NAMES + ("lookalike-clutter",)
 #: The settings the LIBERO stand-in has (docs/libero.md); new-object where LIBERO has another object of the kind.
 LIBERO_SETTINGS: Tuple[str, ...] = ("canonical", "background-easy", "background-hard", "camera-easy", "camera-hard")
 LIBERO_NEW_OBJECT_SETTINGS: Tuple[str, ...] = LIBERO_SETTINGS + ("new-object",)
@@ -41,7 +44,8 @@ TASKS: Dict[str, TaskSpec] = {
     "lift": TaskSpec("Lift", ("cube",), ("cube",), 150, instruction="lift the cube"),
     "stack": TaskSpec("Stack", ("cubeA", "cubeB"), ("red cube", "green cube"), 300,
                       instruction="stack the red cube on the green cube"),
-    "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400, instruction="put the can into its bin"),
+    "pick_place_can": TaskSpec("PickPlaceCan", ("Can",), ("can",), 400, settings=PAPER_SETTING_NAMES,
+                               instruction="put the can into its bin"),
     # The paper's LIBERO scenes (docs/libero.md). Its third task, "reposition the yellow and white mug", is not
     # among the bundled ones: libero_mug_on_plate is the closest (the same mug, put on the right-hand plate).
     # New-object: LIBERO's yellow moka pot, its white porcelain mug; it has no second frying pan.

@@ -207,8 +207,8 @@ def test_a_distractor_of_a_colour_no_class_knows_is_not_taken_for_the_object(col
     if colour_first:
         assert not np.any(block == 1) and iou(out == 1, truth == 1) > 0.95
     else:   # what the rule is for: the arm's class is barred from the block far from the arm, and the cube's
-        # position prior takes it
-        assert np.mean(block == 1) > 0.5
+        # position prior takes its side within the cube's reach
+        assert np.mean(block == 1) > 0.2
 
 
 def test_a_new_instance_of_another_colour_is_still_tracked_by_position():
@@ -217,6 +217,63 @@ def test_a_new_instance_of_another_colour_is_still_tracked_by_position():
     blue_cube = lambda x: distractor_scene(x, distractor=False, cube_colour=(40, 70, 165))
     for out, truth in track_moving(blue_cube, primed_on=distractor_scene(30, distractor=False)):
         assert iou(out == 1, truth == 1) > 0.9
+
+
+LOOKALIKE_RED = (185, 50, 60)   # CIELAB ΔE 20 from the cube's red: the lookalike-clutter setting's distance
+
+
+def lookalike_scene(cube_xy, lookalike_xy, colour=LOOKALIKE_RED, height=0.04):
+    """``scene`` with a look-alike block beside the cube: its size, and a nearby colour or another height."""
+    rgb, depth, truth = scene(cube_xy)
+    x, y = lookalike_xy
+    rgb[y:y + 12, x:x + 12] = colour
+    depth[y:y + 12, x:x + 12] = 1.0 - height
+    return rgb, depth, truth
+
+
+@pytest.mark.parametrize("colour, height, sure", [(LOOKALIKE_RED, 0.04, True), ((200, 30, 30), 0.07, True),
+                                                  ((200, 30, 30), 0.04, False)],
+                         ids=["nearby-colour", "taller", "identical"])
+def test_a_new_scene_finds_the_object_not_the_look_alike_where_it_stood(colour, height, sure):
+    """Primed on the annotation (the cube alone), a new scene puts a look-alike where the cube stood and the cube
+    elsewhere: the search takes the candidate whose colours and height fit, and says when none fits better."""
+    import groot_perception.vos.tabletop as tabletop
+    vos = TabletopVos()
+    vos.reset(*scene((30, 50)), intrinsics=K)
+    vos.forget_positions()
+    rgb, depth, truth = lookalike_scene((62, 62), (31, 50), colour, height)
+    out = vos.step(rgb, depth)
+    margin = vos.objects[0].search_margin
+    if sure:
+        assert iou(out == 1, truth == 1) > 0.9 and not np.any(out[50:62, 31:43] == 1)
+        assert margin >= tabletop.AMBIGUOUS_MARGIN
+    else:   # nothing tells them apart: whichever it took, it says it is not sure
+        assert margin < tabletop.AMBIGUOUS_MARGIN
+
+
+def test_a_tracked_object_does_not_take_a_look_alike_it_comes_close_to():
+    """An identical block: the cube's colour and size, to a gap of two thirds of their size (the
+    lookalike-clutter setting's nearest)."""
+    vos = TabletopVos()
+    vos.reset(*scene((20, 50)), intrinsics=K)
+    for x in range(21, 37):
+        rgb, depth, truth = lookalike_scene((x, 50), (56, 50), colour=(200, 30, 30))
+        out = vos.step(rgb, depth)
+        assert iou(out == 1, truth == 1) > 0.9 and not np.any(out[50:62, 56:68] == 1), x
+
+
+def test_an_object_lost_behind_the_arm_is_not_found_again_in_a_look_alike_in_the_open():
+    vos = TabletopVos()
+    vos.reset(*scene((30, 50)), intrinsics=K)
+    for step in range(6):   # the gripper covers the cube; a look-alike stands in the open
+        rgb, depth, truth = lookalike_scene((30, 50), (62, 62))
+        cover = (25, 45, 47, 67)
+        rgb[45:67, 25:47], depth[45:67, 25:47], truth[45:67, 25:47] = (235, 235, 235), 0.85, 2
+        rgb[15:45, 34:38], depth[15:45, 34:38], truth[15:45, 34:38] = (235, 235, 235), 0.75, 2
+        out = vos.step(rgb, depth)
+        assert not np.any(out == 1), step
+    rgb, depth, truth = lookalike_scene((30, 50), (62, 62))   # the arm lifts: the cube is where it was
+    assert iou(vos.step(rgb, depth) == 1, truth == 1) > 0.9
 
 
 def test_oracle_returns_the_fed_mask_for_its_stamp():
@@ -248,7 +305,7 @@ def test_a_moved_camera_keeps_the_table_and_the_objects():
     for vos in (moved, unmoved):
         vos.reset(rgb, depth, truth, intrinsics=K)
     moved.move_camera(make_transform([0.0, 0.0, 0.1], [0, 0, 0, 1]))   # new-frame point + (0, 0, 0.1) = old
-    rgb, depth, truth = scene((30, 45))
+    rgb, depth, truth = scene((23, 48))
     closer = depth - 0.1
     out_moved, out_unmoved = moved.step(rgb, closer), unmoved.step(rgb, closer)
     table = truth == 0

@@ -61,7 +61,9 @@ PERTURBATION_PARAMETERS = {
     "floor_rgba": "rgba", "wall_rgba": "rgba", "table_texture": "texture", "floor_texture": "texture",
     "wall_texture": "texture", "light_scale": "float", "light_direction": "xyz", "object_scale": "float",
     "object_aspect": "float", "object_rgba": "rgba list", "distractors": "int", "camera_bump_shift": "xyz",
-    "camera_bump_yaw_deg": "float", "camera_bump_pitch_deg": "float", "object_category": "name"}
+    "camera_bump_yaw_deg": "float", "camera_bump_pitch_deg": "float", "object_category": "name",
+    "lookalikes": "int", "lookalike_delta_e": "float", "lookalike_size_spread": "float",
+    "lookalike_clearance_m": "float"}
 PARAMETER_TYPES = {"float": Parameter.Type.DOUBLE, "int": Parameter.Type.INTEGER, "texture": Parameter.Type.STRING,
                    "name": Parameter.Type.STRING, "xyz": Parameter.Type.DOUBLE_ARRAY,
                    "rgba": Parameter.Type.DOUBLE_ARRAY, "rgba list": Parameter.Type.DOUBLE_ARRAY}

@@ -16,6 +16,8 @@ annotation's objects in the latest frame, re-primes the tracker on that frame an
 folder beside the original (``<annotation>_correspond_<stamp>``, with ``correspondence.png``); an ambiguous
 result is refused with both candidates named and nothing changes. With ``correspond_on_episode`` every episode
 is primed that way on its first frame (an ambiguous object is then logged as a warning and the best guess used).
+Primed on the annotation, the tabletop tracker searches each episode's first frame for every object on colour
+distribution, height over the table and position, and an object a look-alike nearly matches is logged as a warning.
 """
 
 from __future__ import annotations
@@ -272,13 +274,19 @@ class VosNode(Node):
                     self.prime_on(color, depth, intrinsics, result.labels)
                 except ValueError as error:
                     log.error(f"correspondence failed ({error}); primed on the annotation instead")
-            if not self.primed:
+            first_frame = not self.primed
+            if first_frame:
                 self.prime()
             start = time.perf_counter()
             stamp_ns = stamp_to_ns(color_msg.header.stamp)
             robot = self.robot_pixels(depth, intrinsics, stamp_ns)
             mask = (self.backend.step(color, depth, stamp_ns=stamp_ns) if robot is None else
                     self.backend.step(color, depth, stamp_ns=stamp_ns, robot_pixels=robot))
+            if first_frame and isinstance(self.backend, TabletopVos):
+                for obj in self.backend.unsure():
+                    log.warning(f"{self.annotation.names[obj.object_id - 1]!r} (id {obj.object_id}): a look-alike "
+                                f"scores within {100 * (1 - obj.search_margin):.0f} % of it on colour, height and "
+                                f"position; tracking the best guess (check the overlay, or move the look-alike)")
             if mask.shape != color.shape[:2]:   # the simulator's masks are at the camera resolution
                 mask = crop_resize(mask, color.shape[1], color.shape[0], nearest=True)
             self.frame_ms.append((time.perf_counter() - start) * 1e3)

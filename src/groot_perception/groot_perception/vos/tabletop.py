@@ -27,7 +27,7 @@ the histograms and a few vectors per object: bounded for any episode length.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional
+from typing import List, Optional
 
 import cv2
 import numpy as np
@@ -60,6 +60,11 @@ ROBOT_LOST_FRACTION = 0.1     # ... unless it shows less than this share of its 
 OWN_COLOUR_RATIO = 0.25       # inside a visible object's extent its colour wins over the arm's at this likelihood ratio
 UNIFORM_COLOUR = 1.0 / (L_BINS * BINS * BINS)   # a colour histogram's value no better than any colour's
 EXTENT_PERCENTILE = 95        # an object's extent: this percentile of its reset points' distance to their centroid
+VISIBLE_GATE_M = 0.02         # a visible object keeps the parts whose centroid lies within its extent + this
+SIZE_TOLERANCE = 0.15         # a candidate's height over the table vs the object's: relative spread of the size score
+AMBIGUOUS_MARGIN = 0.25       # a search whose runner-up scores within this share of the winner is not sure
+COLOUR_MATCH = 0.8            # a lost object is found again only in colours this close (Bhattacharyya, relative
+                              # to its first find's): a look-alike 20 ΔE off scores 0.4-0.7 of it, itself 0.95-1
 
 
 def lab_chroma_index(rgb: np.ndarray) -> np.ndarray:
@@ -170,6 +175,13 @@ def depth_continuity(depth_m: np.ndarray):
             for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
 
 
+def with_surface_edges(chosen: np.ndarray, region: np.ndarray, surface_edge: np.ndarray) -> np.ndarray:
+    """``chosen`` surfaces plus the pixels of ``region`` on a depth jump next to them (cut away to part the
+    surfaces; they belong to the ones they border)."""
+    grown = cv2.dilate(chosen.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return chosen | (grown & (region > 0) & surface_edge)
+
+
 @dataclass
 class TrackedObject:
     object_id: int
@@ -179,6 +191,9 @@ class TrackedObject:
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
     hidden_frames: int = 0
     radius: float = 0.0           # m: its extent about its centroid at reset (0 = unknown)
+    top: float = 0.0              # m: its height over the table at reset (EXTENT_PERCENTILE of its points')
+    search_margin: Optional[float] = None   # how clearly the last search found it (1 - runner-up / winner)
+    colour_match: float = 0.0     # its colours' Bhattacharyya coefficient when first found in this episode
 
 
 class TabletopVos:
@@ -237,8 +252,10 @@ class TabletopVos:
             position = points[own].mean(0) if own.any() else np.zeros(3, np.float32)
             radius = float(np.percentile(np.linalg.norm(points[own] - position, axis=1), EXTENT_PERCENTILE)
                            ) if own.any() else 0.0
+            top = float(np.percentile(height[own], EXTENT_PERCENTILE)) if own.any() else 0.0
             self.objects.append(TrackedObject(object_id, histogram(chroma[region]), int(region.sum()),
-                                              position.astype(np.float32), radius=radius))
+                                              position.astype(np.float32), radius=radius, top=top,
+                                              colour_match=1.0))
         self.primed = True
 
     def _points(self, depth_m: np.ndarray):
@@ -283,7 +300,9 @@ class TabletopVos:
             inside.append(d2 <= obj.radius ** 2 if obj.hidden_frames == 0 else np.zeros(d2.shape, bool))
             prior = np.exp(-0.5 * d2 / (gate * gate))
             likelihood = obj.histogram[chroma]
-            window = d2 <= (3 * gate) ** 2 if obj.hidden_frames <= 3 else np.ones(d2.shape, bool)
+            # A visible object's pixels lie within its extent of where it is going; a hidden one's anywhere near.
+            reach = obj.radius + GATE_M if obj.hidden_frames == 0 and obj.radius else 3 * gate
+            window = d2 <= reach ** 2 if obj.hidden_frames <= 3 else np.ones(d2.shape, bool)
             score = np.where(window, likelihood * np.maximum(prior, 1e-3 if obj.hidden_frames > 3 else 0.0), 0.0)
             # Colour first: a pixel with no evidence of the object's colour (not above a uniform colour's
             # likelihood) is not its on the position prior alone (on lift background-hard two boxes of colours no
@@ -322,11 +341,18 @@ class TabletopVos:
         out[rows, cols] = assigned
         kernel = np.ones((3, 3), np.uint8)
         continuous = depth_continuity(depth_m)
+        surface_edge = ~np.logical_and.reduce([same for _, same in continuous])   # a depth jump to a neighbour
+        lab = None
         for obj in self.objects:
             region = (out == obj.object_id).astype(np.uint8)
             if region.sum() > OPEN_MIN_PIXELS:  # speckle removal; small regions are slivers of an occluded object
                 region = cv2.morphologyEx(region, cv2.MORPH_OPEN, kernel)
-            region = self._near_prediction(region, points, obj)
+            if obj.hidden_frames:
+                if lab is None:
+                    lab = lab_chroma_index(frame)
+                region = self._search(region, points, height, lab, surface_edge, obj)
+            else:
+                region = self._near_prediction(region, points, surface_edge, obj)
             out[(out == obj.object_id) & ~region] = 0
             out[region & (out == 0)] = obj.object_id
             region = self._grow(out, obj.object_id, continuous, foreground)
@@ -406,33 +432,88 @@ class TabletopVos:
         for obj in self.objects:
             obj.hidden_frames = int(np.ceil((GATE_MAX_M - GATE_M) / GATE_GROWTH_M)) + 1
             obj.velocity = np.zeros(3, np.float32)
+            obj.colour_match = 0.0   # this scene's light decides how well its colours match
+
+    def unsure(self) -> List[TrackedObject]:
+        """The objects whose last search (an episode's first frame, a refind) had a runner-up within
+        AMBIGUOUS_MARGIN of the winner: a look-alike as good as the object on colour, height and position."""
+        return [obj for obj in self.objects if obj.search_margin is not None and obj.search_margin < AMBIGUOUS_MARGIN]
 
     @staticmethod
     def _gate(obj: TrackedObject) -> float:
         return min(GATE_M + GATE_GROWTH_M * obj.hidden_frames, GATE_MAX_M)
 
-    def _near_prediction(self, region: np.ndarray, points: np.ndarray, obj: TrackedObject) -> np.ndarray:
-        """Connected parts of ``region`` whose 3-D centroid lies within the object's gate (all when hidden)."""
-        count, components, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
+    def _near_prediction(self, region: np.ndarray, points: np.ndarray, surface_edge: np.ndarray,
+                         obj: TrackedObject) -> np.ndarray:
+        """A visible object: the surfaces of ``region`` (cut at depth jumps) whose 3-D centroid lies within its
+        extent (plus VISIBLE_GATE_M of motion) of its prediction — its fragments about the fingers, not a
+        look-alike beside or behind it (bench/vos_bench.py lookalike-clutter)."""
+        inner = (region > 0) & ~surface_edge
+        count, components, stats, _ = cv2.connectedComponentsWithStats(inner.astype(np.uint8), connectivity=8)
         if count <= 1:
             return region > 0
-        keep = np.zeros(count, bool)
-        gate = 3 * self._gate(obj)
+        gate = obj.radius + VISIBLE_GATE_M if obj.radius else 3 * self._gate(obj)
         predicted = obj.position + obj.velocity
-        min_size = 3 if obj.hidden_frames == 0 else max(3, int(REFIND_FRACTION * obj.reset_pixels))
-        best, best_size = 0, 0
+        keep = np.zeros(count, bool)
         for c in range(1, count):
-            part = components == c
-            size = int(stats[c, cv2.CC_STAT_AREA])
-            centroid = points[part].mean(0)
-            near = np.linalg.norm(centroid - predicted) <= gate
-            if near and size >= min_size:
-                keep[c] = True
-            if size > best_size:
-                best, best_size = c, size
-        if not keep.any() and obj.hidden_frames > 0 and best_size >= min_size:
-            keep[best] = True  # found again away from where it was lost: its colour, anywhere on the table
-        return keep[components]
+            if stats[c, cv2.CC_STAT_AREA] >= 3:
+                keep[c] = np.linalg.norm(points[components == c].mean(0) - predicted) <= gate
+        # Depth-jump pixels (a steep face's, a rim's) are the object's where they lie within its reach.
+        edge = (region > 0) & surface_edge
+        edge[edge] = np.linalg.norm(points[edge] - predicted, axis=1) <= gate
+        return keep[components] | edge
+
+    def _search(self, region: np.ndarray, points: np.ndarray, height: np.ndarray, lab: np.ndarray,
+                surface_edge: np.ndarray, obj: TrackedObject) -> np.ndarray:
+        """A hidden object (an episode's first frame, or lost behind the arm): of the candidates its colour wins
+        — ``region`` cut at depth jumps into surfaces, surfaces closer than its extent joined as one body — the one
+        whose colour distribution, height over the table and distance from where it was lost fit it best; the
+        others are look-alikes. Records how clearly it won (``search_margin``)."""
+        count, components, stats, _ = cv2.connectedComponentsWithStats(
+            ((region > 0) & ~surface_edge).astype(np.uint8), connectivity=8)
+        min_size = max(3, int(REFIND_FRACTION * obj.reset_pixels))
+        parts = [c for c in range(1, count) if stats[c, cv2.CC_STAT_AREA] >= 3]
+        if not parts:   # a sliver beside the arm, all depth jumps: its connected parts as they are
+            surface_edge = np.zeros(region.shape, bool)
+            count, components, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
+            parts = [c for c in range(1, count) if stats[c, cv2.CC_STAT_AREA] >= 3]
+        if not parts:
+            return np.zeros(region.shape, bool)
+        centroids = np.array([points[components == c].mean(0) for c in parts])
+        # One body: parts whose centroids lie within the object's extent of each other (single linkage).
+        body = list(range(len(parts)))
+        join = max(obj.radius, 0.01)
+        for i in range(len(parts)):
+            for j in range(i):
+                if np.linalg.norm(centroids[i] - centroids[j]) <= join:
+                    old, new = body[i], body[j]
+                    body = [new if b == old else b for b in body]
+        candidates = []
+        predicted = obj.position + obj.velocity
+        gate = self._gate(obj)
+        for b in sorted(set(body)):
+            members = [parts[i] for i in range(len(parts)) if body[i] == b]
+            pixels = with_surface_edges(np.isin(components, members), region, surface_edge)
+            size = int(pixels.sum())
+            if size < min_size:
+                continue
+            colour = float(np.sum(np.sqrt(histogram(lab[pixels]) * obj.histogram)))   # Bhattacharyya
+            centroid = points[pixels].mean(0)
+            distance = float(np.linalg.norm(centroid - predicted))
+            # Where it was lost (behind the arm) a sliver of it is its own; elsewhere only its colours are.
+            if colour < COLOUR_MATCH * obj.colour_match and distance > obj.radius + VISIBLE_GATE_M:
+                continue
+            top = float(np.percentile(height[pixels], EXTENT_PERCENTILE))
+            fit = np.exp(-0.5 * ((top / obj.top - 1.0) / SIZE_TOLERANCE) ** 2) if obj.top > 0 else 1.0
+            near = np.exp(-0.5 * distance ** 2 / (2 * gate) ** 2)
+            candidates.append((colour ** 2 * fit * (0.5 + 0.5 * near), colour, pixels))
+        if not candidates:
+            return np.zeros(region.shape, bool)
+        candidates.sort(key=lambda c: -c[0])
+        best_score, colour, pixels = candidates[0]
+        obj.search_margin = 1.0 - (candidates[1][0] / best_score if len(candidates) > 1 and best_score > 0 else 0.0)
+        obj.colour_match = max(obj.colour_match, colour)
+        return pixels
 
     def _update(self, obj: TrackedObject, region: np.ndarray, points: np.ndarray, valid: np.ndarray) -> None:
         pixels = region & valid
