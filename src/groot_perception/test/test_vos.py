@@ -305,7 +305,7 @@ def test_a_moved_camera_keeps_the_table_and_the_objects():
     for vos in (moved, unmoved):
         vos.reset(rgb, depth, truth, intrinsics=K)
     moved.move_camera(make_transform([0.0, 0.0, 0.1], [0, 0, 0, 1]))   # new-frame point + (0, 0, 0.1) = old
-    rgb, depth, truth = scene((23, 48))
+    rgb, depth, truth = scene((20, 50))   # the cube where it stood: only the camera moved
     closer = depth - 0.1
     out_moved, out_unmoved = moved.step(rgb, closer), unmoved.step(rgb, closer)
     table = truth == 0

@@ -60,7 +60,8 @@ ROBOT_LOST_FRACTION = 0.1     # ... unless it shows less than this share of its 
 OWN_COLOUR_RATIO = 0.25       # inside a visible object's extent its colour wins over the arm's at this likelihood ratio
 UNIFORM_COLOUR = 1.0 / (L_BINS * BINS * BINS)   # a colour histogram's value no better than any colour's
 EXTENT_PERCENTILE = 95        # an object's extent: this percentile of its reset points' distance to their centroid
-VISIBLE_GATE_M = 0.02         # a visible object keeps the parts whose centroid lies within its extent + this
+VISIBLE_GATE_M = 0.02         # a visible object keeps the surfaces that lie within its extent + this
+SURFACE_PERCENTILE = 90       # ... this share of their points (a look-alike's side face beside it reaches farther)
 SIZE_TOLERANCE = 0.15         # a candidate's height over the table vs the object's: relative spread of the size score
 AMBIGUOUS_MARGIN = 0.25       # a search whose runner-up scores within this share of the winner is not sure
 COLOUR_MATCH = 0.8            # a lost object is found again only in colours this close (Bhattacharyya, relative
@@ -445,9 +446,9 @@ class TabletopVos:
 
     def _near_prediction(self, region: np.ndarray, points: np.ndarray, surface_edge: np.ndarray,
                          obj: TrackedObject) -> np.ndarray:
-        """A visible object: the surfaces of ``region`` (cut at depth jumps) whose 3-D centroid lies within its
-        extent (plus VISIBLE_GATE_M of motion) of its prediction — its fragments about the fingers, not a
-        look-alike beside or behind it (bench/vos_bench.py lookalike-clutter)."""
+        """A visible object: the surfaces of ``region`` (cut at depth jumps) that lie within its extent (plus
+        VISIBLE_GATE_M of motion) of its prediction — its fragments about the fingers, not a look-alike beside or
+        behind it (bench/vos_bench.py lookalike-clutter), whose near face alone would pass a centroid test."""
         inner = (region > 0) & ~surface_edge
         count, components, stats, _ = cv2.connectedComponentsWithStats(inner.astype(np.uint8), connectivity=8)
         if count <= 1:
@@ -456,12 +457,17 @@ class TabletopVos:
         predicted = obj.position + obj.velocity
         keep = np.zeros(count, bool)
         for c in range(1, count):
-            if stats[c, cv2.CC_STAT_AREA] >= 3:
-                keep[c] = np.linalg.norm(points[components == c].mean(0) - predicted) <= gate
-        # Depth-jump pixels (a steep face's, a rim's) are the object's where they lie within its reach.
-        edge = (region > 0) & surface_edge
-        edge[edge] = np.linalg.norm(points[edge] - predicted, axis=1) <= gate
-        return keep[components] | edge
+            if stats[c, cv2.CC_STAT_AREA] >= 3:   # all of a surface of its own lies within its extent
+                distance = np.linalg.norm(points[components == c] - predicted, axis=1)
+                keep[c] = np.percentile(distance, SURFACE_PERCENTILE) <= gate
+        kept = keep[components]
+        if not kept.any():
+            return kept
+        # Depth-jump pixels (a steep face's, a rim's) next to its surfaces are its own where they lie within its
+        # extent of them; a look-alike's border beside it is not.
+        edge = (region > 0) & surface_edge & (cv2.dilate(kept.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0)
+        edge[edge] = np.linalg.norm(points[edge] - points[kept].mean(0), axis=1) <= (1.5 * obj.radius or gate)
+        return kept | edge
 
     def _search(self, region: np.ndarray, points: np.ndarray, height: np.ndarray, lab: np.ndarray,
                 surface_edge: np.ndarray, obj: TrackedObject) -> np.ndarray:
