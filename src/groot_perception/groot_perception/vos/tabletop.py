@@ -479,7 +479,9 @@ class TabletopVos:
             ((region > 0) & ~surface_edge).astype(np.uint8), connectivity=8)
         min_size = max(3, int(REFIND_FRACTION * obj.reset_pixels))
         parts = [c for c in range(1, count) if stats[c, cv2.CC_STAT_AREA] >= 3]
-        if not parts:   # a sliver beside the arm, all depth jumps: its connected parts as they are
+        if sum(stats[c, cv2.CC_STAT_AREA] for c in parts) < 0.5 * np.count_nonzero(region):
+            # mostly depth jumps (a small object between the fingers, a sliver beside the arm): its connected parts
+            # as they are
             surface_edge = np.zeros(region.shape, bool)
             count, components, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
             parts = [c for c in range(1, count) if stats[c, cv2.CC_STAT_AREA] >= 3]
@@ -510,13 +512,20 @@ class TabletopVos:
             if colour < COLOUR_MATCH * obj.colour_match and distance > obj.radius + VISIBLE_GATE_M:
                 continue
             top = float(np.percentile(height[pixels], EXTENT_PERCENTILE))
-            fit = np.exp(-0.5 * ((top / obj.top - 1.0) / SIZE_TOLERANCE) ** 2) if obj.top > 0 else 1.0
+            # Height over the table tells sizes apart where objects stand (a new scene), not of one carried.
+            fit = np.exp(-0.5 * ((top / obj.top - 1.0) / SIZE_TOLERANCE) ** 2) if obj.top > 0 and not \
+                obj.colour_match else 1.0
             near = np.exp(-0.5 * distance ** 2 / (2 * gate) ** 2)
-            candidates.append((colour ** 2 * fit * (0.5 + 0.5 * near), colour, pixels))
+            candidates.append((colour ** 2 * fit * (0.5 + 0.5 * near), colour, pixels, centroid))
         if not candidates:
             return np.zeros(region.shape, bool)
         candidates.sort(key=lambda c: -c[0])
-        best_score, colour, pixels = candidates[0]
+        best_score, colour, pixels, centre = candidates[0]
+        if obj.colour_match > 0:   # lost in this episode: the sides of it the fingers part are one object
+            for _, other_colour, other, other_centre in candidates[1:]:
+                if (np.linalg.norm(other_centre - centre) <= 2 * obj.radius
+                        and other_colour >= COLOUR_MATCH * obj.colour_match):
+                    pixels = pixels | other
         obj.search_margin = 1.0 - (candidates[1][0] / best_score if len(candidates) > 1 and best_score > 0 else 0.0)
         obj.colour_match = max(obj.colour_match, colour)
         return pixels
