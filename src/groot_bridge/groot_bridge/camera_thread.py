@@ -9,10 +9,9 @@ work) then costs physics nothing but a share of the CPU: MuJoCo's render and rea
 Two triggers: ``step`` exposes each new state as physics reaches it, stamped with the state's time (a camera
 triggered by the controller, and the faithful one here: the simulated world only changes at the physics ticks,
 so a picture taken between two shows a world up to a period old); ``free`` exposes the newest state on the
-camera's own clock at ``rate_hz``, stamped with the exposure time (a free-running camera, e.g. at 30 Hz). On the
-2-core CPU with the whole graph, ``free`` is the faster one: a render started on every tick competes with the
-physics and perception that start then too (camera 16 Hz, physics period p99 80 ms with ``step``; 20 Hz and 51 ms
-with ``free``, bench/realtime_bench.py).
+camera's own clock at ``rate_hz``, stamped with the exposure time (a free-running camera, e.g. at 30 Hz). Both
+hold 20 Hz on the 2-core CPU with the whole graph (bench/realtime_bench.py); ``step``'s frames are about 50 ms
+fresher, which did not change closed-loop success measurably (docs/simulation.md).
 
 The model is shared: whoever changes it (a reset applies the setting's perturbations) holds ``model_lock``,
 which every render holds too. A render that raises stops the thread with the error kept in :attr:`fault`,
