@@ -4,9 +4,10 @@
 In lockstep the command for frame k moves the arm in the very next step. Here, as in the realtime graph, the
 network acts on frame k one step later (perception takes that long), with the robot state of the frame
 (``--state frame``), the robot's state then (``--state newest``, ``policy_node``'s ``robot_state: newest``) or that
-state carried forward at the arm's velocity to where the command will act on average (``--state predicted``,
-``robot_state: predicted``), and its command moves the arm from ``--delay`` steps after the frame on (``--delay 2-4``: drawn per frame, 2 with
-probability 0.55, 3 with 0.4, 4 with 0.05, as the realtime graph measures it), each step applying the newest
+state carried forward at the arm's velocity to where the command will act on average (``--state predicted``; not a
+policy_node option: it did not help), and its command moves the arm from ``--delay`` steps after the frame on
+(``--delay 2-4``: drawn per frame, 2 with probability 0.55, 3 with 0.4, 4 with 0.05, as the realtime graph
+measures it), each step applying the newest
 command ready (by frame) or the last one again. ``--points newest`` gives the network the object points of the
 robot state it gets instead of the frame's (perception without latency: a bound).
 

@@ -30,6 +30,7 @@ from groot_common.messages import image_to_array, stamp_to_ns
 from groot_common.runtime import resolve_executable, ros_child_environment
 from groot_common.tasks import TASKS
 from groot_perception.annotation import iou
+from groot_policy.evaluation import CellSpec
 
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 73
@@ -40,16 +41,15 @@ ENDED = re.compile(r"episode \d+ ended: success=(True|False)")
 
 
 def record(args, out: Path) -> list:
-    """Runs the episodes; returns their outcomes in order."""
-    checkpoint = REPO / "checkpoints" / args.task
-    command = [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/closed_loop_recorded.yaml"),
-               "-p", f"sim_bridge.task={args.task}", "-p", f"sim_bridge.setting={args.setting}",
-               "-p", f"sim_bridge.episodes={args.episodes}", "-p", f"sim_bridge.seed={args.seed}",
-               "-p", f"sim_bridge.clock_mode={args.clock}", "-p", f"policy_node.clock_mode={args.clock}",
-               "-p", f"policy_node.checkpoint={checkpoint / 'policy.pt'}", "-p", "vos_node.backend=tabletop",
-               "-p", f"vos_node.annotation={checkpoint / 'annotation'}",
-               "-p", f"pointcloud_node.object_ids={json.dumps(TASKS[args.task].object_ids)}",
-               "-p", f"recorder.output_dir={out}", "-p", f"recorder.topics={json.dumps(TOPICS)}"]
+    """Runs the episodes as a groot_eval cell runs them (CellSpec's command), from simulator seed ``args.seed``
+    with the simulator's masks published and recorded; returns their outcomes in order."""
+    spec = CellSpec("loop_masks", args.task, args.setting, 0, args.episodes, f"checkpoints/{args.task}/policy.pt", "",
+                    f"checkpoints/{args.task}/annotation", "tabletop",
+                    sim_parameters={"seed": str(args.seed), "clock_mode": args.clock, "publish_sim_truth": "true"},
+                    policy_parameters={"clock_mode": args.clock}, graph="config/graphs/closed_loop_recorded.yaml",
+                    media_dir=str(out))
+    command = spec.launch_command(resolve_executable("groot_common", "groot_launch"), REPO)
+    command += ["-p", f"recorder.topics={json.dumps(TOPICS)}"]
     result = subprocess.run(command, env=ros_child_environment(domain_id=DOMAIN_ID), capture_output=True, text=True,
                             timeout=3600)
     if result.returncode != 0:

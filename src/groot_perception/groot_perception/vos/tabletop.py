@@ -512,9 +512,10 @@ class TabletopVos:
             if colour < COLOUR_MATCH * obj.colour_match and distance > obj.radius + VISIBLE_GATE_M:
                 continue
             top = float(np.percentile(height[pixels], EXTENT_PERCENTILE))
-            # Height over the table tells sizes apart where objects stand (a new scene), not of one carried.
-            fit = np.exp(-0.5 * ((top / obj.top - 1.0) / SIZE_TOLERANCE) ** 2) if obj.top > 0 and not \
-                obj.colour_match else 1.0
+            # Height over the table tells sizes apart where objects stand (not found yet this episode), not of one
+            # lost, which may be carried.
+            standing = obj.top > 0 and not obj.colour_match
+            fit = np.exp(-0.5 * ((top / obj.top - 1.0) / SIZE_TOLERANCE) ** 2) if standing else 1.0
             near = np.exp(-0.5 * distance ** 2 / (2 * gate) ** 2)
             candidates.append((colour ** 2 * fit * (0.5 + 0.5 * near), colour, pixels, centroid))
         if not candidates:
