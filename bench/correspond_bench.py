@@ -71,6 +71,9 @@ def main() -> None:
     parser.add_argument("--name", default="correspondence")
     args = parser.parse_args()
     annotation = load_annotation(args.annotation)
+    # results carry no machine paths: the annotation relative to the repository where it lies inside it
+    resolved = args.annotation.resolve()
+    shown = str(resolved.relative_to(REPO)) if resolved.is_relative_to(REPO) else args.annotation.name
     correspondence = Correspondence.from_annotation(annotation)
     object_ids = correspondence.object_ids
     draws = np.random.default_rng(args.seed)
@@ -164,8 +167,8 @@ def main() -> None:
         shown = [p[3] for p in previews[:8]]
         cv2.imwrite(str(results_dir("correspondence") / f"{args.name}_scenes.png"), cv2.cvtColor(np.vstack(shown), cv2.COLOR_RGB2BGR))
     save_results("correspondence", args.name, f"Segmentation correspondence, stack, {args.scenes} scenes per distractor set, seed "
-                 f"{args.seed}, reference {args.annotation}", "\n".join(lines), summary=summary, rows=rows,
-                 annotation=str(args.annotation), seed=args.seed)
+                 f"{args.seed}, reference {shown}", "\n".join(lines), summary=summary, rows=rows,
+                 annotation=shown, seed=args.seed)
 
 
 if __name__ == "__main__":

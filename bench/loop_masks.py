@@ -2,6 +2,7 @@
 """How good are the masks the closed loop itself acts on? The tracker's /groot/masks against the simulator's.
 
     .venv/bin/python bench/loop_masks.py --task stack --setting camera-hard --clock realtime --seed 100003 --episodes 4
+    .venv/bin/python bench/loop_masks.py --task stack --setting canonical --fault dropped-frames --seed 100000
 
 Runs ``config/graphs/closed_loop_recorded.yaml`` (the shipped checkpoint, tabletop VOS primed on its annotation)
 with the recorder also keeping ``/sim/masks``, then scores every recorded ``/groot/masks`` frame against the
@@ -28,7 +29,7 @@ from results_io import save_results
 from groot_common.bags import deserialize, iter_messages
 from groot_common.messages import image_to_array, stamp_to_ns
 from groot_common.runtime import resolve_executable, ros_child_environment
-from groot_common.tasks import TASKS
+from groot_common.tasks import FAULTS, REALTIME_FAULTS, TASKS
 from groot_perception.annotation import iou
 from groot_policy.evaluation import CellSpec
 
@@ -45,7 +46,8 @@ def record(args, out: Path) -> list:
     with the simulator's masks published and recorded; returns their outcomes in order."""
     spec = CellSpec("loop_masks", args.task, args.setting, 0, args.episodes, f"checkpoints/{args.task}/policy.pt", "",
                     f"checkpoints/{args.task}/annotation", "tabletop",
-                    sim_parameters={"seed": str(args.seed), "clock_mode": args.clock, "publish_sim_truth": "true"},
+                    sim_parameters={**(FAULTS[args.fault] if args.fault else {}), "seed": str(args.seed),
+                                    "clock_mode": args.clock, "publish_sim_truth": "true"},
                     policy_parameters={"clock_mode": args.clock}, graph="config/graphs/closed_loop_recorded.yaml",
                     media_dir=str(out))
     command = spec.launch_command(resolve_executable("groot_common", "groot_launch"), REPO)
@@ -83,9 +85,13 @@ def main() -> None:
     parser.add_argument("--clock", default="realtime", choices=["lockstep", "realtime"])
     parser.add_argument("--seed", type=int, default=100000, help="simulator seed of the first episode")
     parser.add_argument("--episodes", type=int, default=4)
+    parser.add_argument("--fault", choices=sorted(FAULTS),
+                        help="a deployment fault, as groot_eval --fault sets it on the stand-in")
     parser.add_argument("--keep", type=Path, help="keep the bags in this folder")
     parser.add_argument("--name", help="results name (default loop_masks_TASK_SETTING_CLOCK)")
     args = parser.parse_args()
+    if args.fault in REALTIME_FAULTS and args.clock != "realtime":
+        parser.error(f"--fault {args.fault} needs --clock realtime")
     object_ids = TASKS[args.task].object_ids
     with tempfile.TemporaryDirectory() as scratch:
         out = args.keep or Path(scratch) / "bags"
@@ -101,9 +107,12 @@ def main() -> None:
         + " |\n|---|---|---|" + "---|" * len(object_ids) + "\n")
     table += "\n".join(f"| {r['episode']} | {r.get('success', '?')} | {r['frames']} of {r['truth_frames']} | "
                        + " | ".join(cell(r, k) for k in object_ids) + " |" for r in rows)
-    save_results("loop_masks", args.name or f"loop_masks_{args.task}_{args.setting}_{args.clock}",
-                 f"The closed loop's own masks against the simulator's ({args.task}, {args.setting}, {args.clock})",
-                 table, task=args.task, setting=args.setting, clock=args.clock, seed=args.seed, rows=rows)
+    fault = f"_{args.fault}" if args.fault else ""
+    save_results("loop_masks", args.name or f"loop_masks_{args.task}_{args.setting}_{args.clock}{fault}",
+                 f"The closed loop's own masks against the simulator's ({args.task}, {args.setting}, {args.clock}"
+                 f"{', ' + args.fault if args.fault else ''})",
+                 table, task=args.task, setting=args.setting, clock=args.clock, fault=args.fault, seed=args.seed,
+                 rows=rows)
 
 
 if __name__ == "__main__":

@@ -12,10 +12,14 @@ Results: bench/results/vos/vos.{json,md} and vos_overlays.png.
 (``checkpoints/<task>/annotation``, a canonical frame, no clutter), carried into the episode's camera pose, the
 objects searched for over the table; every frame is scored, the first included, and the first frame gives the
 correct-object rate: the share of (episode, object) primings whose first mask overlaps the object's true mask
-with IoU >= 0.5 (not a look-alike's, not nothing). Results: vos_annotation.*.
+with IoU >= 0.5 (not a look-alike's, not nothing). As in vos_node, an episode whose objects' colours are not
+on the table is primed through the correspondence model instead (``groot_perception.vos.priming``; the table
+counts those episodes and times the first frame); ``--colour-only`` leaves that out (vos_node
+``correspond_new_instances:=false``). Frames per second are over the frames after the first. Results:
+vos_annotation.*.
 
     .venv/bin/python bench/vos_bench.py [--episodes 3] [--tasks stack pick_place_can] [--settings ...]
-        [--prime first-frame|annotation] [--name NAME]
+        [--prime first-frame|annotation] [--colour-only] [--name NAME]
     .venv/bin/python bench/vos_bench.py --tasks lift stack --settings lookalike-clutter --prime annotation \
         --episodes 10 --name vos_lookalike [--seed 600] [--sim lookalike_delta_e=10 lookalikes=6]
     .venv/bin/python bench/vos_bench.py --tasks libero_moka_pot --settings canonical camera-easy camera-hard \
@@ -38,12 +42,13 @@ from tqdm import tqdm
 from groot_common import topics
 from groot_perception.annotation import iou, load_annotation, palette_image
 from groot_common.bags import deserialize, iter_messages
-from groot_common.camera import CameraIntrinsics
 from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, image_to_array, joint_positions,
                                        stamp_to_ns, transform_to_matrix)
 from groot_common.runtime import resolve_executable, ros_child_environment
 from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from groot_perception.robot_model import robot_mask
+from groot_perception.correspondence import Correspondence
+from groot_perception.vos.priming import first_frame
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
 
 REPO = Path(__file__).resolve().parents[1]
@@ -102,33 +107,41 @@ def robot_pixels(frame, camera, use: bool):
     return robot_mask(frame["depth"], frame["intrinsics"], camera, *frame["joints"]) if use else None
 
 
-def evaluate(frames, object_ids, annotation=None, camera=None, use_robot_model=False):
+def evaluate(frames, object_ids, annotation=None, camera=None, use_robot_model=False, correspondence=None):
     """IoU per object over the episode; primed on its first frame's true mask, or on ``annotation`` (then
-    carried into ``camera``, the episode's T_base_camera, and every frame scored). Also returns the scored
-    frames, which ``outputs`` follow. ``use_robot_model``: the tracker is told which pixels the arm's joint
-    states put the arm on (timed with it)."""
-    if annotation is not None:
-        vos = tabletop_from_annotation(annotation, camera)
-        scored = frames
-    else:
-        vos = TabletopVos()
-        first = frames[0]
-        vos.reset(first["rgb"], first["depth"], first["truth"], intrinsics=first["intrinsics"])
-        scored = frames[1:]
+    carried into ``camera``, the episode's T_base_camera, and every frame scored), as vos_node does: the first
+    frame searched by colour, and primed by ``correspondence`` instead where an object's colours are not on the
+    table (:mod:`groot_perception.vos.priming`). Also returns the scored frames, which ``outputs`` follow, the
+    first frame's time (s) and whether the correspondence primed it. ``use_robot_model``: the tracker is told which
+    pixels the arm's joint states put the arm on (timed with it). ``times``: the frames after the first."""
     scores = {k: [] for k in object_ids}
     visible = {k: [] for k in object_ids}
     times, outputs = [], []
-    for frame in scored:
+    first = frames[0]
+    start = time.perf_counter()
+    if annotation is not None:
+        primed = first_frame(tabletop_from_annotation(annotation, camera), correspondence, first["rgb"],
+                             first["depth"], first["intrinsics"], T_base_camera=camera,
+                             robot_pixels=robot_pixels(first, camera, use_robot_model))
+        vos, scored, outputs = primed.vos, frames, [primed.mask]
+        by_correspondence = primed.correspondence is not None
+    else:
+        vos = TabletopVos()
+        vos.reset(first["rgb"], first["depth"], first["truth"], intrinsics=first["intrinsics"])
+        scored, by_correspondence = frames[1:], False
+    first_s = time.perf_counter() - start
+    for frame in scored[len(outputs):]:
         start = time.perf_counter()
         out = vos.step(frame["rgb"], frame["depth"], robot_pixels=robot_pixels(frame, camera, use_robot_model))
         times.append(time.perf_counter() - start)
         outputs.append(out)
+    for frame, out in zip(scored, outputs):
         for k in object_ids:
             score = iou(out == k, frame["truth"] == k)
             scores[k].append(score)
             if (frame["truth"] == k).sum() >= VISIBLE_PIXELS:
                 visible[k].append(score)
-    return scores, visible, times, outputs, scored
+    return scores, visible, times, outputs, scored, first_s, by_correspondence
 
 
 def speed_at(frames, width, height, repeats=60):
@@ -156,6 +169,9 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", default=SETTINGS)
     parser.add_argument("--prime", choices=("first-frame", "annotation"), default="first-frame",
                         help="prime on each episode's first true mask, or on checkpoints/<task>/annotation")
+    parser.add_argument("--colour-only", action="store_true",
+                        help="--prime annotation without the correspondence model for new instances (vos_node "
+                             "correspond_new_instances false)")
     parser.add_argument("--robot-model", action="store_true",
                         help="tell the tracker the arm's pixels from its joint states (groot_perception.robot_model)")
     parser.add_argument("--seed", type=int, default=500,
@@ -173,17 +189,21 @@ def main() -> None:
             if not folder.is_dir():
                 sys.exit(f"--prime annotation: no annotation for task {task!r} at {folder} (shipped for lift, stack)")
             annotations[task] = load_annotation(folder)
+    correspondences = {} if args.prime != "annotation" or args.colour_only else {
+        task: Correspondence.from_annotation(annotation) for task, annotation in annotations.items()}
     rows, overlays = [], []
     jobs = [(t, s) for t in args.tasks for s in args.settings]
     for index, (task, setting) in enumerate(tqdm(jobs, desc="collect + evaluate")):
         folder = collect(task, setting, args.episodes, 140 + index, args.seed, args.sim)
         bags = sorted(p for p in folder.iterdir() if (p / "metadata.yaml").is_file())[: args.episodes]
-        per_object, per_object_visible, all_times, first_correct = {}, {}, [], []
+        per_object, per_object_visible, all_times, first_correct, first_times, by_shape = {}, {}, [], [], [], 0
         for bag in bags:
             frames, camera = load_frames(bag)
             object_ids = [k for k in np.unique(frames[0]["truth"]) if 0 < k < frames[0]["truth"].max()]
-            scores, visible, times, outputs, scored = evaluate(frames, object_ids, annotations.get(task), camera,
-                                                               args.robot_model)
+            scores, visible, times, outputs, scored, first_s, by_correspondence = evaluate(
+                frames, object_ids, annotations.get(task), camera, args.robot_model, correspondences.get(task))
+            first_times.append(first_s)
+            by_shape += by_correspondence
             for k in object_ids:
                 per_object.setdefault(int(k), []).extend(scores[k])
                 per_object_visible.setdefault(int(k), []).extend(visible[k])
@@ -203,6 +223,9 @@ def main() -> None:
                      "iou_visible": {k: float(np.mean(v)) for k, v in per_object_visible.items()},
                      "iou_min": {k: float(np.min(v)) for k, v in per_object.items()},
                      "first_frame_correct": float(np.mean(first_correct)) if first_correct else None,
+                     "primed_by_correspondence": by_shape,
+                     "first_frame_ms_median": float(np.median(first_times) * 1e3),
+                     "first_frame_ms_max": float(np.max(first_times) * 1e3),
                      "fps_224": 1.0 / float(np.median(all_times)),
                      "ms_p99_224": float(np.percentile(all_times, 99) * 1e3)})
     sample, _ = load_frames(sorted(p for p in collect(args.tasks[0], args.settings[0], args.episodes, 140,
@@ -210,21 +233,26 @@ def main() -> None:
                                    if (p / "metadata.yaml").is_file())[0])
     fps_640 = speed_at(sample, 640, 480)
     table = ("| task | setting | frames | IoU per object, all frames | IoU, frames with >= 50 px visible | "
-             "first frame correct | fps 224 (p99 ms) |\n|---|---|---|---|---|---|---|\n")
+             "first frame correct (primed by shape) | first frame ms (max) | fps 224 (p99 ms) |\n"
+             "|---|---|---|---|---|---|---|---|\n")
     table += "\n".join(
         f"| {r['task']} | {r['setting']} | {r['frames']} | "
         + ", ".join(f"{v:.3f}" for v in r["iou_all"].values()) + " | "
         + ", ".join(f"{v:.3f}" for v in r["iou_visible"].values()) + " | "
-        + (f"{100 * r['first_frame_correct']:.0f} %" if r["first_frame_correct"] is not None else "—")
+        + (f"{100 * r['first_frame_correct']:.0f} % ({r['primed_by_correspondence']} of {r['episodes']})"
+           if r["first_frame_correct"] is not None else "—")
+        + f" | {r['first_frame_ms_median']:.0f} ({r['first_frame_ms_max']:.0f})"
         + f" | {r['fps_224']:.0f} ({r['ms_p99_224']:.1f}) |" for r in rows)
     table += f"\n\ntabletop at 640x480: {fps_640:.0f} frames/s (median)."
     name = args.name or ("vos" if args.prime == "first-frame" else "vos_annotation")
     primed = ("primed with the first frame's true mask" if args.prime == "first-frame" else
-              "primed on the shipped training annotation, as in the closed loop")
+              "primed on the shipped training annotation, as in the closed loop" + (
+                  ", colours only" if args.colour_only else ""))
     if args.robot_model:
         primed += "; the arm's pixels from its joint states"
     save_results("vos", name, f"Weight-free tabletop VOS vs simulator masks ({primed})", table, backend="tabletop",
-                 prime=args.prime, robot_model=args.robot_model, rows=rows, fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
+                 prime=args.prime, colour_only=args.colour_only, robot_model=args.robot_model, rows=rows,
+                 fps_640x480=fps_640, visible_pixels=VISIBLE_PIXELS)
     if overlays:
         width = max(o.shape[1] for _, o in overlays)
         canvas = [cv2.putText(np.pad(o, ((24, 0), (0, width - o.shape[1]), (0, 0))), title, (4, 17),

@@ -38,6 +38,9 @@ for name, camera in (("canonical", {}), ("camera-hard", dict(camera_yaw_deg=CAME
     o = task.reset(seed=21)
     out.update({f"{name}_rgb": o.rgb, f"{name}_depth": o.depth_m, f"{name}_masks": o.masks,
                 f"{name}_T": task.camera_pose_base()})
+task.set_perturbation(perturbation_for("new-object"))
+o = task.reset(seed=509)   # the smaller box behind the larger one, its foot out of sight
+out.update({"behind_rgb": o.rgb, "behind_depth": o.depth_m, "behind_masks": o.masks, "behind_T": task.camera_pose_base()})
 np.savez(sys.argv[1], **out)
 """
 
@@ -46,7 +49,7 @@ np.savez(sys.argv[1], **out)
 def scenes(tmp_path_factory):
     """A canonical stack frame annotated with the simulator's masks (the reference) and two new-object scenes:
     groot_eval's new-object instances among cylinder and ball distractors, seen from the canonical camera and
-    from camera-hard. Rendered in a child process: a second MuJoCo GL context alive in a test worker breaks the
+    from camera-hard; and a third, ``behind``, with one new instance standing behind the other. Rendered in a child process: a second MuJoCo GL context alive in a test worker breaks the
     renders of the other sim tests there."""
     import sys
     from types import SimpleNamespace
@@ -59,7 +62,7 @@ def scenes(tmp_path_factory):
                               NAMES, depth_mm=np.round(data["ref_depth"] * 1000).astype(np.uint16),
                               intrinsics_k=intrinsics.k, extra={"T_base_camera": data["ref_T"].reshape(-1).tolist()})
     new = {name: (SimpleNamespace(rgb=data[f"{name}_rgb"], depth_m=data[f"{name}_depth"], masks=data[f"{name}_masks"]),
-                  data[f"{name}_T"]) for name in ("canonical", "camera-hard")}
+                  data[f"{name}_T"]) for name in ("canonical", "camera-hard", "behind")}
     return folder, intrinsics, new
 
 
@@ -75,6 +78,52 @@ def test_new_instances_are_found_among_distractors(scenes, camera):
     assert not result.ambiguous
     assert result.robot_id == 3 and (result.labels == 3).any()   # the gripper, never a proposal
     assert result.timings_ms["total"] < 5000
+
+
+
+@pytest.mark.parametrize("camera", ["canonical", "camera-hard"])
+def test_an_episode_of_new_instances_is_primed_by_shape_and_one_of_known_colours_by_colour(scenes, camera):
+    """vos_node's first frame (groot_perception.vos.priming): the recoloured, resized cubes match none of the
+    annotation's colours, so the correspondence model primes the tracker; the annotation's own cubes, wherever
+    the tracker thinks they stand, are found by colour and the correspondence model is not used."""
+    from groot_common.messages import depth_to_metres
+    from groot_perception.vos.priming import first_frame
+    from groot_perception.vos.tabletop import tabletop_from_annotation
+    folder, intrinsics, new = scenes
+    annotation = load_annotation(folder)
+    correspondence = Correspondence.from_annotation(annotation)
+    observation, extrinsics = new[camera]
+    colour_only = first_frame(tabletop_from_annotation(annotation, extrinsics), None, observation.rgb,
+                              observation.depth_m, intrinsics, T_base_camera=extrinsics)
+    assert colour_only.new_instances == [1, 2] and colour_only.primed_by == "annotation"
+    primed = first_frame(tabletop_from_annotation(annotation, extrinsics), correspondence, observation.rgb,
+                         observation.depth_m, intrinsics, T_base_camera=extrinsics)
+    assert primed.primed_by == "correspondence" and primed.new_instances == [1, 2]
+    for object_id in (1, 2):
+        assert iou(primed.mask == object_id, observation.masks == object_id) >= 0.9, primed.correspondence.describe()
+        assert iou(primed.vos.step(observation.rgb, observation.depth_m) == object_id,
+                   observation.masks == object_id) >= 0.9   # and it tracks them from there
+    known = first_frame(tabletop_from_annotation(annotation, annotation.T_base_camera), correspondence,
+                        annotation.frame, depth_to_metres(annotation.depth_mm, "16UC1"), intrinsics)
+    assert known.primed_by == "annotation" and known.new_instances == []
+    for object_id in (1, 2):
+        assert iou(known.mask == object_id, annotation.labels == object_id) >= 0.9
+
+@pytest.mark.parametrize("hidden_foot", [True, False], ids=["hidden-foot-stands", "floating-is-robot"])
+def test_a_box_behind_another_its_foot_out_of_sight_is_a_candidate_not_the_robot(scenes, hidden_foot, monkeypatch):
+    """What floats over the table is the robot — unless something standing in front of it hides its foot: without
+    that rule the box behind is no candidate at all and neither cube is found."""
+    import groot_perception.correspondence as correspondence
+    if not hidden_foot:
+        monkeypatch.setattr(correspondence, "HIDDEN_SHARE", 1.0)
+    folder, intrinsics, new = scenes
+    observation, extrinsics = new["behind"]
+    result = Correspondence.from_annotation(load_annotation(folder)).find(
+        observation.rgb, observation.depth_m, intrinsics, T_base_camera=extrinsics)
+    found = [iou(result.labels == object_id, observation.masks == object_id) >= 0.9 for object_id in (1, 2)]
+    assert all(found) if hidden_foot else not any(found), result.describe()
+    if hidden_foot:
+        assert not np.any(result.labels[observation.masks == 1] == 3)
 
 
 def segment(height, long_side, short_side, fill=1.0, chroma=(150.0, 140.0), _count=[0]):
@@ -161,10 +210,15 @@ def test_groot_correspond_annotates_another_recorded_scene(tmp_path):
     assert missing.returncode == 2 and "not found" in missing.stderr
 
 
-def test_vos_node_correspond_service_reprimes_on_the_new_scene(scenes, ros_context, spawn_node):
+@pytest.mark.parametrize("by_shape", [True, False], ids=["new-instances-by-shape", "colour-only"])
+def test_vos_node_correspond_service_reprimes_on_the_new_scene(scenes, ros_context, spawn_node, by_shape):
+    """The episode's first frame of new instances: primed through the correspondence model by default
+    (correspond_new_instances), else tracked on the colour search's guess with a warning; ~/correspond re-primes
+    on the latest frame either way."""
     folder, intrinsics, new = scenes
     observation, extrinsics = new["canonical"]
-    vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(folder)})
+    vos = spawn_node("groot_perception", "vos_node", parameters={"annotation": str(folder),
+                                                                 "correspond_new_instances": by_shape})
     node = Node("probe", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
@@ -190,7 +244,13 @@ def test_vos_node_correspond_service_reprimes_on_the_new_scene(scenes, ros_conte
         from groot_common.messages import image_to_array
         return image_to_array(masks[stamp_ns])
 
-    send(10**9)
+    first = send(10**9)
+    if by_shape:
+        assert "primed through the correspondence model" in vos.output()
+        for object_id in (1, 2):
+            assert iou(first == object_id, observation.masks == object_id) > 0.9, vos.output()
+    else:
+        assert "none of their colours on the table; tracking the colour search's best guess" in vos.output()
     future = client.call_async(Trigger.Request())
     assert spin_until(executor, future.done, timeout=30), vos.output()
     assert future.result().success, future.result().message

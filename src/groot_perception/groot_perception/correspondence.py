@@ -53,6 +53,11 @@ MIN_SEGMENT_PIXELS = 20
 RESTING_BOTTOM_M = 0.035      # a segment whose lowest points are higher does not stand on the table (objects may
 #                               still be dropping the last centimetre onto it in a first frame)
 MAX_PROPOSALS = 16
+HIDING_M = 0.02               # a neighbour this much nearer to the camera than a region hides part of it
+HIDING_RING_PX = 3            # ... looked for this far around the region's outline
+HIDDEN_SHARE = 0.15           # a 3-D cluster with this share of its outline hidden stands behind something, its
+#                               foot out of sight: stack new-object's cube behind the other 0.20, the arm over the
+#                               table 0.09 (a part of one object in front of another 0.15: not a cluster)
 # Matching costs: one unit ≈ a 2.7× change of one side (|ln| of the ratio).
 W_SIZE = 1.0
 W_RELATIVE = 1.0
@@ -76,6 +81,17 @@ class SceneGeometry:
     table: TableExtent
     normal: np.ndarray
     offset: float
+    depth_jump: np.ndarray    # (H, W) bool: a neighbour's point lies more than DEPTH_EDGE_M away (either side)
+
+
+def _mark_both_sides(mask: np.ndarray, jump: np.ndarray, axis: int) -> None:
+    """Mark in ``mask`` both pixels of every neighbour pair along ``axis`` where ``jump`` (np.diff's shape) holds."""
+    if axis == 0:
+        mask[1:] |= jump
+        mask[:-1] |= jump
+    else:
+        mask[:, 1:] |= jump
+        mask[:, :-1] |= jump
 
 
 def scene_geometry(depth_m: np.ndarray, intrinsics: CameraIntrinsics, *, exclude: Optional[np.ndarray] = None,
@@ -110,7 +126,10 @@ def scene_geometry(depth_m: np.ndarray, intrinsics: CameraIntrinsics, *, exclude
     table = TableExtent.from_points(normal, points[components == largest])
     over = np.zeros((h, w), bool)
     over[valid] = table.contains(points[valid])
-    return SceneGeometry(points, valid, height, over, table, normal, float(offset))
+    depth_jump = np.zeros((h, w), bool)
+    for axis in (0, 1):
+        _mark_both_sides(depth_jump, np.linalg.norm(np.diff(points, axis=axis), axis=-1) > DEPTH_EDGE_M, axis)
+    return SceneGeometry(points, valid, height, over, table, normal, float(offset), depth_jump)
 
 
 @dataclass
@@ -142,6 +161,11 @@ def describe_segment(mask: np.ndarray, lab: np.ndarray, geometry: SceneGeometry)
     usable = mask & geometry.valid & (np.nan_to_num(geometry.height, nan=-1.0) > RIM_M)
     if usable.sum() < MIN_SEGMENT_PIXELS:
         return None
+    # Not the pixels at depth jumps: on an outline against what stands in front, half of them are the front
+    # object's and would widen the footprint of the one behind.
+    inner = usable & ~geometry.depth_jump
+    if inner.sum() >= MIN_SEGMENT_PIXELS:
+        usable = inner
     points = geometry.points[usable]
     heights = geometry.height[usable]
     uv = geometry.table.plane_coordinates(points).astype(np.float32)
@@ -162,6 +186,21 @@ def describe_segment(mask: np.ndarray, lab: np.ndarray, geometry: SceneGeometry)
                    footprint_m=(float(long_side), float(short_side)), fill=min(fill, 1.0),
                    chroma=np.median(lab[usable][:, 1:3].astype(np.float32), axis=0),
                    bottom_m=float(np.percentile(heights, 3)), centroid=points.mean(0))
+
+
+def hidden_outline(mask: np.ndarray, geometry: SceneGeometry) -> float:
+    """The share of the ring around ``mask`` that is something standing on the table nearer to the camera than the
+    region (its median depth): what stands in front of it and hides part of it (its foot, a side), so that its
+    visible footprint is cut and its bottom seems to float. (The table in front of an object is not.)"""
+    usable = mask & geometry.valid
+    if not usable.any():
+        return 0.0
+    kernel = np.ones((2 * HIDING_RING_PX + 1,) * 2, np.uint8)
+    ring = (cv2.dilate(mask.astype(np.uint8), kernel) > 0) & ~mask
+    z = geometry.points[..., 2]
+    standing = geometry.valid & (np.nan_to_num(geometry.height, nan=-1.0) > ABOVE_TABLE_M)
+    hiding = ring & standing & (z < np.median(z[usable]) - HIDING_M)
+    return float(hiding.sum() / max(int(ring.sum()), 1))
 
 
 # --- proposals ---------------------------------------------------------------------------------------------
@@ -185,8 +224,8 @@ class DepthProposals:
         lab = cv2.cvtColor(frame, cv2.COLOR_RGB2LAB)
         a, b = lab[..., 1].astype(np.float32) - 128, lab[..., 2].astype(np.float32) - 128
         saturation, hue = np.hypot(a, b), np.arctan2(b, a)
-        edge = np.zeros(core.shape, bool)
-        depth_edge = np.zeros(core.shape, bool)
+        depth_edge = geometry.depth_jump
+        edge = depth_edge.copy()
         for axis in (0, 1):
             # Faces of one object differ in shading (lightness, saturation), two objects in hue — or, when one is
             # grey or white, in saturation by much more than shading gives.
@@ -195,14 +234,7 @@ class DepthProposals:
                                         saturation[:-1] if axis == 0 else saturation[:, :-1]) > SATURATED
             colour_jump = (both_saturated & (turn > HUE_EDGE_RAD)) | (np.abs(np.diff(saturation, axis=axis))
                                                                       > SATURATION_EDGE)
-            depth_jump = np.linalg.norm(np.diff(geometry.points, axis=axis), axis=-1) > DEPTH_EDGE_M
-            for mask, jump in ((edge, colour_jump | depth_jump), (depth_edge, depth_jump)):
-                if axis == 0:
-                    mask[1:] |= jump
-                    mask[:-1] |= jump
-                else:
-                    mask[:, 1:] |= jump
-                    mask[:, :-1] |= jump
+            _mark_both_sides(edge, colour_jump, axis)
         count, components, stats, _ = cv2.connectedComponentsWithStats((core & ~edge).astype(np.uint8),
                                                                          connectivity=4)
         markers = np.zeros(core.shape, np.int32)
@@ -251,7 +283,9 @@ class DepthProposals:
         resting_cluster = {}
         for c in set(cluster_of):
             heights = h[(clusters == c) & rim] if c > 0 else np.array([])
-            resting_cluster[c] = heights.size > 0 and np.percentile(heights, 3) <= RESTING_BOTTOM_M
+            # Its foot on the table, or hidden behind something standing in front of it (a box behind a box)
+            resting_cluster[c] = heights.size > 0 and (np.percentile(heights, 3) <= RESTING_BOTTOM_M or hidden_outline(
+                (clusters == c) & rim, geometry) >= HIDDEN_SHARE)
         proposals, robot = [], np.zeros(core.shape, bool)
         for i, region in joined.items():
             segment = describe_segment(region, lab, geometry)

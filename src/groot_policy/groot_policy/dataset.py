@@ -28,6 +28,7 @@ from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
 from groot_perception.robot_model import robot_mask
 from groot_common.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
+from groot_perception.vos.priming import annotation_correspondence, first_frame
 from groot_perception.vos.tabletop import tabletop_from_annotation
 from groot_policy.processing import baseline_images, gripper_opening
 
@@ -264,7 +265,8 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
                              f"{first['rgb'].shape[1]}x{first['rgb'].shape[0]}: expected the same resolution (convert "
                              f"with --width {annotation.frame.shape[1]} --height {annotation.frame.shape[0]}, the "
                              f"annotation's size, or annotate a frame of the bags' size)")
-        # another demo: its objects stand elsewhere (found by appearance first), maybe seen from another view
+        # another demo: its objects stand elsewhere (found by appearance first, or by shape where their colours
+        # are not on the table: groot_perception.vos.priming, as vos_node primes), maybe seen from another view
         vos = tabletop_from_annotation(annotation, T)
     else:
         raise ValueError(f"VOS backend {backend!r}: expected tabletop or oracle")
@@ -274,9 +276,14 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
         f = frames[s]
         if backend == "oracle":
             vos.feed(s, f["sim_masks"])
-        if robot_model == "panda" and backend == "tabletop":   # as vos_node robot_model panda does live
-            masks = vos.step(f["rgb"], f["depth"], stamp_ns=s,
-                             robot_pixels=robot_mask(f["depth"], f["intrinsics"], T, f["joints"], f["fingers"]))
+        robot = (robot_mask(f["depth"], f["intrinsics"], T, f["joints"], f["fingers"])   # as vos_node robot_model
+                 if robot_model == "panda" and backend == "tabletop" else None)      # panda does live
+        if backend == "tabletop" and s == stamps[0]:
+            primed = first_frame(vos, annotation_correspondence(annotation), f["rgb"], f["depth"], f["intrinsics"],
+                                 T_base_camera=T, robot_pixels=robot)
+            vos, masks = primed.vos, primed.mask
+        elif robot is not None:
+            masks = vos.step(f["rgb"], f["depth"], stamp_ns=s, robot_pixels=robot)
         else:
             masks = vos.step(f["rgb"], f["depth"], stamp_ns=s)
         points.append(object_points(f["depth"], masks, f["intrinsics"], T, object_ids, workspace=workspace,

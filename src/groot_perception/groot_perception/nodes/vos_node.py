@@ -17,7 +17,9 @@ folder beside the original (``<annotation>_correspond_<stamp>``, with ``correspo
 result is refused with both candidates named and nothing changes. With ``correspond_on_episode`` every episode
 is primed that way on its first frame (an ambiguous object is then logged as a warning and the best guess used).
 Primed on the annotation, the tabletop tracker searches each episode's first frame for every object on colour
-distribution, height over the table and position, and an object a look-alike nearly matches is logged as a warning.
+distribution, height over the table and position, and an object a look-alike nearly matches is logged as a warning;
+where an object's colours are nowhere on the table (another instance of it), ``correspond_new_instances`` (default)
+primes that episode through the correspondence model instead (:mod:`groot_perception.vos.priming`).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from groot_common.runtime import describe, node_main
 from groot_common.diagnostics import SyncMonitor
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.vos.cutie import MODELS as CUTIE_MODELS
+from groot_perception.vos.priming import first_frame
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
 from groot_perception.vos.cutie import CutieVos
 
@@ -74,6 +77,10 @@ class VosNode(Node):
             "instead of on the annotation frame", read_only=True)).value
         if self.correspond_on_episode and self.backend_name == "oracle":
             raise ValueError("vos_node: correspond_on_episode needs a tracking backend (tabletop or cutie), not oracle")
+        self.correspond_new_instances = p("correspond_new_instances", True, describe(
+            "backend tabletop: where an object's colours are nowhere on an episode's first frame (another instance "
+            "of it), prime that episode through the correspondence model instead of on the annotation's colours",
+            read_only=True)).value
         self.matcher_name = p("correspondence_matcher", "geometry", describe(
             f"correspondence matching: {' | '.join(MATCHERS)} (dinov2 needs dinov2_checkpoint)", read_only=True)).value
         self.dinov2_checkpoint = p("dinov2_checkpoint", "", describe(
@@ -147,6 +154,40 @@ class VosNode(Node):
             self.backend = TabletopVos(robot_id=self.annotation.robot_id)
         self.backend.reset(color, depth, labels, intrinsics=intrinsics)
         self.primed = True
+
+    def segment_first_frame(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics, robot) -> np.ndarray:
+        """An episode's first frame, the tracker primed on the annotation: searched by colour, primed through the
+        correspondence model where an object's colours are not on the table (:mod:`groot_perception.vos.priming`);
+        a look-alike that nearly matches an object, and which way the episode was primed, are logged."""
+        log = self.get_logger()
+        correspondence = None
+        if self.correspond_new_instances:
+            try:
+                if self._correspondence is None:
+                    self._correspondence = self.correspondence_model()
+                correspondence = self._correspondence
+            except ValueError as error:   # an annotation it cannot measure: the colour search stands
+                log.error(f"correspondence model: {error}; new instances are searched by colour only",
+                          throttle_duration_sec=THROTTLE_S)
+        result = first_frame(self.backend, correspondence, color, depth, intrinsics,
+                             T_base_camera=self.T_base_camera, robot_pixels=robot)
+        self.backend = result.vos
+        names = ", ".join(repr(self.annotation.names[i - 1]) for i in result.new_instances)
+        if result.correspondence is not None:
+            log.info(f"{names}: none of their colours on the table (another instance?): primed through the "
+                     f"correspondence model ({result.correspondence.timings_ms['total']:.0f} ms): "
+                     f"{result.correspondence.describe()}")
+            if result.correspondence.ambiguous:
+                log.warning(f"correspondence ambiguous for {', '.join(result.correspondence.ambiguous)}; using the "
+                            f"best guess")
+        elif result.new_instances:
+            log.warning(f"{names}: none of their colours on the table; tracking the colour search's best guess"
+                        + (f" (correspondence failed: {result.error})" if result.error else ""))
+        for obj in self.backend.unsure():
+            log.warning(f"{self.annotation.names[obj.object_id - 1]!r} (id {obj.object_id}): a look-alike "
+                        f"scores within {100 * (1 - obj.search_margin):.0f} % of it on colour, height and "
+                        f"position; tracking the best guess (check the overlay, or move the look-alike)")
+        return result.mask
 
     def correspondence_model(self) -> Correspondence:
         return Correspondence.from_annotation(self.annotation,
@@ -280,13 +321,11 @@ class VosNode(Node):
             start = time.perf_counter()
             stamp_ns = stamp_to_ns(color_msg.header.stamp)
             robot = self.robot_pixels(depth, intrinsics, stamp_ns)
-            mask = (self.backend.step(color, depth, stamp_ns=stamp_ns) if robot is None else
-                    self.backend.step(color, depth, stamp_ns=stamp_ns, robot_pixels=robot))
-            if first_frame and isinstance(self.backend, TabletopVos):
-                for obj in self.backend.unsure():
-                    log.warning(f"{self.annotation.names[obj.object_id - 1]!r} (id {obj.object_id}): a look-alike "
-                                f"scores within {100 * (1 - obj.search_margin):.0f} % of it on colour, height and "
-                                f"position; tracking the best guess (check the overlay, or move the look-alike)")
+            if first_frame and isinstance(self.backend, TabletopVos) and not self.correspond_on_episode:
+                mask = self.segment_first_frame(color, depth, intrinsics, robot)
+            else:
+                mask = (self.backend.step(color, depth, stamp_ns=stamp_ns) if robot is None else
+                        self.backend.step(color, depth, stamp_ns=stamp_ns, robot_pixels=robot))
             if mask.shape != color.shape[:2]:   # the simulator's masks are at the camera resolution
                 mask = crop_resize(mask, color.shape[1], color.shape[0], nearest=True)
             self.frame_ms.append((time.perf_counter() - start) * 1e3)
