@@ -4,6 +4,10 @@
 # Idempotent and fast when nothing changed: each step is skipped when its stamp is newer than its inputs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# One set-up at a time: two make targets started together (make eval beside make reproduce) each reinstalled the
+# same packages and left the venv without one of them (groot_policy, measured).
+exec 9>.setup.lock
+if command -v flock >/dev/null; then flock 9; fi
 VENV=${VENV:-.venv}
 PYTHON=${PYTHON:-python3}
 
