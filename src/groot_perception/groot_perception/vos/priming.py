@@ -5,7 +5,7 @@ correspondence model's shape match (:mod:`groot_perception.correspondence`).
 The two fail in opposite places, so each decides where the other cannot. The colour search tells a cube from its
 look-alike 20 CIELAB ΔE away (sizes within 20 %), which shape alone cannot (the correspondence model primes lift
 look-alike clutter right in 6 of 10 episodes, the colour search in 10 of 10); shape finds a recoloured, resized
-instance whose colours match nothing (stack new-object: first frames right 90 % against 50 %). An object's colour
+instance whose colours match nothing (stack new-object: first frames right 100 % against 50 %). An object's colour
 match on the first frame (Bhattacharyya coefficient of its best candidate against the annotation) separates the
 cases by a wide gap in the stand-ins' episodes: 0.09-0.12 for a new instance, 0.74-1.03 in every other setting
 (``bench/vos_bench.py``), whence :data:`NEW_INSTANCE_COLOUR`.
