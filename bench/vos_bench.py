@@ -29,6 +29,7 @@ vos_annotation.*.
 from __future__ import annotations
 
 import argparse
+import functools
 import subprocess
 import sys
 import time
@@ -189,8 +190,9 @@ def main() -> None:
             if not folder.is_dir():
                 sys.exit(f"--prime annotation: no annotation for task {task!r} at {folder} (shipped for lift, stack)")
             annotations[task] = load_annotation(folder)
-    correspondences = {} if args.prime != "annotation" or args.colour_only else {
-        task: Correspondence.from_annotation(annotation) for task, annotation in annotations.items()}
+    correspondences = {} if args.prime != "annotation" or args.colour_only else {   # made once, when first needed
+        task: functools.cache(functools.partial(Correspondence.from_annotation, annotation))
+        for task, annotation in annotations.items()}
     rows, overlays = [], []
     jobs = [(t, s) for t in args.tasks for s in args.settings]
     for index, (task, setting) in enumerate(tqdm(jobs, desc="collect + evaluate")):

@@ -96,14 +96,14 @@ def test_an_episode_of_new_instances_is_primed_by_shape_and_one_of_known_colours
     colour_only = first_frame(tabletop_from_annotation(annotation, extrinsics), None, observation.rgb,
                               observation.depth_m, intrinsics, T_base_camera=extrinsics)
     assert colour_only.new_instances == [1, 2] and colour_only.primed_by == "annotation"
-    primed = first_frame(tabletop_from_annotation(annotation, extrinsics), correspondence, observation.rgb,
+    primed = first_frame(tabletop_from_annotation(annotation, extrinsics), lambda: correspondence, observation.rgb,
                          observation.depth_m, intrinsics, T_base_camera=extrinsics)
     assert primed.primed_by == "correspondence" and primed.new_instances == [1, 2]
     for object_id in (1, 2):
         assert iou(primed.mask == object_id, observation.masks == object_id) >= 0.9, primed.correspondence.describe()
         assert iou(primed.vos.step(observation.rgb, observation.depth_m) == object_id,
                    observation.masks == object_id) >= 0.9   # and it tracks them from there
-    known = first_frame(tabletop_from_annotation(annotation, annotation.T_base_camera), correspondence,
+    known = first_frame(tabletop_from_annotation(annotation, annotation.T_base_camera), lambda: correspondence,
                         annotation.frame, depth_to_metres(annotation.depth_mm, "16UC1"), intrinsics)
     assert known.primed_by == "annotation" and known.new_instances == []
     for object_id in (1, 2):

@@ -28,7 +28,8 @@ from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
 from groot_perception.robot_model import robot_mask
 from groot_common.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
-from groot_perception.vos.priming import annotation_correspondence, first_frame
+from groot_perception.correspondence import Correspondence
+from groot_perception.vos.priming import first_frame
 from groot_perception.vos.tabletop import tabletop_from_annotation
 from groot_policy.processing import baseline_images, gripper_opening
 
@@ -279,8 +280,8 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
         robot = (robot_mask(f["depth"], f["intrinsics"], T, f["joints"], f["fingers"])   # as vos_node robot_model
                  if robot_model == "panda" and backend == "tabletop" else None)      # panda does live
         if backend == "tabletop" and s == stamps[0]:
-            primed = first_frame(vos, annotation_correspondence(annotation), f["rgb"], f["depth"], f["intrinsics"],
-                                 T_base_camera=T, robot_pixels=robot)
+            primed = first_frame(vos, lambda: Correspondence.from_annotation(annotation), f["rgb"], f["depth"],
+                                 f["intrinsics"], T_base_camera=T, robot_pixels=robot)
             vos, masks = primed.vos, primed.mask
         elif robot is not None:
             masks = vos.step(f["rgb"], f["depth"], stamp_ns=s, robot_pixels=robot)

@@ -160,17 +160,8 @@ class VosNode(Node):
         correspondence model where an object's colours are not on the table (:mod:`groot_perception.vos.priming`);
         a look-alike that nearly matches an object, and which way the episode was primed, are logged."""
         log = self.get_logger()
-        correspondence = None
-        if self.correspond_new_instances:
-            try:
-                if self._correspondence is None:
-                    self._correspondence = self.correspondence_model()
-                correspondence = self._correspondence
-            except ValueError as error:   # an annotation it cannot measure: the colour search stands
-                log.error(f"correspondence model: {error}; new instances are searched by colour only",
-                          throttle_duration_sec=THROTTLE_S)
-        result = first_frame(self.backend, correspondence, color, depth, intrinsics,
-                             T_base_camera=self.T_base_camera, robot_pixels=robot)
+        result = first_frame(self.backend, self.cached_correspondence if self.correspond_new_instances else None,
+                             color, depth, intrinsics, T_base_camera=self.T_base_camera, robot_pixels=robot)
         self.backend = result.vos
         names = ", ".join(repr(self.annotation.names[i - 1]) for i in result.new_instances)
         if result.correspondence is not None:
@@ -193,10 +184,13 @@ class VosNode(Node):
         return Correspondence.from_annotation(self.annotation,
                                               matcher=make_matcher(self.matcher_name, self.dinov2_checkpoint))
 
-    def correspond(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics):
+    def cached_correspondence(self) -> Correspondence:
         if self._correspondence is None:
             self._correspondence = self.correspondence_model()
-        result = self._correspondence.find(color, depth, intrinsics, T_base_camera=self.T_base_camera)
+        return self._correspondence
+
+    def correspond(self, color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics):
+        result = self.cached_correspondence().find(color, depth, intrinsics, T_base_camera=self.T_base_camera)
         self.get_logger().info(f"correspondence ({result.timings_ms['total']:.0f} ms): {result.describe()}")
         return result
 

@@ -13,9 +13,8 @@ cases by a wide gap in the stand-ins' episodes: 0.09-0.12 for a new instance, 0.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
-from typing import List, Optional
+from typing import Callable, List, Optional
 
 import numpy as np
 
@@ -23,7 +22,6 @@ from groot_common.camera import CameraIntrinsics
 from groot_perception.correspondence import Correspondence, CorrespondenceResult
 from groot_perception.vos.tabletop import TabletopVos
 
-LOG = logging.getLogger(__name__)
 NEW_INSTANCE_COLOUR = 0.3   # an object whose best first-frame candidate matches its colours less is a new instance
 
 
@@ -46,30 +44,21 @@ def new_instances(vos: TabletopVos) -> List[int]:
     return [obj.object_id for obj in vos.objects if obj.colour_match < NEW_INSTANCE_COLOUR]
 
 
-def annotation_correspondence(annotation) -> Optional[Correspondence]:
-    """The correspondence model of ``annotation``; None (logged) when it cannot measure the annotated objects, so
-    that plain tracking still runs."""
-    try:
-        return Correspondence.from_annotation(annotation)
-    except ValueError as error:
-        LOG.error("correspondence model: %s; new instances are searched by colour only", error)
-        return None
-
-
-def first_frame(vos: TabletopVos, correspondence: Optional[Correspondence], frame: np.ndarray, depth_m: np.ndarray,
-                intrinsics: CameraIntrinsics, *, T_base_camera: Optional[np.ndarray] = None,
+def first_frame(vos: TabletopVos, correspondence: Optional[Callable[[], Correspondence]], frame: np.ndarray,
+                depth_m: np.ndarray, intrinsics: CameraIntrinsics, *, T_base_camera: Optional[np.ndarray] = None,
                 robot_pixels: Optional[np.ndarray] = None) -> FirstFrame:
     """Segment an episode's first frame with ``vos`` (primed on the annotation, positions forgotten); when an
     object's colours are not on the table and ``correspondence`` is given, prime a new tracker on the frame and the
-    correspondence model's labels and segment the frame with that one."""
+    correspondence model's labels and segment the frame with that one. ``correspondence`` makes the model (called
+    only then: most episodes never need it); a model it cannot make is reported in ``error`` like a failed match."""
     mask = vos.step(frame, depth_m, robot_pixels=robot_pixels)
     missing = new_instances(vos)
     if not missing or correspondence is None:
         return FirstFrame(vos, mask, missing, None)
     try:
-        result = correspondence.find(frame, depth_m, intrinsics, T_base_camera=T_base_camera)
+        result = correspondence().find(frame, depth_m, intrinsics, T_base_camera=T_base_camera)
         primed = TabletopVos(robot_id=vos.robot_id_setting)
         primed.reset(frame, depth_m, result.labels, intrinsics=intrinsics)
-    except ValueError as error:   # fewer candidates than objects, too little depth: keep the colour search's
+    except ValueError as error:   # an unmeasurable annotation, fewer candidates than objects: keep the colour search's
         return FirstFrame(vos, mask, missing, None, str(error))
     return FirstFrame(primed, primed.step(frame, depth_m, robot_pixels=robot_pixels), missing, result)
