@@ -1,17 +1,17 @@
 """Does the realtime stand-in hold 20 Hz with the whole closed-loop graph running on this machine?
 
-    .venv/bin/python bench/realtime_bench.py [--task lift] [--episodes 3]
+    .venv/bin/python bench/realtime_bench.py [--task lift] [--setting canonical] [--seed 0] [--episodes 3]
 
-Runs ``config/graphs/closed_loop.yaml`` with the stand-in and ``policy_node`` in ``clock_mode: realtime`` (the
-shipped checkpoint of the task, tabletop VOS) and reads the stand-in's own ``/diagnostics`` (its realtime clock:
-achieved rate, step periods, late steps, the work per step, for physics and for the camera) and the episodes' outcomes from its log. The bar:
-step period p99 ≤ 55 ms and no step later than 100 ms. Results: bench/results/realtime/.
+Runs the graph a ``groot_eval --clock realtime`` cell runs (``CellSpec.launch_command``: the shipped checkpoint of
+the task, tabletop VOS, the evaluation seed's episodes, no simulator masks rendered) and reads the stand-in's own
+``/diagnostics`` (its realtime clock: achieved rate, step periods, late steps, the work per step, for physics and
+for the camera) and the episodes' outcomes from its log. The bar: step period p99 ≤ 55 ms and no step later than
+100 ms. Results: bench/results/realtime/.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import subprocess
 import sys
@@ -23,19 +23,22 @@ from results_io import save_results
 
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 72
+MIN_PERIODS = 100   # a window's p99 over fewer periods is its maximum
 ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", default="lift", choices=["lift", "stack"])
+    parser.add_argument("--setting", default="canonical")
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed (groot_eval --seeds), its episodes")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--name", help="results file name (bench/results/realtime/NAME.*; default realtime_TASK)")
     parser.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE", help="a sim_bridge parameter")
     parser.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE", help="a policy_node parameter")
     args = parser.parse_args()
     from groot_common.runtime import configure_ros_environment, resolve_executable, ros_child_environment
-    from groot_common.tasks import TASKS
+    from groot_policy.evaluation import CellSpec
     configure_ros_environment()
     import os
     os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_ID)
@@ -44,17 +47,13 @@ def main() -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    checkpoint = REPO / "checkpoints" / args.task
     log_path = Path(tempfile.gettempdir()) / f"groot_realtime_bench_{args.task}.log"
     log = open(log_path, "w")
-    command = [resolve_executable("groot_common", "groot_launch"), str(REPO / "config/graphs/closed_loop.yaml"),
-               "-p", f"sim_bridge.task={args.task}", "-p", "sim_bridge.clock_mode=realtime",
-               "-p", f"sim_bridge.episodes={args.episodes}", "-p", "policy_node.clock_mode=realtime",
-               "-p", f"policy_node.checkpoint={checkpoint / 'policy.pt'}",
-               "-p", f"vos_node.annotation={checkpoint / 'annotation'}",
-               "-p", f"pointcloud_node.object_ids={json.dumps(TASKS[args.task].object_ids)}",
-               *[a for kv in args.sim for a in ("-p", f"sim_bridge.{kv}")],
-               *[a for kv in args.policy for a in ("-p", f"policy_node.{kv}")]]
+    spec = CellSpec("realtime_bench", args.task, args.setting, args.seed, args.episodes,
+                    f"checkpoints/{args.task}/policy.pt", "", f"checkpoints/{args.task}/annotation", "tabletop",
+                    sim_parameters={"clock_mode": "realtime", **dict(kv.split("=", 1) for kv in args.sim)},
+                    policy_parameters={"clock_mode": "realtime", **dict(kv.split("=", 1) for kv in args.policy)})
+    command = spec.launch_command(resolve_executable("groot_common", "groot_launch"), REPO)
     graph = subprocess.Popen(command, env=ros_child_environment(domain_id=DOMAIN_ID), stdout=log,
                              stderr=subprocess.STDOUT)
     rclpy.init()
@@ -87,11 +86,10 @@ def main() -> None:
     for clock, unit in (("physics", "steps"), ("camera", "frames")):
         windows = reports[clock]
         last = windows[-1] if windows else {}
-        # windows right after an episode boundary hold no period yet (nan): not a measurement
-        worst = max((r["period_ms_max"] for r in windows if r.get("period_ms_max", nan) == r.get("period_ms_max")),
-                    default=nan)
-        p99 = max((r["period_ms_p99"] for r in windows if r.get("period_ms_p99", nan) == r.get("period_ms_p99")),
-                  default=nan)
+        # A window holds the last 400 step periods (over episodes, resets left out): its p99 means something only
+        # over enough of them, so the p99 is the worst among windows of >= MIN_PERIODS; the max over every window.
+        worst = max((r["period_ms_max"] for r in windows if r.get("window_periods", 0) > 0), default=nan)
+        p99 = max((r["period_ms_p99"] for r in windows if r.get("window_periods", 0) >= MIN_PERIODS), default=nan)
         worst_of[clock] = (p99, worst)
         rows.append(f"| {args.task} | {clock} | {len(episodes)} ({sum(e[1] for e in episodes)}) | "
                     f"{int(last.get('steps', 0))} {unit} | {last.get('rate_hz', nan):.1f} | "
@@ -107,10 +105,14 @@ def main() -> None:
              "commands lost per step | applied command's observation age median / p99 ms |\n"
              "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
     p99, worst = worst_of["physics"]
-    save_results("realtime", args.name or f"realtime_{args.task}", f"Realtime stand-in in the closed-loop graph ({args.task}, the shipped "
-                 "checkpoint, tabletop VOS, policy_node realtime; the stand-in's /diagnostics, worst window for p99 and "
-                 "max)", table, task=args.task, episodes=episodes,
-                 reports={clock: windows[-5:] for clock, windows in reports.items()}, graph_exit=graph.returncode)
+    save_results("realtime", args.name or f"realtime_{args.task}", f"Realtime stand-in in the closed-loop graph ({args.task}, "
+                 f"{args.setting}, evaluation seed {args.seed}: a groot_eval --clock realtime cell's graph, the shipped "
+                 "checkpoint, tabletop VOS; the stand-in's /diagnostics, p99: the worst window of >= 100 periods, max: of every window)", table,
+                 task=args.task, setting=args.setting, seed=args.seed, episodes=episodes,
+                 reports={clock: windows[-5:] for clock, windows in reports.items()},
+                 worst_windows={clock: max((r for r in windows if r.get("window_periods", 0) > 0),
+                                           key=lambda r: r["period_ms_max"], default=None)
+                                for clock, windows in reports.items()}, graph_exit=graph.returncode)
     held = p99 <= 55.0 and worst <= 100.0
     print(f"\nthe bar (period p99 <= 55 ms, no step > 100 ms): {'held' if held else 'not held'}; graph log: {log_path}")
     sys.exit(0 if held else 1)

@@ -124,7 +124,10 @@ def test_a_realtime_cell_with_a_fault_is_its_own_row(tmp_path, tiny_lift_checkpo
     cell = json.loads((out / "cells" / "groot+realtime+dropped-frames" / "canonical" / "seed0.json").read_text())
     assert cell["spec"]["sim_parameters"] == {"horizon": "10", "clock_mode": "realtime", "frame_drop": "0.2"}
     assert cell["spec"]["policy_parameters"] == {"clock_mode": "realtime"}
-    assert cell["episodes"][0]["steps"] == 10
+    episode = cell["episodes"][0]
+    assert episode["steps"] == 10
+    # the stand-in's own measure of the loop's latency, per episode: how old the applied commands' frames were
+    assert 0 < episode["command_age_ms"] < 1000 and 0 <= episode["steps_one_command_pct"] <= 100, episode
     assert "groot+realtime+dropped-frames" in (out / "table.md").read_text()
 
 

@@ -73,11 +73,15 @@ class CameraThread:
         self.fault: Optional[BaseException] = None
         self.ready = threading.Event()     # the camera is open (set also when opening failed: see fault)
         self._state: Optional[SceneState] = None
+        self._warm_up: Optional[SceneState] = None
         self._posted = threading.Condition()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="camera", daemon=True)
 
-    def start(self) -> None:
+    def start(self, warm_up: Optional[SceneState] = None) -> None:
+        """Opens the camera in its thread; with ``warm_up``, renders that state once (not delivered) before
+        :attr:`ready`, so the first frame of an episode does not pay the renderer's first-use set-up."""
+        self._warm_up = warm_up
         self._thread.start()
 
     def post(self, state: SceneState) -> None:
@@ -149,6 +153,9 @@ class CameraThread:
                 self.thread_setup()
             camera = self.make_camera()
             camera.open()
+            if self._warm_up is not None:
+                with self.model_lock:
+                    camera.render_state(self._warm_up)
             self.ready.set()
             exposures = self._triggered() if self.trigger == "step" else self._free_running()
             for start, state, stamp_ns in exposures:

@@ -23,7 +23,8 @@ class StepTiming:
             raise ValueError(f"step timing: period {period_s} s, late after {late_after_s} s, window {window}: "
                              "expected positive times and a window of at least 2 steps")
         self.period_s, self.late_after_s = float(period_s), float(late_after_s)
-        self.starts: Deque[float] = deque(maxlen=window)     # monotonic start of each step
+        self.last_start: Optional[float] = None               # monotonic start of the newest step
+        self.periods_ms: Deque[float] = deque(maxlen=window)  # start to start, over episodes, resets left out
         self.work_ms: Deque[float] = deque(maxlen=window)    # time each step took (physics, render, publish)
         self.steps = 0
         self.late = 0
@@ -31,32 +32,39 @@ class StepTiming:
         self.command_age_ms: Deque[float] = deque(maxlen=window)   # age of the applied command's observation
 
     def record(self, start_s: float, work_s: float, commands: Optional[int] = None,
-               command_age_s: Optional[float] = None) -> None:
+               command_age_s: Optional[float] = None) -> Optional[float]:
         """One step: when it started, how long it took, how many commands arrived since the step before, and how
-        old the observation was that the command it applied answered (its stamp against this step's start)."""
-        if self.starts and start_s - self.starts[-1] > self.late_after_s:
-            self.late += 1
-        self.starts.append(float(start_s))
+        old the observation was that the command it applied answered (its stamp against this step's start).
+        Returns the period (s) when this step was late, else None."""
+        late = None
+        if self.last_start is not None:
+            period_s = start_s - self.last_start
+            if period_s > self.late_after_s:
+                self.late, late = self.late + 1, period_s
+            self.periods_ms.append(1e3 * period_s)
+        self.last_start = float(start_s)
         self.work_ms.append(1e3 * float(work_s))
         if commands is not None:
             self.commands.append(int(commands))
         if command_age_s is not None:
             self.command_age_ms.append(1e3 * float(command_age_s))
         self.steps += 1
+        return late
 
     def reset_gap(self) -> None:
-        """Between episodes: the pause for a reset is not a late step."""
-        self.starts.clear()
+        """Between episodes: the pause for a reset is not a late step, nor a period (the window of periods goes on
+        over episodes, so its p99 is over the last ``window`` steps however short the episodes)."""
+        self.last_start = None
         self.commands.clear()
         self.command_age_ms.clear()
 
     def statistics(self) -> Dict[str, float]:
-        periods = np.diff(np.asarray(self.starts)) * 1e3
+        periods = np.asarray(self.periods_ms)
         work = np.asarray(self.work_ms)
-        span = self.starts[-1] - self.starts[0] if len(self.starts) > 1 else 0.0
+        span = periods.sum() * 1e-3
         nan = float("nan")
-        return {"steps": float(self.steps), "late_steps": float(self.late),
-                "rate_hz": (len(self.starts) - 1) / span if span > 0 else nan,
+        return {"steps": float(self.steps), "late_steps": float(self.late), "window_periods": float(periods.size),
+                "rate_hz": periods.size / span if span > 0 else nan,
                 "period_ms_median": float(np.median(periods)) if periods.size else nan,
                 "period_ms_p99": float(np.percentile(periods, 99)) if periods.size else nan,
                 "period_ms_max": float(periods.max()) if periods.size else nan,

@@ -73,7 +73,9 @@ CORRESPONDENCE = "correspondence"
 REALTIME = "realtime"
 CLOCKS = ("lockstep", REALTIME)
 STALL_S = 120.0   # a cell whose graph prints nothing for this long is stopped and reported
-ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps")
+ENDED = re.compile(r"episode (\d+) ended: success=(True|False) after (\d+) steps"
+                   r"(?:; the applied commands answered frames (\d+) ms old at the median.*?; one new command in "
+                   r"(\d+) % of steps)?")
 STARTED = re.compile(r"episode (\d+) started: (\S+)")
 
 
@@ -294,8 +296,10 @@ def _run_unlocked(spec: CellSpec, path: Path, out: Path, env: Dict[str, str], la
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     output = log_path.read_text(errors="replace")
     names = dict(STARTED.findall(output))
-    episodes = [{"episode": int(i), "episode_id": names.get(i, ""), "success": s == "True", "steps": int(n)}
-                for i, s, n in ENDED.findall(output)]
+    episodes = [{"episode": int(i), "episode_id": names.get(i, ""), "success": s == "True", "steps": int(n),
+                 # realtime: how old the applied commands' frames were, and the share of steps that got one new command
+                 **({"command_age_ms": int(age), "steps_one_command_pct": int(one)} if age else {})}
+                for i, s, n, age, one in ENDED.findall(output)]
     if returncode != 0 or len(episodes) != spec.episodes:
         raise RuntimeError(f"{spec.setting} seed {spec.seed}: the graph "
                            f"{why if returncode is None else f'exited {returncode}'} after "

@@ -199,6 +199,10 @@ class SimBridgeNode(Node):
             self.camera = None
         else:
             self.sim.set_camera_rendering(False)   # physics steps alone; the camera thread renders
+            # The first physics step and the first render cost 60-140 ms more than the others (set-up done on first
+            # use): taken now, in an episode they would make a step late. The episode's own reset undoes the step.
+            self.sim.reset(seed=self.seed)
+            self.sim.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
             setup = ((lambda: raise_thread_priority(self.get_logger(), self.camera_priority, "camera"))
                      if self.camera_priority else None)
             rate = self.camera_rate if self.camera_trigger == "free" else CONTROL_HZ
@@ -206,7 +210,7 @@ class SimBridgeNode(Node):
             self.camera = CameraThread(self.sim.make_camera, rate, self.publish_frame, self.now_ns,
                                        self.model_lock, thread_setup=setup, trigger=self.camera_trigger,
                                        schedule=self.schedule)
-            self.camera.start()
+            self.camera.start(warm_up=self.sim.scene_state())
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)   # the camera thread's Python work holds the GIL
             if self.realtime_priority:
                 raise_thread_priority(self.get_logger(), self.realtime_priority, "physics")
@@ -292,10 +296,20 @@ class SimBridgeNode(Node):
         if self.camera is not None:
             self.camera.pause()
         # stamp_ns of the end event = the final observation's stamp: the recorder's episode window closes there.
+        latency, timing = {}, ""
+        if self.camera is not None:   # realtime: how old the frames were that the applied commands answered
+            ages, counts = np.asarray(self.timing.command_age_ms), np.asarray(self.timing.commands)
+            if ages.size and counts.size:
+                latency = {"command_age_ms_median": round(float(np.median(ages)), 1),
+                           "command_age_ms_p99": round(float(np.percentile(ages, 99)), 1),
+                           "steps_one_command": round(float(np.mean(counts == 1)), 3)}
+                timing = (f"; the applied commands answered frames {latency['command_age_ms_median']:.0f} ms old at "
+                          f"the median, {latency['command_age_ms_p99']:.0f} ms at p99; one new command in "
+                          f"{100 * latency['steps_one_command']:.0f} % of steps")
         self.publish_episode("end", seed=self.seed + self.episode_index, success=bool(success),
-                             steps=int(self.sim.last.step))
+                             steps=int(self.sim.last.step), **latency)
         self.get_logger().info(f"episode {self.episode_index} ended: success={success} after "
-                               f"{self.sim.last.step} steps")
+                               f"{self.sim.last.step} steps{timing}")
         self.episode_index += 1
         if self.finished is not None and self.episode_index >= self.episodes:
             self.finished.set_result(0)
@@ -438,8 +452,13 @@ class SimBridgeNode(Node):
         start, episode = time.monotonic(), self.episode_index
         commands, self.commands_since_step = self.commands_since_step, 0
         age = (self.now_ns() - self.latest_stamp_ns) * 1e-9 if violation is None and self.latest_stamp_ns else None
+        step_in_episode = self.sim.last.step if self.sim.last is not None else -1
         self.advance(action)
-        self.timing.record(start, time.monotonic() - start, commands, age)
+        late = self.timing.record(start, time.monotonic() - start, commands, age)
+        if late is not None:   # a robot's controller logs an overrun: the command was held that much longer
+            self.get_logger().warning(f"physics step {step_in_episode} of episode {episode} started "
+                                      f"{late * 1e3:.0f} ms after the one before (late: > "
+                                      f"{self.timing.late_after_s * 1e3:.0f} ms)", throttle_duration_sec=1.0)
         if self.episode_index != episode:   # the episode ended (and the next may have been reset) in this tick:
             self.timing.reset_gap()         # the pause before the next step is not a late step
 
