@@ -47,7 +47,7 @@ from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, i
                                        stamp_to_ns, transform_to_matrix)
 from groot_common.runtime import resolve_executable, ros_child_environment
 from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
-from groot_perception.robot_model import robot_mask
+from groot_perception.robot_model import gripper_in_camera, robot_mask
 from groot_perception.correspondence import Correspondence
 from groot_perception.vos.priming import first_frame
 from groot_perception.vos.tabletop import TabletopVos, tabletop_from_annotation
@@ -108,13 +108,21 @@ def robot_pixels(frame, camera, use: bool):
     return robot_mask(frame["depth"], frame["intrinsics"], camera, *frame["joints"]) if use else None
 
 
+def robot_view(frame, camera, use: bool) -> dict:
+    """What vos_node's robot model tells the tracker of a frame (``--robot-model``): the arm's pixels and where the
+    hand grips; nothing without."""
+    if not use:
+        return {}
+    return {"robot_pixels": robot_pixels(frame, camera, use), "gripper": gripper_in_camera(camera, *frame["joints"])}
+
+
 def evaluate(frames, object_ids, annotation=None, camera=None, use_robot_model=False, correspondence=None):
     """IoU per object over the episode; primed on its first frame's true mask, or on ``annotation`` (then
     carried into ``camera``, the episode's T_base_camera, and every frame scored), as vos_node does: the first
     frame searched by colour, and primed by ``correspondence`` instead where an object's colours are not on the
     table (:mod:`groot_perception.vos.priming`). Also returns the scored frames, which ``outputs`` follow, the
     first frame's time (s) and whether the correspondence primed it. ``use_robot_model``: the tracker is told which
-    pixels the arm's joint states put the arm on (timed with it). ``times``: the frames after the first."""
+    pixels the arm's joint states put the arm on and where its hand grips (timed with it). ``times``: the frames after the first."""
     scores = {k: [] for k in object_ids}
     visible = {k: [] for k in object_ids}
     times, outputs = [], []
@@ -133,7 +141,7 @@ def evaluate(frames, object_ids, annotation=None, camera=None, use_robot_model=F
     first_s = time.perf_counter() - start
     for frame in scored[len(outputs):]:
         start = time.perf_counter()
-        out = vos.step(frame["rgb"], frame["depth"], robot_pixels=robot_pixels(frame, camera, use_robot_model))
+        out = vos.step(frame["rgb"], frame["depth"], **robot_view(frame, camera, use_robot_model))
         times.append(time.perf_counter() - start)
         outputs.append(out)
     for frame, out in zip(scored, outputs):

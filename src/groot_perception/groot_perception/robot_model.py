@@ -26,6 +26,9 @@ DH_ALPHA = (0.0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi 
 #: The hand is turned -45° about the flange's z; its fingertips' centre (the grip site) 0.0965 m out.
 HAND_YAW = -np.pi / 4
 FINGER_BASE_Z, FINGER_TIP_Z = 0.058, 0.105
+GRIP_SITE_Z = 0.0965
+#: The fingers' full opening (both finger joints together, 0.04 m each).
+FINGERS_OPEN_M = 0.08
 
 
 def dh_transform(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
@@ -46,6 +49,29 @@ def link_frames(joints: Sequence[float]) -> np.ndarray:
     hand[:2, :2] = [[np.cos(HAND_YAW), -np.sin(HAND_YAW)], [np.sin(HAND_YAW), np.cos(HAND_YAW)]]
     frames.append(frames[-1] @ hand)
     return np.stack(frames)
+
+
+@dataclass(frozen=True)
+class Gripper:
+    """Where the hand grips and how far open it is: what a tracker needs to follow an object it carries."""
+    position: np.ndarray   # (3,) the grip site (between the fingertips) in the camera frame, m
+    opening_m: float       # both fingers' joint positions together, m (FINGERS_OPEN_M: fully open)
+
+    @property
+    def closed(self) -> bool:
+        """Closed on something or on nothing: below 90 % of the full opening."""
+        return self.opening_m < 0.9 * FINGERS_OPEN_M
+
+
+def gripper_in_camera(T_base_camera: np.ndarray, joints, fingers) -> Gripper:
+    """The grip site in the camera frame (forward kinematics and the extrinsics) and the fingers' opening."""
+    fingers = np.asarray(fingers, np.float64)
+    if fingers.shape != (2,) or not np.all(np.isfinite(fingers)):
+        raise ValueError(f"robot fingers {fingers.tolist()}: expected 2 finite finger joint positions (m)")
+    site = link_frames(joints)[9] @ np.array([0.0, 0.0, GRIP_SITE_Z, 1.0])
+    T = np.asarray(T_base_camera, np.float64)
+    position = T[:3, :3].T @ (site[:3] - T[:3, 3])
+    return Gripper(position.astype(np.float32), float(np.abs(fingers).sum()))
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ from groot_perception.annotation import iou
 from groot_common.camera import CameraIntrinsics
 from groot_perception.vos import VosNotPrimedError
 from groot_perception.vos.oracle import OracleVos
+from groot_perception.robot_model import Gripper
 from groot_perception.vos.tabletop import TabletopVos
 
 SIZE = 96
@@ -364,3 +365,103 @@ def test_cutie_backend_refuses_a_missing_or_mismatched_checkpoint(cutie_checkpoi
         CutieVos(cutie_checkpoint, model="base")          # a small checkpoint is not a base one
     with pytest.raises(ValueError, match="expected one of"):
         CutieVos(cutie_checkpoint, model="large")
+
+
+def pixel_point(u: float, v: float, z: float) -> np.ndarray:
+    """The camera-frame point of pixel (u, v) at depth z (the scenes' intrinsics K)."""
+    return np.array([(u - 47.5) * z / 100.0, (v - 47.5) * z / 100.0, z], np.float32)
+
+
+CARRY_PATH = (0, 2, 6, 12, 20, 28, 36, 44, 50, 54)   # px right of (20, 50), frame by frame: soon ~7 cm a frame
+
+
+def carried_scene(step: int):
+    """The cube grasped at (20, 50), lifted 2 cm a frame for four frames and carried off to the right along
+    CARRY_PATH, the hand turned over it (out of sight) in frames 3-6, while a look-alike of its colour stands in
+    the open; the grip site on the cube's top face, the fingers closed on it."""
+    x, z = 20 + CARRY_PATH[step], 0.96 - 0.02 * min(step, 4)
+    rgb, depth, truth = lookalike_scene((20, 50), (30, 78), colour=(200, 30, 30))
+    rgb[50:62, 20:32], depth[50:62, 20:32], truth[50:62, 20:32] = TABLE, 1.0, 0
+    rgb[50:62, x:x + 12], depth[50:62, x:x + 12], truth[50:62, x:x + 12] = (200, 30, 30), z, 1
+    if 3 <= step <= 6:
+        hand = slice(45, 67), slice(x - 5, x + 17)
+        rgb[hand], depth[hand], truth[hand] = (235, 235, 235), z - 0.1, 2
+        bar = slice(15, 45), slice(x + 4, x + 8)
+        rgb[bar], depth[bar], truth[bar] = (235, 235, 235), 0.75, 2
+    return rgb, depth, truth, Gripper(pixel_point(x + 5.5, 55.5, z), 0.04)
+
+
+@pytest.mark.parametrize("told", [True, False], ids=["gripper-told", "not-told"])
+def test_a_carried_object_is_followed_with_the_gripper_out_of_sight_and_found_in_the_hand(told):
+    """Told where the closed gripper is, the tracker follows the cube it carries, faster than the cube's own
+    motion predicts and out of sight in the hand, and finds it there again, never in the look-alike; not told, it
+    loses the cube once it reappears 30 px from where it went out of sight (the LIBERO pan's failure)."""
+    vos = TabletopVos()
+    rgb, depth, truth, gripper = carried_scene(0)
+    vos.reset(rgb, depth, truth, intrinsics=K)
+    ious, lookalike = [], []
+    for step in range(len(CARRY_PATH)):
+        rgb, depth, truth, gripper = carried_scene(step)
+        out = vos.step(rgb, depth, gripper=gripper if told else None)
+        if (truth == 1).any():
+            ious.append(iou(out == 1, truth == 1))
+        lookalike.append(bool(np.any(out[78:90, 30:42] == 1)))
+    assert not any(lookalike)
+    if told:
+        assert min(ious) > 0.95 and vos.objects[0].carried, ious
+    else:
+        assert min(ious[-3:]) < 0.5, ious
+
+
+def test_an_open_gripper_carries_nothing_and_a_closed_one_passing_by_does_not_drag_the_object():
+    """The closed gripper sweeps past the standing cube (it does not move with it): the cube stays where it is."""
+    vos = TabletopVos()
+    rgb, depth, truth = scene((30, 50))
+    vos.reset(rgb, depth, truth, intrinsics=K)
+    for step in range(8):
+        rgb, depth, truth = scene((30, 50))
+        gripper = Gripper(pixel_point(36 + 4 * step, 56, 0.9), 0.0 if step % 2 else 0.08)
+        out = vos.step(rgb, depth, gripper=gripper)
+        assert iou(out == 1, truth == 1) > 0.9, step
+        assert not vos.objects[0].carried, step
+
+
+def large_object_scene(with_dark_clutter=True):
+    """A 40 px (~40 cm) pan — a grey rim around a dark floor 1 cm over the table — and, standing apart, a dark box
+    of the floor's colour (clutter at reset): beyond the motion gate (6 cm) of the pan's centre its floor explains
+    no better as the pan than as clutter."""
+    rgb = np.zeros((SIZE, SIZE, 3), np.uint8)
+    rgb[:] = TABLE
+    depth = np.full((SIZE, SIZE), 1.0, np.float32)
+    truth = np.zeros((SIZE, SIZE), np.uint8)
+    rgb[20:60, 20:60], depth[20:60, 20:60], truth[20:60, 20:60] = (90, 90, 95), 0.97, 1    # the rim
+    rgb[24:56, 24:56], depth[24:56, 24:56] = (30, 30, 32), 0.99                           # the floor
+    if with_dark_clutter:
+        rgb[70:80, 75:85], depth[70:80, 75:85] = (30, 30, 32), 0.95
+    rgb[0:8, 30:60], depth[0:8, 30:60], truth[0:8, 30:60] = (235, 235, 235), 0.7, 3   # the arm, annotated last
+    return rgb, depth, truth
+
+
+@pytest.mark.parametrize("share", [1.3, 0.0], ids=["prior-over-its-extent", "gate-only"])
+def test_a_large_object_keeps_its_far_side_and_a_small_one_standing_on_it_keeps_its_own(share, monkeypatch):
+    """The position prior of an object larger than the motion gate spreads over its extent (PRIOR_EXTENT_SHARE),
+    so a pan's floor away from its centre stays the pan's; a cube set on it stays the cube's (its own extent)."""
+    import groot_perception.vos.tabletop as tabletop
+    monkeypatch.setattr(tabletop, "PRIOR_EXTENT_SHARE", share)
+    vos = TabletopVos()
+    rgb, depth, truth = large_object_scene()
+    rgb[8:16, 70:78], depth[8:16, 70:78], truth[8:16, 70:78] = (200, 30, 30), 0.96, 2   # the cube, apart
+    vos.reset(rgb, depth, truth, intrinsics=K)
+    pan_iou = []
+    for step in range(11):   # the cube is carried onto the pan's floor
+        rgb, depth, truth = large_object_scene()
+        x, y = 70 - 3 * step, 8 + 3 * step
+        rgb[y:y + 8, x:x + 8], depth[y:y + 8, x:x + 8], truth[y:y + 8, x:x + 8] = (200, 30, 30), 0.96, 2
+        out = vos.step(rgb, depth)
+        pan_iou.append(iou(out == 1, truth == 1))
+        assert iou(out == 2, truth == 2) > 0.9, step
+    if share:
+        assert min(pan_iou) > 0.9, pan_iou
+    else:
+        assert min(pan_iou) < 0.5, pan_iou
+

@@ -25,7 +25,7 @@ from groot_common.messages import (camera_info_to_intrinsics, depth_to_metres, e
 from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES, twist_to_action
 from groot_perception.pointcloud import ObjectCloudState, Workspace, group_points, object_points
 from groot_perception.rgbd import RgbdFrame, crop_resize, prepare_frame
-from groot_perception.robot_model import robot_mask
+from groot_perception.robot_model import gripper_in_camera, robot_mask
 from groot_common.transforms import matrix_to_quaternion
 from groot_perception.vos.oracle import OracleVos
 from groot_perception.correspondence import Correspondence
@@ -284,7 +284,8 @@ def demo_from_bag(bag: Path, annotation: Annotation, *, object_ids: List[int], w
                                  f["intrinsics"], T_base_camera=T, robot_pixels=robot)
             vos, masks = primed.vos, primed.mask
         elif robot is not None:
-            masks = vos.step(f["rgb"], f["depth"], stamp_ns=s, robot_pixels=robot)
+            masks = vos.step(f["rgb"], f["depth"], stamp_ns=s, robot_pixels=robot,
+                             gripper=gripper_in_camera(T, f["joints"], f["fingers"]))
         else:
             masks = vos.step(f["rgb"], f["depth"], stamp_ns=s)
         points.append(object_points(f["depth"], masks, f["intrinsics"], T, object_ids, workspace=workspace,

@@ -9,7 +9,8 @@ logged.
 
 ``robot_model: panda`` tells the tracker which pixels the arm covers, placed by its newest ``/joint_states`` and the
 camera extrinsics (:mod:`groot_perception.robot_model`): never an object's, so a silver arm is not taken for a silver
-moka pot (tabletop backend; ``none`` leaves the arm to the tracker's colour class).
+moka pot, and where the hand grips, so an object it carries is followed with it (tabletop backend; ``none`` leaves
+the arm to the tracker's colour class).
 
 New object instances (:mod:`groot_perception.correspondence`): ``~/correspond`` (``std_srvs/Trigger``) finds the
 annotation's objects in the latest frame, re-primes the tracker on that frame and saves the result as an annotation
@@ -43,7 +44,7 @@ from groot_common.messages import (array_to_image, camera_info_to_intrinsics, de
                                        joint_positions, new_episode_id, stamp_to_ns, transform_to_matrix)
 from groot_common.osc import ARM_JOINT_NAMES, FINGER_JOINT_NAMES
 from groot_perception.rgbd import crop_resize
-from groot_perception.robot_model import robot_mask
+from groot_perception.robot_model import gripper_in_camera, robot_mask
 from groot_common.runtime import describe, node_main
 from groot_common.diagnostics import SyncMonitor
 from groot_perception.vos.oracle import OracleVos
@@ -104,8 +105,10 @@ class VosNode(Node):
             self.backend = CutieVos(cutie_checkpoint, model=cutie_model)
         else:
             self.backend = TabletopVos() if self.backend_name == "tabletop" else OracleVos()
+        self.gripper = None   # robot_model: the grip site of the joint state the frame is tracked with
         self.robot_model = p("robot_model", "none", describe(
-            f"the arm's pixels from its joint states and the extrinsics, never an object's: {' | '.join(ROBOT_MODELS)} "
+            f"the arm's pixels and grip site from its joint states and the extrinsics (its pixels never an object's, "
+            f"what it carries followed with it): {' | '.join(ROBOT_MODELS)} "
             "(tabletop backend)", read_only=True)).value
         if self.robot_model not in ROBOT_MODELS:
             raise ValueError(f"vos_node robot_model {self.robot_model!r}: expected one of {', '.join(ROBOT_MODELS)}")
@@ -257,6 +260,7 @@ class VosNode(Node):
             return None
         earlier = [state for state in self.joint_states if state[0] <= stamp_ns]
         _, arm, fingers = earlier[-1] if earlier else self.joint_states[0]
+        self.gripper = gripper_in_camera(self.T_base_camera, arm, fingers)   # the same state's grip site
         return robot_mask(depth, intrinsics, self.T_base_camera, arm, fingers)
 
     def on_episode(self, msg: String) -> None:
@@ -319,7 +323,7 @@ class VosNode(Node):
                 mask = self.segment_first_frame(color, depth, intrinsics, robot)
             else:
                 mask = (self.backend.step(color, depth, stamp_ns=stamp_ns) if robot is None else
-                        self.backend.step(color, depth, stamp_ns=stamp_ns, robot_pixels=robot))
+                        self.backend.step(color, depth, stamp_ns=stamp_ns, robot_pixels=robot, gripper=self.gripper))
             if mask.shape != color.shape[:2]:   # the simulator's masks are at the camera resolution
                 mask = crop_resize(mask, color.shape[1], color.shape[0], nearest=True)
             self.frame_ms.append((time.perf_counter() - start) * 1e3)

@@ -18,6 +18,11 @@ the table (distractors) and one for the table itself. Each step:
    the fingers.
 4. **Rim**: each object's region grows 2 px into unclaimed foreground of continuous depth and takes what it
    encloses, because the shaded rim and pale label of a small object lose the colour vote.
+5. **Carried**: told where the gripper is (``gripper``: the grip site from the joint states and the extrinsics,
+   :func:`groot_perception.robot_model.gripper_in_camera`), an object that moves with the closed gripper — or is
+   lost next to it while it is closed — is *carried*: its prediction moves as the gripper does, visible or hidden,
+   and while hidden it is searched for only about there (a carried pan is in the hand, not a dark bowl across the
+   table). Opening the fingers, or the object seen away from the hand, ends it.
 
 An object with too few pixels is *hidden* (held by the gripper, behind the arm): its prediction stays put and the
 gate widens every frame until, when it reappears, its colour is found again anywhere on the table. Memory is
@@ -48,6 +53,7 @@ TABLE_MARGIN_M = 0.03       # background within this distance of the objects hol
 GATE_M = 0.06                 # motion gate radius around a visible object's prediction
 GATE_GROWTH_M = 0.02          # per frame while hidden
 GATE_MAX_M = 0.15
+PRIOR_EXTENT_SHARE = 1.3      # a large object's position prior spreads over this share of its extent (the pan, the stove)
 REFIND_FRACTION = 0.03        # a hidden object is found again by a part of at least this share of its reset size
 HIDDEN_FRACTION = 0.15        # below this fraction of its reset pixel count an object is hidden
 VELOCITY_DAMPING = 0.5
@@ -57,6 +63,7 @@ GROW_DEPTH_M = 0.01           # ... whose depth is within this of the neighbouri
 FILL_HOLES = True             # ... and takes the unclaimed foreground it encloses (a can's pale label)
 ROBOT_GATE_PX = 15            # the arm claims pixels only this near (image) to where it was the frame before
 ROBOT_LOST_FRACTION = 0.1     # ... unless it shows less than this share of its reset size (found again anywhere)
+ROBOT_MODEL_GATE_PX = 3       # told the arm's pixels: it claims only pixels this near them (the model's edge error)
 OWN_COLOUR_RATIO = 0.25       # inside a visible object's extent its colour wins over the arm's at this likelihood ratio
 UNIFORM_COLOUR = 1.0 / (L_BINS * BINS * BINS)   # a colour histogram's value no better than any colour's
 EXTENT_PERCENTILE = 95        # an object's extent: this percentile of its reset points' distance to their centroid
@@ -66,6 +73,9 @@ SIZE_TOLERANCE = 0.15         # a candidate's height over the table vs the objec
 AMBIGUOUS_MARGIN = 0.25       # a search whose runner-up scores within this share of the winner is not sure
 COLOUR_MATCH = 0.8            # a lost object is found again only in colours this close (Bhattacharyya, relative
                               # to its first find's): a look-alike 20 ΔE off scores 0.4-0.7 of it, itself 0.95-1
+CARRY_REACH_M = 0.04          # carried: the closed grip site within the object's extent + this of its centroid ...
+FOLLOW_MIN_M = 0.005          # ... and, visible, moved with a gripper that moved at least this far in the frame:
+FOLLOW_TOLERANCE_M = 0.01     # its displacement within this (+ half the gripper's) of the gripper's
 
 
 def lab_chroma_index(rgb: np.ndarray) -> np.ndarray:
@@ -195,6 +205,7 @@ class TrackedObject:
     top: float = 0.0              # m: its height over the table at reset (EXTENT_PERCENTILE of its points')
     search_margin: Optional[float] = None   # how clearly the last search found it (1 - runner-up / winner)
     colour_match: float = 0.0     # its colours' Bhattacharyya coefficient when first found in this episode
+    carried: bool = False         # moves with the gripper (told where the gripper is)
 
 
 class TabletopVos:
@@ -245,6 +256,7 @@ class TabletopVos:
         self.robot_region = (mask == self.robot_id) if self.robot_id in ids else None
         self.robot_reset_pixels = int(self.robot_region.sum()) if self.robot_region is not None else 0
         self.objects = []
+        self.gripper = None           # the last frame's (groot_perception.robot_model.Gripper), when told
         for object_id in ids:
             if object_id == self.robot_id:
                 continue
@@ -266,14 +278,17 @@ class TabletopVos:
 
     # --- step ----------------------------------------------------------------------------------------
     def step(self, frame: np.ndarray, depth_m: np.ndarray, *, stamp_ns: Optional[int] = None,
-             robot_pixels: Optional[np.ndarray] = None) -> np.ndarray:
+             robot_pixels: Optional[np.ndarray] = None, gripper=None) -> np.ndarray:
         """``robot_pixels``: (H, W) bool, the pixels the robot's body covers as its joint states place it
-        (:func:`groot_perception.robot_model.robot_mask`): never an object's, the robot's when it is tracked."""
+        (:func:`groot_perception.robot_model.robot_mask`): never an object's, the robot's when it is tracked.
+        ``gripper``: where the hand grips and how far open (:class:`groot_perception.robot_model.Gripper`, camera
+        frame): an object it carries is predicted to move with it."""
         if not self.primed:
             raise VosNotPrimedError("tabletop VOS: reset() with the annotation frame and mask first")
         if frame.shape[:2] != depth_m.shape or depth_m.shape != self._rays.shape[:2]:
             raise ValueError(f"tabletop VOS: frame {frame.shape[:2]} and depth {depth_m.shape}: expected "
                              f"{self._rays.shape[:2]} as at reset")
+        gripper_moved = self._follow_gripper(gripper)
         points, valid = self._points(depth_m)
         height = points @ self.normal + self.offset
         foreground = valid & (height > ABOVE_TABLE_M) & (height < MAX_HEIGHT_M)
@@ -285,7 +300,7 @@ class TabletopVos:
         out = np.zeros(depth_m.shape, np.uint8)
         if not foreground.any():
             for obj in self.objects:
-                obj.hidden_frames += 1
+                self._hide(obj, stop=False)
             if robot_pixels is not None and self.robot_id is not None:
                 out[robot_pixels] = self.robot_id
             return out
@@ -293,17 +308,29 @@ class TabletopVos:
         chroma = lab_chroma_index(frame)[rows, cols]
         fg_points = points[rows, cols]
         fg_height = height[rows, cols]
-        scores, labels, inside, fallbacks = [], [], [], []
-        for obj in self.objects:
+        scores, labels, fallbacks = [], [], []
+        distances = [np.sum((fg_points - (obj.position + obj.velocity)) ** 2, axis=1) for obj in self.objects]
+        inside = [d2 <= obj.radius ** 2 if obj.hidden_frames == 0 else np.zeros(d2.shape, bool)
+                  for obj, d2 in zip(self.objects, distances)]
+        # Near the arm as last seen (not told where it is), a large object's prior stays narrow: the arm's dark links
+        # reaching over the pan are not its far side.
+        by_arm = None
+        if robot_pixels is None and self.robot_region is not None and self.robot_region.any():
+            size = 2 * ROBOT_GATE_PX + 1
+            by_arm = (cv2.dilate(self.robot_region.astype(np.uint8), np.ones((size, size), np.uint8)) > 0)[rows, cols]
+        for obj, d2 in zip(self.objects, distances):
             gate = self._gate(obj)
-            predicted = obj.position + obj.velocity
-            d2 = np.sum((fg_points - predicted) ** 2, axis=1)
-            inside.append(d2 <= obj.radius ** 2 if obj.hidden_frames == 0 else np.zeros(d2.shape, bool))
             prior = np.exp(-0.5 * d2 / (gate * gate))
+            spread = PRIOR_EXTENT_SHARE * obj.radius
+            if spread > gate:   # a large object's far side is its own too, but not a smaller object's on it
+                narrow = [near for other, near in zip(self.objects, inside) if other.radius < obj.radius]
+                narrow += [by_arm] if by_arm is not None else []
+                wide = np.exp(-0.5 * d2 / (spread * spread))
+                prior = np.where(np.logical_or.reduce(narrow) if narrow else False, prior, wide)
             likelihood = obj.histogram[chroma]
             # A visible object's pixels lie within its extent of where it is going; a hidden one's anywhere near.
             reach = obj.radius + GATE_M if obj.hidden_frames == 0 and obj.radius else 3 * gate
-            window = d2 <= reach ** 2 if obj.hidden_frames <= 3 else np.ones(d2.shape, bool)
+            window = d2 <= reach ** 2 if obj.hidden_frames <= 3 or obj.carried else np.ones(d2.shape, bool)
             score = np.where(window, likelihood * np.maximum(prior, 1e-3 if obj.hidden_frames > 3 else 0.0), 0.0)
             # Colour first: a pixel with no evidence of the object's colour (not above a uniform colour's
             # likelihood) is not its on the position prior alone (on lift background-hard two boxes of colours no
@@ -328,7 +355,7 @@ class TabletopVos:
                 scores[row] = fallbacks[row]
             winner = np.argmax(scores, axis=0)
         if robot_row is not None:
-            barred = self._robot_barred(winner == robot_row, rows, cols)
+            barred = self._robot_barred(winner == robot_row, rows, cols, robot_pixels)
             if barred.any():
                 scores[robot_row, barred] = 0.0
                 winner[barred] = np.argmax(scores[:, barred], axis=0)
@@ -357,19 +384,25 @@ class TabletopVos:
             out[(out == obj.object_id) & ~region] = 0
             out[region & (out == 0)] = obj.object_id
             region = self._grow(out, obj.object_id, continuous, foreground)
-            self._update(obj, region, points, valid)
+            self._update(obj, region, points, valid, gripper_moved)
         if robot_pixels is not None and self.robot_id is not None:
             out[robot_pixels] = self.robot_id
         if self.robot_region is not None:
             self.robot_region = out == self.robot_id
         return out
 
-    def _robot_barred(self, robot_wins: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def _robot_barred(self, robot_wins: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                      robot_pixels: Optional[np.ndarray] = None) -> np.ndarray:
         """Of the foreground pixels the arm's colour wins (``robot_wins``, per pixel of ``rows, cols``), those it
         may not have: parts that neither lie near its pixels of the previous frame (it moves a few pixels per
         frame) nor connect to such a part — the arm is one body — so a can's silver rim or white label away
         from the gripper keeps its colour vote. Nothing is barred while the arm is lost (fewer pixels than
-        ROBOT_LOST_FRACTION of its reset size)."""
+        ROBOT_LOST_FRACTION of its reset size). Told where the arm is (``robot_pixels``), every pixel farther
+        than ROBOT_MODEL_GATE_PX from it is barred: a dark pan in the hand, joined to the arm, is not the arm's."""
+        if robot_pixels is not None:
+            size = 2 * ROBOT_MODEL_GATE_PX + 1
+            near = cv2.dilate(robot_pixels.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+            return robot_wins & ~near[rows, cols]
         if not robot_wins.any() or self.robot_region.sum() < ROBOT_LOST_FRACTION * self.robot_reset_pixels:
             return np.zeros(robot_wins.shape, bool)
         size = 2 * ROBOT_GATE_PX + 1
@@ -511,6 +544,8 @@ class TabletopVos:
             # Where it was lost (behind the arm) a sliver of it is its own; elsewhere only its colours are.
             if colour < COLOUR_MATCH * obj.colour_match and distance > obj.radius + VISIBLE_GATE_M:
                 continue
+            if obj.carried and distance > obj.radius + gate:   # in the hand, not across the table
+                continue
             top = float(np.percentile(height[pixels], EXTENT_PERCENTILE))
             # Height over the table tells sizes apart where objects stand (not found yet this episode), not of one
             # lost, which may be carried.
@@ -531,14 +566,57 @@ class TabletopVos:
         obj.colour_match = max(obj.colour_match, colour)
         return pixels
 
-    def _update(self, obj: TrackedObject, region: np.ndarray, points: np.ndarray, valid: np.ndarray) -> None:
+    def _follow_gripper(self, gripper) -> Optional[np.ndarray]:
+        """The gripper's displacement since the last frame (None when not told, or no frame before); a carried
+        object's prediction moves by it, and an open hand carries nothing."""
+        before, self.gripper = self.gripper, gripper
+        if gripper is None:
+            for obj in self.objects:
+                obj.carried = False
+            return None
+        if not gripper.closed:
+            for obj in self.objects:
+                obj.carried = False
+        moved = None if before is None else (np.asarray(gripper.position) - np.asarray(before.position))
+        for obj in self.objects:
+            if obj.carried and moved is not None:
+                obj.velocity = moved.astype(np.float32)
+        return moved
+
+    def _near_gripper(self, obj: TrackedObject, position: Optional[np.ndarray] = None) -> bool:
+        """The closed grip site within the object's extent (+ CARRY_REACH_M) of its centroid (``position``, else
+        where it was last seen)."""
+        position = obj.position if position is None else position
+        return (self.gripper is not None and self.gripper.closed and
+                np.linalg.norm(position - self.gripper.position) <= obj.radius + CARRY_REACH_M)
+
+    def _hide(self, obj: TrackedObject, stop: bool = True) -> None:
+        """Too few pixels this frame: lost next to the closed gripper it is in the hand (carried); a carried
+        object's prediction goes on with the gripper, any other's stays where it was seen (``stop``: its
+        velocity too)."""
+        if obj.hidden_frames == 0 and self._near_gripper(obj):
+            obj.carried = True
+        obj.hidden_frames += 1
+        if obj.carried:
+            obj.position = (obj.position + obj.velocity).astype(np.float32)
+        if stop or obj.carried:
+            obj.velocity *= 0.0
+
+    def _update(self, obj: TrackedObject, region: np.ndarray, points: np.ndarray, valid: np.ndarray,
+                gripper_moved: Optional[np.ndarray] = None) -> None:
         pixels = region & valid
         if pixels.sum() < max(4, HIDDEN_FRACTION * obj.reset_pixels):
-            obj.hidden_frames += 1
-            obj.velocity *= 0.0
+            self._hide(obj)
             return
         centroid = points[pixels].mean(0)
         velocity = centroid - obj.position
+        if obj.carried:   # until the fingers open (above), or it is seen away from the hand
+            obj.carried = bool(self._near_gripper(obj, centroid))
+        elif gripper_moved is not None and np.linalg.norm(gripper_moved) >= FOLLOW_MIN_M and obj.hidden_frames == 0:
+            # moved with the closed gripper next to it: carried (a closed gripper passing by moves alone)
+            follows = (np.linalg.norm(velocity - gripper_moved) <= FOLLOW_TOLERANCE_M
+                       + 0.5 * np.linalg.norm(gripper_moved))
+            obj.carried = bool(follows and self._near_gripper(obj))
         obj.velocity = (VELOCITY_DAMPING * velocity).astype(np.float32) if obj.hidden_frames == 0 else \
             np.zeros(3, np.float32)
         obj.position = centroid.astype(np.float32)
