@@ -315,7 +315,8 @@ class TabletopVos:
         # Near the arm as last seen (not told where it is), a large object's prior stays narrow: the arm's dark links
         # reaching over the pan are not its far side.
         by_arm = None
-        if robot_pixels is None and self.robot_region is not None and self.robot_region.any():
+        large = any(PRIOR_EXTENT_SHARE * obj.radius > self._gate(obj) for obj in self.objects)
+        if large and robot_pixels is None and self.robot_region is not None and self.robot_region.any():
             size = 2 * ROBOT_GATE_PX + 1
             by_arm = (cv2.dilate(self.robot_region.astype(np.uint8), np.ones((size, size), np.uint8)) > 0)[rows, cols]
         for obj, d2 in zip(self.objects, distances):
