@@ -138,7 +138,8 @@ class VosNode(Node):
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(Trigger, "~/correspond", self.on_correspond)
         self.get_logger().info(f"VOS backend '{self.backend_name}', annotation {folder} "
-                               f"({', '.join(self.annotation.names)})")
+                               f"({', '.join(self.annotation.names)})"
+                               + (f", robot model {self.robot_model}" if self.robot_model != "none" else ""))
 
     def prime(self) -> None:
         """Prime on the annotation; the tabletop tracker is carried into the live camera's view (from the latched
